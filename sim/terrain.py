@@ -1,0 +1,443 @@
+"""Procedural Mars ground: heightfield, regolith texture, rocks and sand drifts.
+
+The ground is one grid of heights. MuJoCo collides against it as a
+heightfield; it is drawn as a textured mesh built from the same grid (so the
+drawn and the touched surface agree) because a mesh lets sand drifts and the
+terrain share one texture mapping.
+
+Relief: multi-octave noise (metre-scale undulation), aeolian ripples (straight
+crests with a meander, asymmetric profile) and small impact craters (bowl plus
+raised rim). The rover's footprint is levelled so its wheels sit on the ground.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from sim.noise import fractal_noise, gaussian_field
+from sim.tube import Mesh
+
+
+@dataclass(frozen=True)
+class TerrainParams:
+    """Concrete (already sampled) terrain parameters; see the scenario schema."""
+
+    x_range_m: tuple[float, float]
+    y_range_m: tuple[float, float]
+    resolution_m: float
+    roughness_m: float
+    undulation_wavelength_m: float
+    ripple_amplitude_m: float
+    ripple_wavelength_m: float
+    ripple_direction_rad: float
+    craters: tuple[tuple[float, float, float], ...]  # (x, y, radius) in metres
+    texture_px: int
+    detail_rect_m: tuple[float, float, float, float]  # x0, y0, x1, y1 of the fine texture
+    detail_texture_px: int
+    level_rect_m: tuple[float, float, float, float]  # x0, y0, x1, y1 levelled for the rover
+
+
+@dataclass(frozen=True)
+class TexturePatch:
+    """A regolith image draped over an axis-aligned ground rectangle.
+
+    Image row 0 lies along y0 and rows run toward +y; column 0 lies at x0
+    (MuJoCo maps texture row 0 to v = 0).
+    """
+
+    x0: float
+    y0: float
+    x1: float
+    y1: float
+    image: np.ndarray  # (H, W, 3) uint8
+
+    def texcoords(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        u = (np.asarray(x) - self.x0) / (self.x1 - self.x0)
+        v = (np.asarray(y) - self.y0) / (self.y1 - self.y0)
+        return np.stack([u, v], axis=-1)
+
+    def contains(self, x0: float, y0: float, x1: float, y1: float) -> bool:
+        return self.x0 <= x0 and x1 <= self.x1 and self.y0 <= y0 and y1 <= self.y1
+
+
+@dataclass(frozen=True)
+class Terrain:
+    """A sampled ground: heights on a regular grid plus its textures.
+
+    Attributes:
+        heights_m: (rows, cols) world Z; row i at y = y0 + i*dy, column j at x = x0 + j*dx.
+        x0, y0, x1, y1: extent of the grid in the world frame (metres).
+        textures: the whole extent at a coarse scale, then a fine patch over the
+            workspace (both drawn from the same albedo fields, so they agree).
+    """
+
+    heights_m: np.ndarray
+    x0: float
+    y0: float
+    x1: float
+    y1: float
+    textures: tuple[TexturePatch, ...]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.heights_m.shape
+
+    @property
+    def dx(self) -> float:
+        return (self.x1 - self.x0) / (self.heights_m.shape[1] - 1)
+
+    @property
+    def dy(self) -> float:
+        return (self.y1 - self.y0) / (self.heights_m.shape[0] - 1)
+
+    def height_at(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
+        """Ground height (bilinear in the grid) at world (x, y); clamps outside."""
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        rows, cols = self.heights_m.shape
+        fx = np.clip((x - self.x0) / self.dx, 0, cols - 1 - 1e-9)
+        fy = np.clip((y - self.y0) / self.dy, 0, rows - 1 - 1e-9)
+        j, i = np.floor(fx).astype(int), np.floor(fy).astype(int)
+        tx, ty = fx - j, fy - i
+        h = self.heights_m
+        return ((1 - tx) * (1 - ty) * h[i, j] + tx * (1 - ty) * h[i, j + 1]
+                + (1 - tx) * ty * h[i + 1, j] + tx * ty * h[i + 1, j + 1])
+
+    def max_height_in(self, x: float, y: float, radius: float) -> float:
+        """Highest ground point in a disc (for dropping objects clear of the ground)."""
+        r = np.linspace(-radius, radius, 9)
+        X, Y = np.meshgrid(x + r, y + r)
+        inside = (X - x) ** 2 + (Y - y) ** 2 <= radius**2 + 1e-12
+        return float(self.height_at(X[inside], Y[inside]).max())
+
+    def patch_for(self, x0: float, y0: float, x1: float, y1: float) -> int:
+        """Index of the finest texture patch that covers a rectangle."""
+        for i in range(len(self.textures) - 1, -1, -1):
+            if self.textures[i].contains(x0, y0, x1, y1):
+                return i
+        return 0
+
+    def meshes(self) -> list[tuple[Mesh, int]]:
+        """Visual meshes of the grid, one per texture patch: ``[(mesh, patch index)]``.
+
+        Cells inside the fine patch go to its mesh, the others to the coarse one;
+        both share vertex positions along the seam.
+        """
+        rows, cols = self.heights_m.shape
+        xs = np.linspace(self.x0, self.x1, cols)
+        ys = np.linspace(self.y0, self.y1, rows)
+        X, Y = np.meshgrid(xs, ys)
+        V = np.stack([X, Y, self.heights_m], axis=-1).reshape(-1, 3)
+        N = grid_normals(self.heights_m, self.dx, self.dy).reshape(-1, 3)
+        faces = grid_faces(rows, cols)
+        centre = V[faces].mean(axis=1)
+        owner = np.zeros(len(faces), int)
+        for k, patch in enumerate(self.textures[1:], start=1):
+            inside = ((centre[:, 0] > patch.x0) & (centre[:, 0] < patch.x1)
+                      & (centre[:, 1] > patch.y0) & (centre[:, 1] < patch.y1))
+            owner[inside] = k
+        out = []
+        for k, patch in enumerate(self.textures):
+            f = faces[owner == k]
+            if len(f) == 0:
+                continue
+            used = np.unique(f)
+            remap = np.full(len(V), -1, np.int32)
+            remap[used] = np.arange(len(used), dtype=np.int32)
+            uv = patch.texcoords(V[used, 0], V[used, 1])
+            out.append((Mesh(V[used], N[used], uv, remap[f]), k))
+        return out
+
+
+def grid_faces(rows: int, cols: int) -> np.ndarray:
+    """Two counter-clockwise (seen from +Z) triangles per grid cell."""
+    i, j = np.meshgrid(np.arange(rows - 1), np.arange(cols - 1), indexing="ij")
+    a = (i * cols + j).ravel()
+    b, c, d = a + 1, a + cols + 1, a + cols
+    return np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]).astype(np.int32)
+
+
+def grid_normals(h: np.ndarray, dx: float, dy: float) -> np.ndarray:
+    """Unit normals (rows, cols, 3) of a height grid."""
+    gy, gx = np.gradient(h, dy, dx)
+    n = np.stack([-gx, -gy, np.ones_like(h)], axis=-1)
+    return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+def generate_terrain(p: TerrainParams, rng: np.random.Generator,
+                     to_sun: np.ndarray | None = None) -> Terrain:
+    """Samples heights and texture for one scene (``to_sun`` shades the pebbles)."""
+    x0, x1 = p.x_range_m
+    y0, y1 = p.y_range_m
+    cols = int(round((x1 - x0) / p.resolution_m)) + 1
+    rows = int(round((y1 - y0) / p.resolution_m)) + 1
+    xs = np.linspace(x0, x1, cols)
+    ys = np.linspace(y0, y1, rows)
+    X, Y = np.meshgrid(xs, ys)
+    extent = max(x1 - x0, y1 - y0)
+
+    base_cells = max(2, int(round(extent / p.undulation_wavelength_m)))
+    h = p.roughness_m * gaussian_field((rows, cols), rng, base_cells=base_cells, octaves=5,
+                                       persistence=0.45).astype(float)
+    ripple_seed = int(rng.integers(2**31))
+    h += _ripples(X, Y, p, ripple_seed, rng)
+    for cx, cy, radius in p.craters:
+        h += _crater(X, Y, cx, cy, radius)
+
+    # Level the rover footprint: blend to the mean height inside it.
+    lx0, ly0, lx1, ly1 = p.level_rect_m
+    dist = np.hypot(np.maximum(np.maximum(lx0 - X, X - lx1), 0),
+                    np.maximum(np.maximum(ly0 - Y, Y - ly1), 0))
+    inside = dist == 0
+    level = float(h[inside].mean()) if inside.any() else 0.0
+    w = np.clip(dist / 0.6, 0, 1)
+    w = w * w * (3 - 2 * w)  # smoothstep
+    h = level + (h - level) * w
+    h -= level  # the rover's ground is z = 0
+
+    textures = regolith_textures(p, rng, ripple_seed, to_sun)
+    return Terrain(h.astype(float), x0, y0, x1, y1, textures)
+
+
+def _ripples(X: np.ndarray, Y: np.ndarray, p: TerrainParams, seed: int,
+             rng: np.random.Generator) -> np.ndarray:
+    if p.ripple_amplitude_m <= 0:
+        return np.zeros_like(X)
+    phase = _ripple_phase(X, Y, p, seed)
+    # Asymmetric profile (gentle stoss, steeper lee side), patchy amplitude.
+    s = np.sin(phase)
+    profile = np.sign(s) * np.abs(s) ** 0.7 + 0.25 * np.sin(2 * phase + 0.8)
+    patch = fractal_noise(X.shape, np.random.default_rng(rng.integers(2**31)), base_cells=3,
+                          octaves=2)
+    return p.ripple_amplitude_m * profile * np.clip(1.6 * patch - 0.2, 0, 1)
+
+
+def _ripple_phase(X: np.ndarray, Y: np.ndarray, p: TerrainParams, seed: int) -> np.ndarray:
+    """Phase of the ripple crests; deterministic in (p, seed) at any sampling of (X, Y)."""
+    d = np.array([np.cos(p.ripple_direction_rad), np.sin(p.ripple_direction_rad)])
+    along = X * d[0] + Y * d[1]
+    across = -X * d[1] + Y * d[0]
+    r = np.random.default_rng(seed)
+    k = r.uniform(0.8, 1.6, 3)
+    ph = r.uniform(0, 2 * np.pi, 3)
+    meander = sum(0.35 * np.sin(kk * across + pp) / (i + 1)
+                  for i, (kk, pp) in enumerate(zip(k, ph, strict=True)))
+    return 2 * np.pi * (along / p.ripple_wavelength_m) + 2 * np.pi * meander
+
+
+def _crater(X: np.ndarray, Y: np.ndarray, cx: float, cy: float, radius: float) -> np.ndarray:
+    """Fresh small crater: parabolic bowl (depth ~0.15 D) and a raised rim."""
+    r = np.hypot(X - cx, Y - cy) / radius
+    depth = 0.3 * radius
+    rim = 0.06 * radius
+    bowl = np.where(r < 1, depth * (r**2 - 1) + rim, 0.0)
+    ejecta = np.where(r >= 1, rim * np.exp(-((r - 1) / 0.35) ** 2) * r**-2.0, 0.0)
+    return bowl + ejecta
+
+
+def regolith_textures(p: TerrainParams, rng: np.random.Generator, ripple_seed: int,
+                      to_sun: np.ndarray | None = None) -> tuple[TexturePatch, ...]:
+    """Procedural regolith images: the whole extent, then a fine patch over the workspace.
+
+    Both sample the same world-space albedo fields and pebble list, so they
+    agree where they meet. Albedo varies at several scales (bright dust-rich
+    ground, darker coarse sand and granule lags, fine grain); ripple crests
+    are a touch brighter; pebbles (2-15 mm: dark basalt, dust-coated and light
+    clasts) are lit from the sun's side with a soft shadow on the other.
+    """
+    x0, x1 = p.x_range_m
+    y0, y1 = p.y_range_m
+    tr = np.random.default_rng(rng.integers(2**31))
+    F = 1024  # albedo fields over the whole extent (~1 cm per cell on 10 m)
+    broad = fractal_noise((F, F), tr, base_cells=4, octaves=3) - 0.5
+    lags = fractal_noise((F, F), tr, base_cells=40, octaves=3) - 0.5
+    albedo = np.clip(0.5 + 0.6 * broad + 0.8 * lags, 0.0, 1.0).astype(np.float32)
+    pebbles = _sample_pebbles(tr, (x1 - x0) * (y1 - y0), (x0, y0, x1, y1))
+    light = np.array([1.0, -1.0]) if to_sun is None else np.asarray(to_sun[:2], dtype=float)
+    light = light / max(np.linalg.norm(light), 1e-9)
+
+    out = []
+    for rect, size in (((x0, y0, x1, y1), p.texture_px), (p.detail_rect_m, p.detail_texture_px)):
+        rx0, ry0, rx1, ry1 = rect
+        if size <= 0 or rx1 <= rx0 or ry1 <= ry0:
+            continue
+        u = rx0 + (np.arange(size, dtype=np.float32) + 0.5) * (rx1 - rx0) / size
+        v = ry0 + (np.arange(size, dtype=np.float32) + 0.5) * (ry1 - ry0) / size
+        map_x = np.broadcast_to(((u - x0) / (x1 - x0) * F - 0.5)[None, :], (size, size))
+        map_y = np.broadcast_to(((v - y0) / (y1 - y0) * F - 0.5)[:, None], (size, size))
+        t = cv2.remap(albedo, np.ascontiguousarray(map_x), np.ascontiguousarray(map_y),
+                      cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        # Granular texture at a few millimetres to centimetres, then per-pixel grain.
+        px_m = (rx1 - rx0) / size
+        shade = np.ones((size, size), np.float32)
+        for scale_m, amp in ((0.03, 0.04), (0.008, 0.05)):
+            sigma = scale_m / px_m / 2
+            if sigma < 0.5:
+                continue
+            field = cv2.GaussianBlur(tr.standard_normal((size, size), dtype=np.float32),
+                                     (0, 0), sigma)
+            shade += amp * field / max(float(field.std()), 1e-6)
+        grain = cv2.GaussianBlur(tr.standard_normal((size, size), dtype=np.float32), (0, 0),
+                                 0.7)
+        shade += 0.05 * grain / max(float(grain.std()), 1e-6)
+        if p.ripple_amplitude_m > 0:
+            # Ripple crests collect coarser, slightly brighter grains.
+            lo = max(64, size // 4)
+            U, Vv = np.meshgrid(np.linspace(rx0, rx1, lo), np.linspace(ry0, ry1, lo))
+            crest = np.cos(_ripple_phase(U, Vv, p, ripple_seed)).astype(np.float32)
+            shade *= 1.0 + 0.05 * cv2.resize(crest, (size, size), interpolation=cv2.INTER_LINEAR)
+        channels = [(_DARK[c] + (_BRIGHT[c] - _DARK[c]) * t) * shade * 255.0 for c in range(3)]
+        img = cv2.merge([np.clip(ch, 0, 255).astype(np.uint8) for ch in channels])
+        _draw_pebbles(img, pebbles, rect, light)
+        out.append(TexturePatch(rx0, ry0, rx1, ry1, img))
+    return tuple(out)
+
+
+_BRIGHT = np.array([0.66, 0.49, 0.36], np.float32)
+_DARK = np.array([0.44, 0.31, 0.23], np.float32)
+_PEBBLE_PALETTE = np.array([[70, 60, 55], [118, 78, 54], [150, 102, 70], [190, 165, 140]],
+                           float)
+
+
+def _sample_pebbles(rng: np.random.Generator, area_m2: float,
+                    rect: tuple[float, float, float, float]) -> np.ndarray:
+    """Pebbles in world coordinates: columns x, y, size, kind, angle, aspect, tone."""
+    n = int(area_m2 * rng.uniform(800, 1600))
+    size = 0.002 * (1 - rng.random(n)) ** (-1 / 1.6)
+    keep = size < 0.015
+    n = int(keep.sum())
+    x0, y0, x1, y1 = rect
+    return np.stack([
+        rng.uniform(x0, x1, n), rng.uniform(y0, y1, n), size[keep],
+        np.searchsorted([0.35, 0.7, 0.93], rng.random(n)), rng.uniform(0, 180, n),
+        rng.uniform(0.5, 1.0, n), rng.uniform(0.8, 1.2, n)], axis=1)
+
+
+def _draw_pebbles(img: np.ndarray, pebbles: np.ndarray, rect: tuple[float, float, float, float],
+                  to_sun_xy: np.ndarray) -> None:
+    """Draws the pebbles that fall inside ``rect`` as shaded ellipses."""
+    rx0, ry0, rx1, ry1 = rect
+    H, W = img.shape[:2]
+    px_per_m_x = W / (rx1 - rx0)
+    px_per_m_y = H / (ry1 - ry0)
+    inside = ((pebbles[:, 0] > rx0 - 0.01) & (pebbles[:, 0] < rx1 + 0.01)
+              & (pebbles[:, 1] > ry0 - 0.01) & (pebbles[:, 1] < ry1 + 0.01))
+    dx, dy = to_sun_xy
+    scale = 16  # cv2 fixed-point: 4 fractional bits
+    for x, y, s, k, ang, asp, tone in pebbles[inside]:
+        a = s / 2 * px_per_m_x
+        if a < 0.7:
+            continue
+        b = max(0.5, a * asp)
+        px = (x - rx0) * px_per_m_x
+        py = (y - ry0) * px_per_m_y
+        base = _PEBBLE_PALETTE[int(k)] * tone
+        axes = (int(a * scale), int(b * scale))
+        shadow = (int((px - dx * a * 0.6) * scale), int((py - dy * a * 0.6) * scale))
+        cv2.ellipse(img, shadow, axes, ang, 0, 360, (base * 0.4).tolist(), -1, cv2.LINE_AA, 4)
+        cv2.ellipse(img, (int(px * scale), int(py * scale)), axes, ang, 0, 360,
+                    base.clip(0, 255).tolist(), -1, cv2.LINE_AA, 4)
+        if a >= 1.5:
+            hi = (int((px + dx * a * 0.35) * scale), int((py + dy * a * 0.35) * scale))
+            cv2.ellipse(img, hi, (axes[0] // 2, axes[1] // 2), ang, 0, 360,
+                        (base * 1.3).clip(0, 255).tolist(), -1, cv2.LINE_AA, 4)
+
+
+# -- rocks -----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Rock:
+    """A convex rock resting (partly sunk) on the ground.
+
+    Attributes:
+        vertices: (V, 3) hull points in the rock frame (metres).
+        pos: (3,) world position of the rock frame.
+        quat: (4,) MuJoCo quaternion of the rock frame.
+        rgb: (3,) colour.
+        size_m: longest dimension.
+        occluder: placed on purpose between a tube and the cameras.
+    """
+
+    vertices: np.ndarray
+    pos: np.ndarray
+    quat: np.ndarray
+    rgb: np.ndarray
+    size_m: float
+    occluder: bool = False
+
+
+def rock_shape(size_m: float, rng: np.random.Generator, n_points: int = 40) -> np.ndarray:
+    """Random convex rock: a perturbed, flattened ellipsoid's points (hull taken by MuJoCo).
+
+    Returns (n, 3) points with the rock's longest axis about ``size_m`` long.
+    """
+    d = rng.standard_normal((n_points, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    axes = size_m / 2 * np.array([1.0, rng.uniform(0.6, 0.95), rng.uniform(0.45, 0.8)])
+    r = rng.uniform(0.8, 1.0, (n_points, 1))  # chips and facets
+    return d * axes * r
+
+
+def rock_colour(rng: np.random.Generator, dust: float) -> np.ndarray:
+    """Basalt grey to dust-coated reddish brown."""
+    basalt = np.array([0.26, 0.24, 0.23]) * rng.uniform(0.75, 1.25)
+    dusty = np.array([0.48, 0.34, 0.25]) * rng.uniform(0.8, 1.1)
+    t = np.clip(dust + rng.normal(0, 0.15), 0, 1)
+    return basalt * (1 - t) + dusty * t
+
+
+def drift_mesh(terrain: Terrain, T_world_tube: np.ndarray, length_m: float, radius_m: float,
+               burial: float, from_seal_end: bool,
+               rng: np.random.Generator) -> tuple[Mesh, int]:
+    """Sand drift covering ``burial`` of a tube's length, as a visual-only mesh.
+
+    The drift is the terrain raised over part of the tube: its surface rises
+    smoothly from the ground to just over the tube top along the buried part
+    and falls back to (just under) the ground around it. It uses the
+    terrain's texture mapping, so it blends into the ground.
+    """
+    centre = T_world_tube[:3, 3]
+    axis = T_world_tube[:3, 2].copy()
+    axis[2] = 0
+    axis /= max(np.linalg.norm(axis), 1e-9)
+    if from_seal_end:
+        axis = -axis  # s measured from the buried end
+    side = np.array([-axis[1], axis[0], 0.0])
+    # Along-axis coordinate s in [0, L] from the buried end; buried where s < burial*L.
+    end = centre[:2] - axis[:2] * length_m / 2
+    s_cut = burial * length_m
+    half_width = radius_m * 5 + 0.02
+    n_s, n_w = 48, 24
+    s_lo, s_hi = -0.05, s_cut + 0.06
+    S, Wd = np.meshgrid(np.linspace(s_lo, s_hi, n_s), np.linspace(-half_width, half_width, n_w))
+    XY = end[None, None, :] + S[..., None] * axis[:2] + Wd[..., None] * side[:2]
+    ground = terrain.height_at(XY[..., 0], XY[..., 1])
+    # Height of the tube's top above the ground along the drift.
+    top = centre[2] + radius_m + 0.003 - ground
+    crest = np.clip(top, 0.002, None)
+    # Profile across: smooth mound wider than the tube; along: plateau then taper.
+    across = np.exp(-((Wd / (radius_m * 2.6)) ** 2))
+    along = 1 / (1 + np.exp((S - s_cut) / 0.008))  # soft edge at the burial line
+    along *= np.clip((S - s_lo) / 0.05, 0, 1)
+    wobble = 1 + 0.25 * (fractal_noise(S.shape, rng, base_cells=4, octaves=2) - 0.5)
+    lift = crest * np.clip(across * 1.25, 0, 1) * along * wobble
+    # Either clearly above the ground or clearly below it (no z-fighting where
+    # the drift thins out); below, the terrain mesh shows instead.
+    Z = ground + np.where(lift > 0.0015, lift, -0.002)
+    V = np.stack([XY[..., 0], XY[..., 1], Z], axis=-1)
+    rows, cols = S.shape
+    dxw = (2 * half_width) / (n_w - 1)
+    dss = (s_hi - s_lo) / (n_s - 1)
+    normals = grid_normals(Z, dss, dxw)  # components along (s, w, z); rotate to world
+    n_world = (normals[..., 0:1] * axis + normals[..., 1:2] * side
+               + normals[..., 2:3] * np.array([0, 0, 1.0]))
+    n_world /= np.linalg.norm(n_world, axis=-1, keepdims=True)
+    # Columns run along the axis, rows along ``side`` (axis x side = +Z), so the
+    # grid's faces are counter-clockwise seen from above.
+    k = terrain.patch_for(XY[..., 0].min(), XY[..., 1].min(), XY[..., 0].max(),
+                          XY[..., 1].max())
+    uv = terrain.textures[k].texcoords(XY[..., 0], XY[..., 1]).reshape(-1, 2)
+    return Mesh(V.reshape(-1, 3), n_world.reshape(-1, 3), uv, grid_faces(rows, cols)), k
