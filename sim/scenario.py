@@ -1,0 +1,407 @@
+"""Scenario files: YAML validated once, at the edge, into typed objects.
+
+A scenario describes a *distribution* of scenes: most numbers are ranges
+``[min, max]`` (a single number means a fixed value) sampled per seed by
+:mod:`sim.scene`. A scenario may start from another with ``base: NAME`` and
+override only what differs (nested keys merge).
+
+Scenario names resolve to ``scenarios/NAME.yaml`` (shipped with the
+package); anything with a ``/`` or ending in ``.yaml`` is a path. Suites live
+in ``scenarios/suites/NAME.yaml`` and list scenario names.
+
+Every invalid input raises :class:`~sim.errors.ScenarioError` with one
+paragraph that names the file, the key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
+
+from sim.errors import ScenarioError
+
+# -- where scenario files live -----------------------------------------------------------
+
+_PKG_DIR = Path(__file__).resolve().parent
+
+
+def scenario_dir() -> Path:
+    """Folder of the shipped scenarios (installed package data or the source tree)."""
+    for candidate in (_PKG_DIR / "_scenarios", _PKG_DIR.parent / "scenarios"):
+        if candidate.is_dir():
+            return candidate
+    raise ScenarioError(
+        f"cannot find the shipped scenarios: neither {_PKG_DIR / '_scenarios'} nor "
+        f"{_PKG_DIR.parent / 'scenarios'} exists; reinstall fetchbench")
+
+
+def available_scenarios() -> list[str]:
+    """Names of the shipped scenarios."""
+    return sorted(p.stem for p in scenario_dir().glob("*.yaml"))
+
+
+def available_suites() -> list[str]:
+    """Names of the shipped suites."""
+    return sorted(p.stem for p in (scenario_dir() / "suites").glob("*.yaml"))
+
+
+# -- ranges ---------------------------------------------------------------------------------
+
+def _range(lo: float, hi: float, *, integer: bool = False) -> Any:
+    """A ``[min, max]`` range type (or a single number) bounded to ``[lo, hi]``."""
+    kind = "integer" if integer else "number"
+    article = "an" if integer else "a"
+
+    def parse(v: Any) -> tuple[float, float]:
+        def is_num(x: Any) -> bool:
+            return isinstance(x, int | float) and not isinstance(x, bool)
+
+        if is_num(v):
+            v = [v, v]
+        if not (isinstance(v, list | tuple) and len(v) == 2 and all(is_num(x) for x in v)):
+            raise ValueError(f"expected {article} {kind} or [min, max] of {kind}s within "
+                             f"[{lo:g}, {hi:g}]")
+        a, b = v
+        if any(math.isnan(x) or math.isinf(x) for x in (a, b)):
+            raise ValueError(f"expected finite {kind}s")
+        if integer and (a != int(a) or b != int(b)):
+            raise ValueError("expected integers")
+        if a > b:
+            raise ValueError("min > max; write [min, max] with min <= max")
+        if a < lo or b > hi:
+            raise ValueError(f"outside the allowed [{lo:g}, {hi:g}]")
+        return (int(a), int(b)) if integer else (float(a), float(b))
+
+    inner = tuple[int, int] if integer else tuple[float, float]
+    return Annotated[inner, BeforeValidator(parse)]
+
+
+def _extent(lo: float, hi: float) -> Any:
+    """A ``[start, end]`` interval with start < end, bounded to ``[lo, hi]``."""
+    base = _range(lo, hi)
+
+    def parse(v: Any) -> tuple[float, float]:
+        if isinstance(v, list | tuple) and len(v) == 2 and v[0] == v[1]:
+            raise ValueError("expected [start, end] with start < end")
+        if not isinstance(v, list | tuple):
+            raise ValueError("expected [start, end] in metres")
+        return v
+
+    return Annotated[base, BeforeValidator(parse)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+# -- the schema -----------------------------------------------------------------------------
+
+class RipplesConfig(_Strict):
+    """Aeolian ripples: amplitude (crest height), wavelength and crest direction."""
+
+    amplitude_m: _range(0.0, 0.05) = (0.004, 0.010)
+    wavelength_m: _range(0.05, 5.0) = (0.30, 0.70)
+    direction_deg: _range(-360.0, 360.0) = (0.0, 180.0)
+
+
+class CratersConfig(_Strict):
+    """Small fresh impact craters (bowl + raised rim) scattered over the ground."""
+
+    count: _range(0, 20, integer=True) = (0, 3)
+    radius_m: _range(0.05, 2.0) = (0.15, 0.6)
+
+
+class TerrainConfig(_Strict):
+    """The ground patch around the rover (world frame, metres)."""
+
+    x_range_m: _extent(-50.0, 50.0) = Field((-3.0, 7.0), description="extent along +X (forward)")
+    y_range_m: _extent(-50.0, 50.0) = Field((-5.0, 5.0), description="extent along +Y (left)")
+    resolution_m: float = Field(0.03, ge=0.01, le=0.2)
+    roughness_m: _range(0.0, 0.2) = (0.010, 0.025)
+    undulation_wavelength_m: _range(0.2, 20.0) = (1.5, 3.0)
+    ripples: RipplesConfig = RipplesConfig()
+    craters: CratersConfig = CratersConfig()
+    texture_px: int = Field(2048, ge=256, le=8192, description="texture over the whole extent")
+    detail_region_x_m: _extent(-50.0, 50.0) = Field(
+        (0.3, 2.8), description="a finer texture covers this rectangle (the workspace)")
+    detail_region_y_m: _extent(-50.0, 50.0) = (-1.25, 1.25)
+    detail_texture_px: int = Field(2048, ge=0, le=8192, description="0 = no detail patch")
+
+
+class RocksConfig(_Strict):
+    """Convex rocks with a power-law size distribution (many small, few large)."""
+
+    density_per_m2: _range(0.0, 50.0) = (4.0, 8.0)
+    size_m: _range(0.01, 0.30) = (0.02, 0.30)
+    size_exponent: float = Field(1.8, gt=0.5, le=6.0,
+                                 description="cumulative power-law exponent N(>D) ~ D^-k")
+    clear_radius_m: float = Field(0.18, ge=0.0, le=2.0,
+                                  description="no rock this close to a tube's centre")
+    dust: _range(0.0, 1.0) = (0.2, 0.6)
+
+
+class TubeGeometryConfig(_Strict):
+    """Overrides of :class:`sim.tube.TubeGeometry` (metres, kg)."""
+
+    length_m: float | None = None
+    outer_diameter_m: float | None = None
+    cap_length_m: float | None = None
+    cap_diameter_m: float | None = None
+    dome_height_m: float | None = None
+    mass_kg: float | None = None
+
+
+class TubesConfig(_Strict):
+    """Sample tubes dropped in the arm's workspace, ahead of the rover."""
+
+    count: _range(1, 8, integer=True) = (1, 1)
+    region_x_m: _range(-10.0, 10.0) = (1.05, 1.65)
+    region_y_m: _range(-10.0, 10.0) = (-0.30, 0.30)
+    min_separation_m: float = Field(0.22, ge=0.0, le=2.0)
+    dust: _range(0.0, 1.0) = (0.0, 0.15)
+    burial: _range(0.0, 0.8) = (0.0, 0.0)
+    occlusion: _range(0.0, 0.8) = (0.0, 0.0)
+    geometry: TubeGeometryConfig = TubeGeometryConfig()
+
+
+class SunConfig(_Strict):
+    """The sun: a directional light casting shadows. Azimuth 0 = +X, 90 = +Y (left)."""
+
+    elevation_deg: _range(1.0, 90.0) = (35.0, 70.0)
+    azimuth_deg: _range(-360.0, 720.0) = (0.0, 360.0)
+    intensity: float = Field(1.0, gt=0.0, le=3.0)
+
+
+NAVCAM_PRESETS: dict[str, dict[str, float]] = {
+    # Like the two rigs of the JPL Mars Yard data set.
+    "low": {"height_m": 1.0, "baseline_m": 0.20, "tilt_deg": 35.0},
+    "high": {"height_m": 2.0, "baseline_m": 0.40, "tilt_deg": 55.0},
+}
+
+
+class NavcamConfig(_Strict):
+    """The mast's rectified stereo pair; a preset fills height, baseline and tilt."""
+
+    preset: Literal["low", "high"] = "low"
+    height_m: float | None = Field(None, ge=0.6, le=3.0)
+    baseline_m: float | None = Field(None, ge=0.05, le=1.0)
+    tilt_deg: float | None = Field(None, ge=0.0, le=85.0)
+    width: int = Field(1280, ge=32, le=4096)
+    height: int = Field(960, ge=32, le=4096)
+    fovy_deg: float = Field(45.0, ge=10.0, le=120.0)
+
+    def resolved(self) -> dict[str, float]:
+        """Height, baseline and tilt after applying the preset."""
+        out = dict(NAVCAM_PRESETS[self.preset])
+        for key in out:
+            value = getattr(self, key)
+            if value is not None:
+                out[key] = float(value)
+        return out
+
+
+class WristCameraConfig(_Strict):
+    width: int = Field(640, ge=32, le=4096)
+    height: int = Field(480, ge=32, le=4096)
+    fovy_deg: float = Field(58.0, ge=10.0, le=120.0)
+
+
+class RenderConfig(_Strict):
+    """Off-screen rendering quality."""
+
+    shadow_size: int = Field(4096, ge=256, le=16384)
+    msaa_samples: int = Field(4, ge=0, le=16)
+
+
+class Scenario(_Strict):
+    """A validated scenario. Build scenes from it with :func:`sim.build_scene`."""
+
+    name: str
+    description: str = ""
+    terrain: TerrainConfig = TerrainConfig()
+    rocks: RocksConfig = RocksConfig()
+    tubes: TubesConfig = TubesConfig()
+    sun: SunConfig = SunConfig()
+    navcam: NavcamConfig = NavcamConfig()
+    wrist_camera: WristCameraConfig = WristCameraConfig()
+    render: RenderConfig = RenderConfig()
+    source: str = Field("", description="file the scenario was read from (set by the loader)")
+
+
+class Suite(_Strict):
+    name: str
+    description: str = ""
+    scenarios: list[str] = Field(min_length=1)
+    source: str = ""
+
+
+# -- loading --------------------------------------------------------------------------------
+
+def resolve_scenario_path(name_or_path: str | Path) -> Path:
+    """Maps a scenario name or a path to an existing file, or explains what exists."""
+    text = str(name_or_path)
+    if text.endswith((".yaml", ".yml")) or "/" in text or "\\" in text:
+        path = Path(text)
+        if not path.is_file():
+            raise ScenarioError(f"scenario file {path} does not exist")
+        return path
+    path = scenario_dir() / f"{text}.yaml"
+    if not path.is_file():
+        raise ScenarioError(
+            f"unknown scenario {text!r}: there is no {path}. Shipped scenarios: "
+            f"{', '.join(available_scenarios())}; or give a path to a .yaml file")
+    return path
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Reads, merges (``base:``) and validates a scenario.
+
+    Raises:
+        ScenarioError: the file is missing, is not YAML, or a key is unknown,
+            of the wrong type or out of range.
+    """
+    path = resolve_scenario_path(name_or_path)
+    data = _read_merged(path, chain=())
+    data.setdefault("name", path.stem)
+    data["source"] = str(path)
+    return _validate(Scenario, data, path)
+
+
+def load_suite(name_or_path: str | Path) -> list[Scenario]:
+    """Loads a suite file and every scenario it lists (all validated before returning)."""
+    text = str(name_or_path)
+    if text.endswith((".yaml", ".yml")) or "/" in text:
+        path = Path(text)
+        if not path.is_file():
+            raise ScenarioError(f"suite file {path} does not exist")
+    else:
+        path = scenario_dir() / "suites" / f"{text}.yaml"
+        if not path.is_file():
+            raise ScenarioError(f"unknown suite {text!r}: there is no {path}. Shipped suites: "
+                                f"{', '.join(available_suites())}")
+    data = _read_yaml(path)
+    data.setdefault("name", path.stem)
+    data["source"] = str(path)
+    suite = _validate(Suite, data, path)
+    scenarios = []
+    for entry in suite.scenarios:
+        target = entry
+        if entry.endswith((".yaml", ".yml")) and not Path(entry).is_absolute():
+            target = str(path.parent / entry)
+        try:
+            scenarios.append(load_scenario(target))
+        except ScenarioError as exc:
+            raise ScenarioError(f"{path}: key 'scenarios': entry {entry!r}: {exc}") from None
+    return scenarios
+
+
+def _read_yaml(path: Path) -> dict:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"cannot read {path}: {exc.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise ScenarioError(f"{path}: not valid YAML{where}: {problem}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{path}: the top level must be a mapping of keys "
+                            f"(name, terrain, rocks, tubes, ...), got {type(data).__name__}")
+    return data
+
+
+def _read_merged(path: Path, chain: tuple[Path, ...]) -> dict:
+    resolved = path.resolve()
+    if resolved in chain:
+        cycle = " -> ".join(str(p) for p in (*chain, resolved))
+        raise ScenarioError(f"{path}: key 'base': scenarios inherit in a cycle: {cycle}")
+    data = _read_yaml(path)
+    base = data.pop("base", None)
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise ScenarioError(f"{path}: key 'base': expected a scenario name, got {base!r}")
+    try:
+        base_path = resolve_scenario_path(base if not base.endswith(".yaml")
+                                          else str(path.parent / base))
+    except ScenarioError as exc:
+        raise ScenarioError(f"{path}: key 'base': {exc}") from None
+    base_data = _read_merged(base_path, (*chain, resolved))
+    base_data.pop("name", None)
+    base_data.pop("description", None)
+    return _deep_merge(base_data, data)
+
+
+def _deep_merge(base: dict, override: dict) -> dict:
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _validate(model: type[BaseModel], data: dict, path: Path) -> Any:
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise ScenarioError(_explain(exc, model, path)) from None
+
+
+def _explain(exc: ValidationError, model: type[BaseModel], path: Path) -> str:
+    """One line per problem: file, dotted key, what is wrong and what is allowed."""
+    lines = []
+    for err in exc.errors():
+        loc = [str(p) for p in err["loc"]]
+        key = ".".join(loc) or "(top level)"
+        if err["type"] == "extra_forbidden":
+            parent = _model_at(model, loc[:-1])
+            allowed = ", ".join(k for k in parent.model_fields if k != "source") if parent else ""
+            where = ".".join(loc[:-1]) or "the top level"
+            lines.append(f"{path}: unknown key {key!r}; allowed keys in {where}: {allowed}")
+            continue
+        msg = err["msg"].removeprefix("Value error, ")
+        if err["type"] == "missing":
+            lines.append(f"{path}: key {key!r} is required")
+            continue
+        allowed = _allowed_values(model, loc)
+        lines.append(f"{path}: key {key!r}: {msg} (got {err.get('input')!r}){allowed}")
+    return "\n".join(lines)
+
+
+def _model_at(model: type[BaseModel], loc: list[str]) -> type[BaseModel] | None:
+    current: Any = model
+    for part in loc:
+        if not (isinstance(current, type) and issubclass(current, BaseModel)):
+            return None
+        field = current.model_fields.get(part)
+        if field is None:
+            return None
+        current = field.annotation
+    return current if isinstance(current, type) and issubclass(current, BaseModel) else None
+
+
+def _allowed_values(model: type[BaseModel], loc: list[str]) -> str:
+    parent = _model_at(model, loc[:-1])
+    if parent is None or not loc:
+        return ""
+    field = parent.model_fields.get(loc[-1])
+    if field is None:
+        return ""
+    bounds = []
+    for meta in field.metadata:
+        for attr, sym in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
+            value = getattr(meta, attr, None)
+            if value is not None:
+                bounds.append(f"{sym} {value}")
+    return f"; allowed: {' and '.join(bounds)}" if bounds else ""
