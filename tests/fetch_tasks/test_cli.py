@@ -1,0 +1,87 @@
+"""The fetchbench command line: help everywhere, render writes the documented files."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from fetch_tasks.cli import build_parser, main
+
+
+def _fetchbench(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "fetch_tasks.cli", *args], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_help_on_every_subcommand():
+    parser = build_parser()
+    commands = parser._subparsers._group_actions[0].choices
+    assert {"render", "scenarios"} <= set(commands)
+    for name in [None, *commands]:
+        result = _fetchbench(*([name] if name else []), "--help")
+        assert result.returncode == 0, result.stderr
+        assert "usage: fetchbench" in result.stdout
+
+
+def test_render_writes_images_depth_segmentation_and_truth(tmp_path, capsys):
+    out = tmp_path / "render"
+    assert main(["render", "--scenario", "nominal", "--seed", "0", "--out", str(out)]) == 0
+    names = {p.name for p in out.iterdir()}
+    for cam in ("navcam_left", "navcam_right", "wrist"):
+        assert {f"{cam}.png", f"{cam}_depth.npy", f"{cam}_seg.png"} <= names
+    assert {"montage.png", "truth.json"} <= names
+    left = cv2.imread(str(out / "navcam_left.png"))
+    assert left.shape == (960, 1280, 3)
+    assert cv2.imread(str(out / "wrist.png")).shape == (480, 640, 3)
+    depth = np.load(out / "navcam_left_depth.npy")
+    assert depth.dtype == np.float32 and depth.shape == (960, 1280)
+    seg = cv2.imread(str(out / "navcam_left_seg.png"), cv2.IMREAD_UNCHANGED)
+    assert seg.dtype == np.uint16 and 10 in np.unique(seg)
+
+    truth = json.loads((out / "truth.json").read_text())
+    assert set(truth["cameras"]) == {"navcam_left", "navcam_right", "wrist"}
+    for cam in truth["cameras"].values():
+        assert np.array(cam["K"]).shape == (3, 3)
+        assert np.array(cam["T_world_cam"]).shape == (4, 4)
+        assert {"width", "height"} <= set(cam)
+    tube = truth["tubes"][0]
+    assert np.array(tube["T_world_tube"]).shape == (4, 4)
+    view = tube["cameras"]["navcam_left"]
+    assert len(view["bbox_xyxy"]) == 4
+    assert len(view["keypoints_uv"]["paper8"]) == 8
+    assert len(view["keypoints_uv"]["axis"]) == 7
+    assert 0.9 < view["visible_fraction"] <= 1.0
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_render_refuses_to_overwrite_without_force(tmp_path, capsys):
+    out = tmp_path / "busy"
+    out.mkdir()
+    (out / "keep.txt").write_text("results")
+    assert main(["render", "--out", str(out)]) == 2
+    assert "not empty" in capsys.readouterr().err
+    assert (out / "keep.txt").exists()
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["render", "--scenario", "lunar"], "unknown scenario 'lunar'"),
+    (["render", "--seed", "-3"], "non-negative"),
+    (["scenarios", "--show", "nowhere.yaml"], "does not exist"),
+])
+def test_bad_input_is_one_sentence_not_a_traceback(args, message):
+    result = _fetchbench(*args)
+    assert result.returncode == 2
+    assert message in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_scenarios_lists_and_shows():
+    result = _fetchbench("scenarios")
+    assert result.returncode == 0 and "high_mast" in result.stdout and "default" in result.stdout
+    shown = _fetchbench("scenarios", "--show", "dusty")
+    assert shown.returncode == 0 and "burial:" in shown.stdout
