@@ -194,8 +194,11 @@ class Renderer:
             mujoco.mjr_readPixels(None, buf, rect, self._ctx)
         finally:
             flags[:] = saved
-        return (self._depth_d / (buf[::-1].astype(np.float64) + self._depth_c)).astype(
-            np.float32)
+        # float32 is exact enough here (reversed Z keeps precision far away) and
+        # saves the float64 round trip: depth = d / (z + c), flipped bottom-up.
+        out = np.add(buf[::-1], np.float32(self._depth_c))
+        np.divide(np.float32(self._depth_d), out, out=out)
+        return out
 
     def segmentation(self, camera: str, *, tubes_only: bool = False) -> np.ndarray:
         """(H, W) int32 labels (see :mod:`sim.scene`); background is ``LABEL_SKY``.

@@ -319,14 +319,13 @@ def _add_ground(spec: mujoco.MjSpec, terrain: Terrain, *, collision_group: int) 
 
 def _add_rock_geoms(spec: mujoco.MjSpec, rocks: list[Rock], *, visual: bool) -> None:
     for i, rock in enumerate(rocks):
-        mesh = spec.add_mesh(name=f"rock_{i}", uservert=rock.vertices.ravel().tolist())
+        spec.add_mesh(name=f"rock_{i}", uservert=rock.vertices.ravel().tolist())
         geom = spec.worldbody.add_geom(
             name=f"rock_{i}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"rock_{i}",
             pos=rock.pos.tolist(), quat=rock.quat.tolist(), friction=[0.9, 0.005, 0.002],
             group=2 if visual else 3)
         if visual:
             geom.rgba = [*rock.rgb.tolist(), 1.0]
-        del mesh
 
 
 def _tube_drop_pose(geometry: TubeGeometry, tp: TubeParams, terrain: Terrain) -> np.ndarray:
@@ -526,18 +525,20 @@ def _place_occluders(params: SceneParams, terrain: Terrain, rest_poses: list[np.
 
 
 def _clear_of_tube(hull_world: np.ndarray, T: np.ndarray, g: TubeGeometry) -> bool:
-    """True when a rock's points keep off the tube and out of the jaws' way."""
-    p = (hull_world - T[:3, 3]) @ T[:3, :3]  # tube frame
-    radial = np.hypot(p[:, 0], p[:, 1])
-    along = p[:, 2]
-    on_tube = (np.abs(along) < g.length_m / 2 + 0.006) & (radial < g.cap_radius_m + 0.004)
-    # Grasp zone: the jaws close across the axis near the centre, 6 cm each side.
-    in_grasp = (np.abs(along) < 0.035) & (radial < 0.075)
-    # Check points densely along hull edges too, via interpolation to the centroid.
+    """True when a rock keeps off the tube and out of the jaws' way.
+
+    Checks the hull's vertices and points halfway to its centroid (so a face
+    cannot cut through a zone whose corners all lie outside it).
+    """
     c = hull_world.mean(axis=0)
-    inner = (c + 0.5 * (hull_world - c) - T[:3, 3]) @ T[:3, :3]
-    inner_in = (np.abs(inner[:, 2]) < 0.035) & (np.hypot(inner[:, 0], inner[:, 1]) < 0.075)
-    return not (on_tube.any() or in_grasp.any() or inner_in.any())
+    pts = np.concatenate([hull_world, c + 0.5 * (hull_world - c)])
+    p = (pts - T[:3, 3]) @ T[:3, :3]  # tube frame
+    radial = np.hypot(p[:, 0], p[:, 1])
+    along = np.abs(p[:, 2])
+    on_tube = (along < g.length_m / 2 + 0.006) & (radial < g.cap_radius_m + 0.004)
+    # Grasp zone: the jaws close across the axis near the centre, ~6 cm each side.
+    in_grasp = (along < 0.035) & (radial < 0.075)
+    return not (on_tube.any() or in_grasp.any())
 
 
 # -- the final model ------------------------------------------------------------------------
@@ -580,9 +581,8 @@ def _assemble(scenario: Scenario, params: SceneParams, terrain: Terrain, rocks: 
     _add_rock_geoms(spec, rocks, visual=True)
 
     # Tubes at rest, with their dust film and any sand drift.
-    cap_mat = spec.add_material(name="tube_cap", rgba=[*TITANIUM_RGB.tolist(), 1],
-                                specular=0.8, shininess=0.7)
-    del cap_mat
+    spec.add_material(name="tube_cap", rgba=[*TITANIUM_RGB.tolist(), 1], specular=0.8,
+                      shininess=0.7)
     tubes: list[Tube] = []
     for i, (tp, T) in enumerate(zip(params.tubes, rest_poses, strict=True)):
         body = _add_tube_body(spec, i, g, T, collision_group=3)
@@ -681,9 +681,7 @@ def _add_sun_and_sky(spec: mujoco.MjSpec, params: SceneParams) -> None:
     spec.visual.headlight.ambient = (np.array([0.30, 0.25, 0.21]) * np.sqrt(exposure)).tolist()
     spec.visual.headlight.diffuse = [0.0, 0.0, 0.0]
     spec.visual.headlight.specular = [0.0, 0.0, 0.0]
-    sky = spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
-                           builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
-                           rgb1=[0.62, 0.47, 0.36], rgb2=[0.86, 0.70, 0.54], width=256,
-                           height=1536)
-    del sky
+    spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+                     builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, rgb1=[0.62, 0.47, 0.36],
+                     rgb2=[0.86, 0.70, 0.54], width=256, height=1536)
 

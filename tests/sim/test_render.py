@@ -121,12 +121,19 @@ def test_depth_is_metric_along_the_optical_axis(world_factory, renderer):
 def test_matches_bare_mujoco_renderer(world_factory, renderer):
     world = world_factory("nominal", 0)
     renderer.bind(world)
-    ours = renderer.rgb("navcam_left")
     with mujoco.Renderer(world.model, 960, 1280) as bare:
         bare.update_scene(world.data, "navcam_left")
-        theirs = bare.render()
+        rgb = bare.render()
+        bare.enable_depth_rendering()
+        depth = bare.render()
+        bare.enable_segmentation_rendering()
+        seg = bare.render()
+    ours = renderer.rgb("navcam_left")
     assert ours.dtype == np.uint8 and ours.shape == (960, 1280, 3)
-    assert np.abs(ours.astype(int) - theirs.astype(int)).mean() < 0.5
+    assert np.abs(ours.astype(int) - rgb.astype(int)).mean() < 0.5
+    np.testing.assert_allclose(renderer.depth("navcam_left"), depth, rtol=1e-5)
+    expected = np.where(seg[..., 0] >= 0, world.geom_labels[seg[..., 0]], sim.LABEL_SKY)
+    np.testing.assert_array_equal(renderer.segmentation("navcam_left"), expected)
 
 
 def test_segmentation_labels_and_visible_fraction(world_factory, renderer):
