@@ -6,9 +6,9 @@ import cv2
 import numpy as np
 
 
-def fractal_noise(shape: tuple[int, int], rng: np.random.Generator, *, base_cells: int = 4,
-                  octaves: int = 5, persistence: float = 0.5, wrap_x: bool = False) -> np.ndarray:
-    """Multi-octave value noise (fBm) on a grid.
+def gaussian_field(shape: tuple[int, int], rng: np.random.Generator, *, base_cells: int = 4,
+                   octaves: int = 5, persistence: float = 0.5, wrap_x: bool = False) -> np.ndarray:
+    """Multi-octave value noise (fBm) on a grid: zero mean, about unit variance.
 
     Each octave is a grid of Gaussian values with twice the cells of the one
     before, upsampled with bicubic interpolation and weighted by
@@ -24,7 +24,7 @@ def fractal_noise(shape: tuple[int, int], rng: np.random.Generator, *, base_cell
             around a cylinder).
 
     Returns:
-        (rows, cols) float32 field with mean ~0.5, clipped to [0, 1].
+        (rows, cols) float32 field.
     """
     H, W = shape
     total = np.zeros((H, W), np.float32)
@@ -36,23 +36,15 @@ def fractal_noise(shape: tuple[int, int], rng: np.random.Generator, *, base_cell
         amp = persistence**k
         total += amp * _upsample(rng.standard_normal((cy, cx)), H, W, wrap_x)
         norm += amp**2
-    return np.clip(0.5 + 0.17 * total / np.sqrt(norm), 0.0, 1.0)
-
-
-def gaussian_field(shape: tuple[int, int], rng: np.random.Generator, *, base_cells: int,
-                   octaves: int, persistence: float = 0.5) -> np.ndarray:
-    """Like :func:`fractal_noise` but zero-mean, unit-ish variance and unclipped."""
-    H, W = shape
-    total = np.zeros((H, W), np.float32)
-    norm = 0.0
-    for k in range(octaves):
-        cells = base_cells * 2**k
-        cy = max(2, int(round(cells * H / max(H, W))) + 1)
-        cx = max(2, int(round(cells * W / max(H, W))) + 1)
-        amp = persistence**k
-        total += amp * _upsample(rng.standard_normal((cy, cx)), H, W, False)
-        norm += amp**2
     return total / np.sqrt(norm)
+
+
+def fractal_noise(shape: tuple[int, int], rng: np.random.Generator, *, base_cells: int = 4,
+                  octaves: int = 5, persistence: float = 0.5, wrap_x: bool = False) -> np.ndarray:
+    """:func:`gaussian_field` mapped to mean ~0.5 and clipped to [0, 1]."""
+    field = gaussian_field(shape, rng, base_cells=base_cells, octaves=octaves,
+                           persistence=persistence, wrap_x=wrap_x)
+    return np.clip(0.5 + 0.17 * field, 0.0, 1.0)
 
 
 def _upsample(grid: np.ndarray, H: int, W: int, wrap_x: bool) -> np.ndarray:
