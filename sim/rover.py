@@ -34,9 +34,12 @@ ARM_POSES: dict[str, tuple[float, ...]] = {
     "home": (0.1839, 1.1687, -1.7075, 0.0, -1.032, 0.1839),
     # Folded across the rover's front, below the NavCams' view of the workspace.
     "stow": (1.5708, -0.3, -2.85, 0.0, 0.1, 0.0),
+    # Via-point out of (and back into) the stow: shoulder raised, elbow still folded,
+    # so the forearm never sweeps the ground in front of the wheels.
+    "unstow": (1.5708, 0.9, -2.6, 0.0, -0.8, 0.0),
 }
 FINGER_OPEN_M = 0.035
-FINGER_POSES: dict[str, float] = {"home": FINGER_OPEN_M, "stow": 0.0}
+FINGER_POSES: dict[str, float] = {"home": FINGER_OPEN_M, "stow": 0.0, "unstow": 0.0}
 
 _MAST_BASE_Z = 0.49  # deck top, where the mast body sits
 _HEAD_HALF_HEIGHT = 0.035

@@ -49,6 +49,10 @@ TUBE_VISUAL_GROUP = 1
 ROVER_FOOTPRINT_M = (-0.70, -0.55, 0.62, 0.55)
 """x0, y0, x1, y1 kept free of rocks and levelled: chassis, wheels, stowed arm."""
 
+GRIPPER_CORRIDOR_M = (0.055, 0.085)
+"""Half-extents (along the tube axis, across it) of the vertical corridor the open
+gripper descends through over a tube's centre; occluding rocks stay out of it."""
+
 _SETTLE_MAX_S = 4.0
 _SETTLE_SPEED = 2e-3  # m/s and rad/s (x tube length) below which a tube is at rest
 
@@ -493,19 +497,20 @@ def _place_occluders(params: SceneParams, terrain: Terrain, rest_poses: list[np.
             lateral = -lateral
         target = 1.0 - tp.occlusion
         best = None
-        for _ in range(160):
+        for _ in range(300):
             size = float(rng.uniform(0.07, 0.26))
             verts = rock_shape(size, rng) * np.array([1.0, 1.0, rng.uniform(1.3, 1.9)])
             R = rot_z(rng.uniform(-np.pi, np.pi))
             v = verts @ R.T
             half = np.abs(v[:, :2]).max()
-            # Along the axis toward the chosen end, beside it on the camera side.
-            s = end_sign * rng.uniform(0.25, 0.75) * g.length_m / 2
-            gap = rng.uniform(0.004, 0.03)
-            mix = rng.uniform(0.3, 1.0)
+            # Toward the cameras from a point on the tube's chosen half, clear of the
+            # gripper's corridor over the centre (checked below).
+            s = end_sign * rng.uniform(0.0, 1.0) * g.length_m / 2
+            dist = g.cap_radius_m + half + rng.uniform(0.004, 0.12)
+            mix = rng.uniform(0.0, 1.0)
             direction = mix * lateral + (1 - mix) * to_cam
             direction /= np.linalg.norm(direction)
-            xy = centre[:2] + s * axis_h[:2] + direction[:2] * (g.cap_radius_m + gap + half)
+            xy = centre[:2] + s * axis_h[:2] + direction[:2] * dist
             ground = terrain.height_at(xy[0], xy[1])
             sink = rng.uniform(0.1, 0.25) * (v[:, 2].max() - v[:, 2].min())
             pos = np.array([xy[0], xy[1], ground - v[:, 2].min() - sink])
@@ -525,20 +530,25 @@ def _place_occluders(params: SceneParams, terrain: Terrain, rest_poses: list[np.
 
 
 def _clear_of_tube(hull_world: np.ndarray, T: np.ndarray, g: TubeGeometry) -> bool:
-    """True when a rock keeps off the tube and out of the jaws' way.
+    """True when a rock keeps off the tube and out of the gripper's way.
 
+    The gripper comes straight down over the tube's centre with its jaws across
+    the axis, so the whole vertical corridor above the grasp must stay free.
     Checks the hull's vertices and points halfway to its centroid (so a face
     cannot cut through a zone whose corners all lie outside it).
     """
     c = hull_world.mean(axis=0)
     pts = np.concatenate([hull_world, c + 0.5 * (hull_world - c)])
     p = (pts - T[:3, 3]) @ T[:3, :3]  # tube frame
-    radial = np.hypot(p[:, 0], p[:, 1])
-    along = np.abs(p[:, 2])
-    on_tube = (along < g.length_m / 2 + 0.006) & (radial < g.cap_radius_m + 0.004)
-    # Grasp zone: the jaws close across the axis near the centre, ~6 cm each side.
-    in_grasp = (along < 0.035) & (radial < 0.075)
-    return not (on_tube.any() or in_grasp.any())
+    on_tube = (np.abs(p[:, 2]) < g.length_m / 2 + 0.006) & \
+        (np.hypot(p[:, 0], p[:, 1]) < g.cap_radius_m + 0.004)
+    axis_h = np.array([T[0, 2], T[1, 2], 0.0])
+    axis_h /= max(np.linalg.norm(axis_h), 1e-9)
+    across_h = np.array([-axis_h[1], axis_h[0], 0.0])
+    rel = pts - T[:3, 3]
+    in_corridor = (np.abs(rel @ axis_h) < GRIPPER_CORRIDOR_M[0]) & \
+        (np.abs(rel @ across_h) < GRIPPER_CORRIDOR_M[1])
+    return not (on_tube.any() or in_corridor.any())
 
 
 # -- the final model ------------------------------------------------------------------------
