@@ -1,0 +1,199 @@
+"""The pickup: execute a grasp plan on the physics and judge the result.
+
+Success: at the end of a 1 s hold, the target tube is at least 0.10 m above
+its resting height and touches both finger pads. The tube can only rise
+because the pads squeeze it: there is no weld, equality constraint or
+kinematic attachment anywhere in the model.
+
+Every failure gets exactly one reason from :data:`FAILURES`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from fetch_tasks.arm import FINGER_OPEN, Arm, Executor, joint_move
+from fetch_tasks.grasp import GraspPlan, plan_grasp, route
+from perception.estimate import TubeEstimate
+from sim import rover
+from sim.scene import World
+
+FAILURES: tuple[str, ...] = (
+    "not_detected",  # the estimator reported no tube
+    "unreachable",  # the target lies outside the arm's workspace
+    "ik_failed",  # reachable in principle, but no joint solution for a pose of the plan
+    "collision",  # the arm hit (or would hit) the ground, a rock or the rover
+    "missed",  # the jaws closed without holding the tube, which stayed put
+    "slipped",  # held when the jaws closed, but not at the end of the hold
+    "knocked_away",  # the jaws pushed the tube away instead of holding it
+    "timeout",  # the motion did not finish within the time budget
+)
+SUCCESS_LIFT_M = 0.10
+HOLD_S = 1.0
+KNOCKED_M = 0.02  # tube displaced this far (not held) counts as knocked away
+
+
+@dataclass
+class PickupResult:
+    """What one attempt did.
+
+    Attributes:
+        success: the success condition held at the end of the hold.
+        failure: one of :data:`FAILURES`, or None on success.
+        detail: a sentence for people (what was hit, which pose failed...).
+        target: index of the true tube the attempt aimed at.
+        lift_m: target tube height above its rest height at the end.
+        held_at_close: both pads touched the tube right after closing.
+        pad_contacts: pads touching the target at the end (0, 1 or 2).
+        sim_time_s: simulated time of the motion.
+        plan: the grasp plan that was executed (or refused).
+    """
+
+    success: bool
+    failure: str | None
+    detail: str = ""
+    target: int = -1
+    lift_m: float = 0.0
+    held_at_close: bool = False
+    pad_contacts: int = 0
+    sim_time_s: float = 0.0
+    plan: GraspPlan | None = None
+    events: list[str] = field(default_factory=list)
+
+
+def nearest_tube(world: World, centre_world: np.ndarray) -> int:
+    """Index of the true tube closest to a point (the one an estimate aims at)."""
+    d = [np.linalg.norm(world.tube_pose(t.index)[:3, 3] - centre_world) for t in world.tubes]
+    return int(np.argmin(d))
+
+
+def pad_contacts(world: World, arm: Arm, tube_index: int) -> int:
+    """How many finger pads touch the tube."""
+    m, d = world.model, world.data
+    body = world.tubes[tube_index].body_id
+    touching = set()
+    for c in d.contact[:d.ncon]:
+        for pad, other in ((c.geom1, c.geom2), (c.geom2, c.geom1)):
+            if pad in arm.pad_geoms and m.geom_bodyid[other] == body:
+                touching.add(int(pad))
+    return len(touching)
+
+
+class Pickup:
+    """Runs grasp attempts in one world: plan, move, close, lift, hold, judge."""
+
+    def __init__(self, world: World, *, finger_open_m: float = FINGER_OPEN,
+                 max_sim_time_s: float = 40.0) -> None:
+        self.world = world
+        self.arm = Arm(world)
+        self.finger_open_m = finger_open_m
+        self.max_sim_time_s = max_sim_time_s
+        self.executor: Executor | None = None
+
+    def attempt(self, estimate: TubeEstimate, *, step_hook=None) -> PickupResult:
+        """Plans and executes a pickup of the tube ``estimate`` describes.
+
+        The world must be in its start state (arm stowed); it is left wherever
+        the attempt ended.
+        """
+        world, arm = self.world, self.arm
+        target = nearest_tube(world, estimate.centre_world)
+        rest = world.tubes[target].T_world_tube_rest
+        q0 = arm.q()
+        plan = plan_grasp(arm, estimate, world.terrain, finger_open_m=self.finger_open_m,
+                          q_start=arm.home)
+        if not plan.feasible:
+            return PickupResult(False, plan.failure, plan.detail, target, plan=plan)
+        open_f = np.array([self.finger_open_m] * 2)
+        # Out of the stow on a fixed route (checked in tests), then open the jaws at home.
+        unstow = [] if np.abs(q0 - rover.arm_qpos("stow")[:6]).max() > 1e-3 else [
+            joint_move(q0, rover.arm_qpos("unstow")[:6]),
+            joint_move(rover.arm_qpos("unstow")[:6], arm.home)]
+        legs = route(arm, unstow[-1].end if unstow else q0, plan.q_look, open_f)
+        if legs is None:
+            return PickupResult(False, "collision", "no collision-free route to the look pose",
+                                target, plan=plan)
+        ex = Executor(arm, max_sim_time_s=self.max_sim_time_s)
+        ex.step_hook = step_hook
+        self.executor = ex
+
+        def stopped() -> PickupResult | None:
+            if ex.log.collision:
+                return self._result(False, "collision", ex.log.collision, target, rest, plan)
+            if ex.log.timeout:
+                return self._result(False, "timeout", ex.log.events[-1], target, rest, plan)
+            return None
+
+        for leg in unstow:
+            ex.run(leg)
+        ex.gripper(self.finger_open_m, 0.3)
+        for leg in legs:
+            ex.run(leg)
+        if (r := stopped()) is not None:
+            return r
+        # (A wrist-camera estimate would be taken here, at the look pose.)
+        for leg in route(arm, arm.q(), plan.q_pregrasp, open_f) or []:
+            ex.run(leg)
+        if (r := stopped()) is not None:
+            return r
+        ex.run(plan.descend, settle_tol=0.005)
+        if (r := stopped()) is not None:
+            return r
+        # Close against the fingers' force limit; the tube is squeezed, not attached.
+        ex.gripper(0.0, 0.4, wait_s=0.4)
+        held_at_close = pad_contacts(world, arm, target) == 2
+        # The pads may press the ground a little while lifting off: that is not a crash.
+        ex.check_collisions = False
+        ex.hold(0.05)
+        ex.check_collisions = True
+        ex.run(plan.lift)
+        if (r := stopped()) is not None:
+            r.held_at_close = held_at_close
+            return r
+        ex.hold(HOLD_S)
+        result = self._judge(target, rest, plan, held_at_close)
+        result.events = ex.log.events
+        return result
+
+    def _result(self, success: bool, failure: str | None, detail: str, target: int,
+                rest: np.ndarray, plan: GraspPlan) -> PickupResult:
+        T = self.world.tube_pose(target)
+        ex = self.executor
+        return PickupResult(success, failure, detail, target, float(T[2, 3] - rest[2, 3]),
+                            pad_contacts=pad_contacts(self.world, self.arm, target),
+                            sim_time_s=ex.log.sim_time_s if ex else 0.0, plan=plan,
+                            events=list(ex.log.events) if ex else [])
+
+    def _judge(self, target: int, rest: np.ndarray, plan: GraspPlan,
+               held_at_close: bool) -> PickupResult:
+        T = self.world.tube_pose(target)
+        lift = float(T[2, 3] - rest[2, 3])
+        pads = pad_contacts(self.world, self.arm, target)
+        moved = float(np.linalg.norm(T[:2, 3] - rest[:2, 3]))
+        if lift >= SUCCESS_LIFT_M and pads == 2:
+            failure, detail = None, f"lifted {lift * 100:.1f} cm"
+        elif held_at_close:
+            failure, detail = "slipped", f"held at closing, {lift * 100:.1f} cm up at the end"
+        elif moved > KNOCKED_M and lift < SUCCESS_LIFT_M:
+            failure, detail = "knocked_away", f"tube pushed {moved * 100:.1f} cm"
+        else:
+            failure, detail = "missed", f"jaws closed with {pads} pad(s) on the tube"
+        r = self._result(failure is None, failure, detail, target, rest, plan)
+        r.held_at_close = held_at_close
+        r.lift_m = lift
+        r.pad_contacts = pads
+        return r
+
+
+def tube_at_rest_drift(world: World, seconds: float) -> float:
+    """Largest displacement (m) of any untouched tube over ``seconds`` of simulation."""
+    start = [world.tube_pose(t.index)[:3, 3].copy() for t in world.tubes]
+    worst = 0.0
+    for _ in range(int(round(seconds / world.model.opt.timestep))):
+        mujoco.mj_step(world.model, world.data)
+    for t, p0 in zip(world.tubes, start, strict=True):
+        worst = max(worst, float(np.linalg.norm(world.tube_pose(t.index)[:3, 3] - p0)))
+    return worst

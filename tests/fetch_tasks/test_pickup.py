@@ -1,0 +1,104 @@
+"""The physical pickup: real contact, failure reasons, reasons for failing physically."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import sim
+from fetch_tasks.episode import EstimatorConfig, run_episode
+from fetch_tasks.oracle import OracleNoise, perturb
+from fetch_tasks.pickup import FAILURES, Pickup, tube_at_rest_drift
+from perception.estimate import TubeEstimate
+
+
+def _truth_estimate(world, index=0):
+    T = world.tube_pose(index)
+    return TubeEstimate(T[:3, 3], T[:3, 2], 1.0, "truth")
+
+
+def test_good_grasp_lifts_by_friction_alone(world_factory):
+    world = world_factory("nominal", 1)
+    assert world.model.neq == 0 and world.model.nmocap == 0  # no weld, no teleport
+    result = Pickup(world).attempt(_truth_estimate(world))
+    assert result.success, result.detail
+    assert result.failure is None
+    assert result.pad_contacts == 2
+    assert result.lift_m >= 0.10
+    # The tube hangs in the jaws: its only support is contact with the two pads.
+    body = world.tubes[0].body_id
+    others = [c for c in world.data.contact[:world.data.ncon]
+              if body in (world.model.geom_bodyid[c.geom1], world.model.geom_bodyid[c.geom2])]
+    names = {world.model.geom(g).name for c in others for g in (c.geom1, c.geom2)}
+    assert {"pad_left", "pad_right"} <= names
+    assert not any(n.startswith(("ground", "rock")) for n in names)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_deliberately_wrong_pose_fails_with_the_right_reason(world_factory, seed):
+    world = world_factory("nominal", seed)
+    T = world.tube_pose(0)
+    c, a = perturb(T[:3, 3], T[:3, 2], OracleNoise(40.0, 0.0, "across"),
+                   np.random.default_rng(seed))
+    result = Pickup(world).attempt(TubeEstimate(c, a))
+    assert not result.success
+    assert result.failure in ("missed", "knocked_away")
+    assert not result.held_at_close
+
+
+def test_near_zero_friction_makes_the_same_plan_slip(world_factory):
+    world = world_factory("nominal", 2)
+    tube_body = world.tubes[0].body_id
+    saved = world.model.geom_friction.copy()
+    try:
+        for g in range(world.model.ngeom):
+            if world.model.geom(g).name in ("pad_left", "pad_right") or \
+                    world.model.geom_bodyid[g] == tube_body:
+                world.model.geom_friction[g, 0] = 0.01
+        result = Pickup(world).attempt(_truth_estimate(world))
+    finally:
+        world.model.geom_friction[:] = saved
+    assert result.failure == "slipped", result.detail
+    assert result.held_at_close
+
+
+@pytest.mark.parametrize(("scenario", "seed"), [("nominal", 0), ("dusty", 1), ("multi_tube", 2),
+                                                ("occluded", 3)])
+def test_untouched_tube_stays_within_1mm_over_5s(world_factory, scenario, seed):
+    world = world_factory(scenario, seed)
+    assert tube_at_rest_drift(world, 5.0) < 1e-3
+
+
+def test_unreachable_target_is_reported_not_attempted(world_factory):
+    world = world_factory("nominal", 0)
+    q0 = world.data.qpos.copy()
+    result = Pickup(world).attempt(TubeEstimate([3.2, 0.0, 0.0], [1.0, 0.0, 0.0]))
+    assert result.failure == "unreachable"
+    assert result.sim_time_s == 0.0
+    np.testing.assert_array_equal(world.data.qpos, q0)  # nothing moved
+
+
+def test_every_failure_reason_is_from_the_fixed_list(world_factory):
+    assert {"not_detected", "unreachable", "ik_failed", "collision", "missed", "slipped",
+            "knocked_away", "timeout"} <= set(FAILURES)
+
+
+def test_reset_world_behaves_like_a_fresh_one():
+    scenario = sim.load_scenario("nominal")
+    fresh = run_episode(scenario, 4)
+    world = sim.build_scene(scenario, 4)
+    run_episode(scenario, 4, world=world)  # dirty it
+    again = run_episode(scenario, 4, world=world)
+    a, b = fresh.to_json(), again.to_json()
+    a.pop("timings")
+    b.pop("timings")
+    assert a == b
+
+
+def test_outcome_records_poses_and_errors():
+    noisy = EstimatorConfig("oracle", 6.0, 3.0, "across")
+    o = run_episode(sim.load_scenario("nominal"), 5, noisy)
+    assert o.position_error_mm == pytest.approx(6.0, abs=0.01)
+    assert o.axis_error_deg == pytest.approx(3.0, abs=0.01)
+    assert len(o.true_centre) == 3 and len(o.estimated_axis) == 3
+    assert {"build_s", "estimate_s", "pickup_s", "total_s"} <= set(o.timings)
