@@ -1,0 +1,159 @@
+"""One episode: scenario + seed -> world -> estimate -> target -> pickup -> outcome.
+
+``Outcome.to_json()`` is one line of ``results.jsonl``. Wall-clock timings sit
+under ``"timings"`` and are the only part that differs between two runs of the
+same seeds.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from fetch_tasks.oracle import OracleEstimator, OracleNoise
+from fetch_tasks.pickup import Pickup, PickupResult
+from perception.estimate import TubeEstimate
+from sim.scenario import Scenario
+from sim.scene import World, build_scene
+from sim.transforms import axis_angle_deg
+
+WORKSPACE_CENTRE_XY = np.array([1.35, 0.0])
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Which estimator an episode uses (plain data, so it crosses process boundaries)."""
+
+    kind: str = "oracle"
+    oracle_position_mm: float = 0.0
+    oracle_axis_deg: float = 0.0
+    oracle_direction: str = "random"
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("oracle",):
+            raise ValueError(f"unknown estimator {self.kind!r}; allowed: oracle")
+        OracleNoise(self.oracle_position_mm, self.oracle_axis_deg, self.oracle_direction)
+
+    @property
+    def oracle_noise(self) -> OracleNoise:
+        return OracleNoise(self.oracle_position_mm, self.oracle_axis_deg, self.oracle_direction)
+
+    def label(self) -> str:
+        if self.oracle_position_mm or self.oracle_axis_deg:
+            return (f"oracle+{self.oracle_position_mm:g}mm/{self.oracle_axis_deg:g}deg"
+                    f"({self.oracle_direction})")
+        return "oracle"
+
+
+@dataclass
+class Outcome:
+    """The record of one episode (one line of ``results.jsonl``)."""
+
+    scenario: str
+    seed: int
+    estimator: str
+    success: bool
+    failure: str | None
+    detail: str
+    n_tubes: int = 0
+    target: str | None = None
+    true_centre: list[float] | None = None
+    true_axis: list[float] | None = None
+    estimated_centre: list[float] | None = None
+    estimated_axis: list[float] | None = None
+    position_error_mm: float | None = None
+    axis_error_deg: float | None = None
+    lift_m: float = 0.0
+    held_at_close: bool = False
+    pad_contacts: int = 0
+    sim_time_s: float = 0.0
+    timings: dict[str, float] = field(default_factory=dict)
+    traceback: str | None = None  # only when the episode crashed (failure 'error')
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def rank_estimates(estimates: list[TubeEstimate]) -> list[TubeEstimate]:
+    """Most confident first; ties go to the one nearest the workspace centre."""
+    return sorted(estimates, key=lambda e: (-round(e.confidence, 6),
+                                            float(np.linalg.norm(e.centre_world[:2]
+                                                                 - WORKSPACE_CENTRE_XY))))
+
+
+def _round(v: np.ndarray) -> list[float]:
+    return [round(float(x), 6) for x in v]
+
+
+def run_episode(scenario: Scenario, seed: int, config: EstimatorConfig = EstimatorConfig(),
+                *, world: World | None = None) -> Outcome:
+    """Runs one episode.
+
+    Args:
+        scenario: validated scenario.
+        seed: scene seed (also seeds the estimator's noise).
+        config: the estimator.
+        world: an already built world of this scenario and seed, in its start state
+            (saves the build; used by sweeps). It is reset first.
+    """
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    if world is None:
+        world = build_scene(scenario, seed)
+    else:
+        world.reset("stow")
+    timings["build_s"] = time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    estimator = OracleEstimator(config.oracle_noise)
+    estimator.bind(world, np.random.default_rng(np.random.SeedSequence([seed, 101])))
+    estimates = rank_estimates(estimator.estimate())
+    timings["estimate_s"] = time.perf_counter() - t1
+
+    base = Outcome(scenario.name, seed, config.label(), False, None, "", n_tubes=len(world.tubes))
+    if not estimates:
+        base.failure, base.detail = "not_detected", "the estimator reported no tube"
+        timings["total_s"] = time.perf_counter() - t0
+        base.timings = _rounded(timings)
+        return base
+
+    t2 = time.perf_counter()
+    pickup = Pickup(world)
+    result: PickupResult | None = None
+    used = estimates[0]
+    for est in estimates:
+        # Skip estimates the arm cannot take; the first feasible one is attempted.
+        result = pickup.attempt(est)
+        used = est
+        if result.failure not in ("unreachable", "ik_failed") or result.sim_time_s > 0:
+            break
+        world.reset("stow")
+    timings["pickup_s"] = time.perf_counter() - t2
+    assert result is not None
+
+    T = world.tubes[result.target].T_world_tube_rest
+    pos_err = float(np.linalg.norm(used.centre_world - T[:3, 3]) * 1000)
+    ax_err = axis_angle_deg(used.axis_world, T[:3, 2])
+    base.success = result.success
+    base.failure = result.failure
+    base.detail = result.detail
+    base.target = world.tubes[result.target].name
+    base.true_centre = _round(T[:3, 3])
+    base.true_axis = _round(T[:3, 2])
+    base.estimated_centre = _round(used.centre_world)
+    base.estimated_axis = _round(used.axis_world)
+    base.position_error_mm = round(pos_err, 3)
+    base.axis_error_deg = round(ax_err, 3)
+    base.lift_m = round(result.lift_m, 4)
+    base.held_at_close = result.held_at_close
+    base.pad_contacts = result.pad_contacts
+    base.sim_time_s = round(result.sim_time_s, 3)
+    timings["total_s"] = time.perf_counter() - t0
+    base.timings = _rounded(timings)
+    return base
+
+
+def _rounded(t: dict[str, float]) -> dict[str, float]:
+    return {k: round(v, 4) for k, v in t.items()}
