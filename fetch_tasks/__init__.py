@@ -1,4 +1,14 @@
 """fetchbench's tasks: episodes, grasping, metrics, recordings and the ``fetchbench`` CLI.
 
-Imports point down: ``fetch_tasks`` -> ``perception`` -> ``sim``.
+Imports point down: ``fetch_tasks`` -> ``perception`` -> ``sim``. Importing this
+package registers the gymnasium environment ``fetchbench/TubeFetch-v0``.
 """
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import gymnasium  # noqa: E402
+
+if "fetchbench/TubeFetch-v0" not in gymnasium.registry:
+    gymnasium.register(id="fetchbench/TubeFetch-v0", entry_point="fetch_tasks.env:TubeFetchEnv")

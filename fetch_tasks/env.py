@@ -1,0 +1,182 @@
+"""``fetchbench/TubeFetch-v0``: pick a sample tube off the Martian ground, in one step.
+
+Task:
+    A parked rover looks at sample tubes lying in its arm's workspace. The agent
+    sees the NavCam stereo pair and the wrist camera and answers with a grasp
+    command: where the target tube is (centre and axis in the world frame). The
+    environment plans a top-down grasp across that axis, drives the arm (joint
+    position control), closes the parallel jaws against their force limit,
+    lifts 0.15 m and holds for 1 s, all in MuJoCo contact physics. The episode
+    ends after that one step.
+
+Randomisations (per world seed, from the scenario file):
+    terrain relief, texture, rocks, tube count, placement, dust, burial and
+    occluders, sun elevation and azimuth, NavCam rig (by scenario).
+
+Success:
+    at the end of the hold the target tube (the true tube nearest the commanded
+    centre) is at least 0.10 m above its resting height and touches both finger
+    pads. It can rise only by friction between the pads and the tube.
+
+Observations (``gymnasium.spaces.Dict``, keys sorted):
+    ``joints``        float32 (8,): arm joint positions (6, rad) then fingers (2, m).
+    ``navcam_left``   uint8 (H, W, 3): left NavCam, arm stowed (default 960x1280).
+    ``navcam_right``  uint8 (H, W, 3): right NavCam, same instant.
+    ``wrist``         uint8 (h, w, 3): wrist camera with the arm at its ``home`` pose
+                      over the workspace (default 480x640); the arm itself stays stowed.
+    After ``step`` the images show the scene as the attempt left it.
+
+Action (``Box`` float32 (6,)):
+    ``[x, y, z, ax, ay, az]``: tube centre (m, world frame; x in [0.5, 2.5],
+    y in [-1, 1], z in [-0.3, 0.5]) and axis direction (normalised here; any
+    sign: the grasp is symmetric about the jaws).
+
+Reward:
+    1.0 on success, else 0.0. ``terminated`` is True after the step.
+
+Info (deterministic for a given seed and action):
+    reset: ``world_seed``, ``n_tubes``.
+    step: ``success``, ``failure`` (None or one of ``fetch_tasks.pickup.FAILURES``),
+    ``detail``, ``target``, ``position_error_mm``, ``axis_error_deg``, ``lift_m``.
+
+Arguments (``gymnasium.make("fetchbench/TubeFetch-v0", **kwargs)``):
+    ``scenario`` (str, default "nominal"): shipped name or path to a YAML file.
+    ``render_mode`` (None | "rgb_array"): ``render()`` returns the three views side by side.
+
+Seeding:
+    ``reset(seed=S)`` builds world seed ``S`` (the same scene ``fetchbench run``
+    uses for seed S); ``reset()`` without a seed draws the world seed from the
+    environment's generator.
+
+Version history:
+    v0: initial version.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+ACTION_LOW = np.array([0.5, -1.0, -0.3, -1.0, -1.0, -1.0], np.float32)
+ACTION_HIGH = np.array([2.5, 1.0, 0.5, 1.0, 1.0, 1.0], np.float32)
+
+
+class TubeFetchEnv(gym.Env):
+    __doc__ = __doc__
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 1}
+
+    def __init__(self, scenario: str = "nominal", render_mode: str | None = None) -> None:
+        import mujoco
+
+        import sim
+
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode {render_mode!r}; allowed: None, 'rgb_array'")
+        self.scenario = sim.load_scenario(scenario)
+        self.render_mode = render_mode
+        nav = self.scenario.navcam
+        wr = self.scenario.wrist_camera
+        # Joint ranges from the robot asset alone (no scene is built until reset).
+        model = mujoco.MjModel.from_xml_path(str(sim.rover.ROVER_XML))
+        ranges = np.array([model.joint(j).range for j in (*sim.rover.ARM_JOINTS,
+                                                          *sim.rover.FINGER_JOINTS)])
+        self.observation_space = spaces.Dict({
+            "joints": spaces.Box(ranges[:, 0].astype(np.float32), ranges[:, 1].astype(np.float32),
+                                 dtype=np.float32),
+            "navcam_left": spaces.Box(0, 255, (nav.height, nav.width, 3), np.uint8),
+            "navcam_right": spaces.Box(0, 255, (nav.height, nav.width, 3), np.uint8),
+            "wrist": spaces.Box(0, 255, (wr.height, wr.width, 3), np.uint8),
+        })
+        self.action_space = spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float32)
+        self._renderer = None  # created lazily: safe under fork-based vector envs
+        self._world = None
+        self._last_obs: dict[str, np.ndarray] | None = None
+
+    # -- helpers -------------------------------------------------------------------------
+    def _render_obs(self, wrist_at_home: bool) -> dict[str, np.ndarray]:
+        import sim
+
+        if self._renderer is None:
+            nav = self.scenario.navcam
+            wr = self.scenario.wrist_camera
+            self._renderer = sim.Renderer(max_width=max(nav.width, wr.width),
+                                          max_height=max(nav.height, wr.height))
+        w = self._world
+        r = self._renderer
+        r.bind(w)
+        obs = {"navcam_left": r.rgb("navcam_left"), "navcam_right": r.rgb("navcam_right")}
+        if wrist_at_home:
+            w.set_arm_pose("home")
+            obs["wrist"] = r.rgb("wrist")
+            w.reset("stow")
+        else:
+            obs["wrist"] = r.rgb("wrist")
+        obs["joints"] = self._joints()
+        return obs
+
+    def _joints(self) -> np.ndarray:
+        from sim.rover import ARM_JOINTS, FINGER_JOINTS
+
+        lo = self.observation_space["joints"].low
+        hi = self.observation_space["joints"].high
+        q = np.array([self._world.data.joint(j).qpos[0] for j in (*ARM_JOINTS, *FINGER_JOINTS)],
+                     np.float32)
+        return np.clip(q, lo, hi)
+
+    # -- gymnasium API -------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        import sim
+
+        world_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
+        self._world = sim.build_scene(self.scenario, world_seed)
+        obs = self._render_obs(wrist_at_home=True)
+        self._last_obs = obs
+        return obs, {"world_seed": world_seed, "n_tubes": len(self._world.tubes)}
+
+    def step(self, action):
+        if self._world is None:
+            raise RuntimeError("call reset() before step()")
+        from fetch_tasks.pickup import Pickup
+        from perception.estimate import TubeEstimate
+        from sim.transforms import axis_angle_deg
+
+        a = np.asarray(action, dtype=np.float64).reshape(6)
+        a = np.clip(a, ACTION_LOW, ACTION_HIGH)
+        axis = a[3:] if np.linalg.norm(a[3:]) > 1e-6 else np.array([1.0, 0.0, 0.0])
+        est = TubeEstimate(a[:3], axis, 1.0, "agent")
+        result = Pickup(self._world).attempt(est)
+        rest = self._world.tubes[result.target].T_world_tube_rest
+        info = {
+            "success": bool(result.success),
+            "failure": result.failure,
+            "detail": result.detail,
+            "target": self._world.tubes[result.target].name,
+            "position_error_mm": float(np.linalg.norm(est.centre_world - rest[:3, 3]) * 1000),
+            "axis_error_deg": float(axis_angle_deg(est.axis_world, rest[:3, 2])),
+            "lift_m": float(result.lift_m),
+        }
+        obs = self._render_obs(wrist_at_home=False)
+        self._last_obs = obs
+        return obs, (1.0 if result.success else 0.0), True, False, info
+
+    def render(self):
+        if self.render_mode != "rgb_array" or self._last_obs is None:
+            return None
+        from sim.snapshot import montage
+
+        o = self._last_obs
+        return montage([o["navcam_left"], o["navcam_right"], o["wrist"]],
+                       ["navcam_left", "navcam_right", "wrist"])
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self._world = None

@@ -1,0 +1,109 @@
+"""The gymnasium environment: registered, passes check_env, vectorises, is deterministic."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import fetch_tasks  # noqa: F401  (registers fetchbench/TubeFetch-v0)
+from fetch_tasks.env import TubeFetchEnv
+
+SMALL = """base: nominal
+name: nominal_small
+navcam: {width: 160, height: 120}
+wrist_camera: {width: 96, height: 72}
+"""
+
+
+@pytest.fixture(scope="module")
+def small_scenario(tmp_path_factory):
+    path = tmp_path_factory.mktemp("scen") / "small.yaml"
+    path.write_text(SMALL)
+    return str(path)
+
+
+def _truth_action(env) -> np.ndarray:
+    world = env.unwrapped._world
+    T = world.tube_pose(0)
+    return np.r_[T[:3, 3], T[:3, 2]].astype(np.float32)
+
+
+def test_make_and_docstring_spec():
+    doc = TubeFetchEnv.__doc__
+    for section in ("Task:", "Randomisations", "Success:", "Observations", "Action",
+                    "Arguments", "Version history"):
+        assert section in doc
+    assert "fetchbench/TubeFetch-v0" in gym.registry
+
+
+# The action is a pose in metres in the world frame on purpose, not a normalised box.
+@pytest.mark.filterwarnings("ignore:.*symmetric and normalized space")
+def test_check_env(small_scenario):
+    env = gym.make("fetchbench/TubeFetch-v0", scenario=small_scenario)
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+def test_step_picks_the_tube_with_the_true_pose(small_scenario):
+    env = gym.make("fetchbench/TubeFetch-v0", scenario=small_scenario, render_mode="rgb_array")
+    obs, info = env.reset(seed=3)
+    assert info["world_seed"] == 3
+    assert env.observation_space.contains(obs)
+    obs, reward, terminated, truncated, info = env.step(_truth_action(env))
+    assert reward == 1.0 and terminated and not truncated
+    assert info["success"] and info["failure"] is None
+    assert info["position_error_mm"] < 0.01
+    assert env.render().ndim == 3
+    env.close()
+
+
+def test_same_seed_same_observation_and_info(small_scenario):
+    env = gym.make("fetchbench/TubeFetch-v0", scenario=small_scenario)
+    o1, i1 = env.reset(seed=11)
+    o2, i2 = env.reset(seed=11)
+    for k in o1:
+        np.testing.assert_array_equal(o1[k], o2[k])
+    assert i1 == i2
+    env.close()
+
+
+def test_sync_vector_env_with_two_workers(small_scenario):
+    fns = [lambda: gym.make("fetchbench/TubeFetch-v0", scenario=small_scenario)] * 2
+    envs = gym.vector.SyncVectorEnv(fns)
+    obs, info = envs.reset(seed=[3, 4])
+    assert obs["navcam_left"].shape == (2, 120, 160, 3)
+    assert list(info["world_seed"]) == [3, 4]
+    # A command 40 cm away from any tube: both pickups run and miss.
+    action = np.tile(np.array([1.3, 0.8, 0.01, 1.0, 0.0, 0.0], np.float32), (2, 1))
+    obs, reward, terminated, truncated, info = envs.step(action)
+    assert terminated.all() and (reward == 0).all()
+    envs.close()
+
+
+ASYNC_SCRIPT = """
+import sys, numpy as np, gymnasium as gym, fetch_tasks
+envs = gym.vector.AsyncVectorEnv(  # default start method (fork on Linux)
+    [lambda: gym.make("fetchbench/TubeFetch-v0", scenario=sys.argv[1])] * 2)
+obs, info = envs.reset(seed=[3, 4])
+assert obs["navcam_left"].shape == (2, 120, 160, 3), obs["navcam_left"].shape
+assert list(info["world_seed"]) == [3, 4]
+action = np.tile(np.array([1.3, 0.8, 0.01, 1.0, 0.0, 0.0], np.float32), (2, 1))
+obs, reward, terminated, truncated, info = envs.step(action)
+assert terminated.all() and (reward == 0).all()
+envs.close()
+print("ok")
+"""
+
+
+def test_async_vector_env_with_two_workers(small_scenario):
+    # A fresh interpreter, like a user's script: forking a process that already holds
+    # an OpenGL context (as this test process does) is unsafe with any GL driver.
+    result = subprocess.run([sys.executable, "-c", ASYNC_SCRIPT, small_scenario],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout.strip().endswith("ok")
