@@ -253,6 +253,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_render(sub)
     _add_tolerance(sub)
     _add_scenarios(sub)
+    from fetch_tasks.cli_perception import add_all
+
+    add_all(sub, _default_workers())
     return parser
 
 

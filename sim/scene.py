@@ -149,6 +149,14 @@ class World:
         self.data.ctrl[:len(q)] = q
         mujoco.mj_forward(self.model, self.data)
 
+    def set_arm_q(self, q: np.ndarray) -> None:
+        """Moves the six arm joints kinematically to ``q`` (radians; no physics)."""
+        q = np.asarray(q, dtype=float).reshape(len(rover_mod.ARM_JOINTS))
+        for name, value in zip(rover_mod.ARM_JOINTS, q, strict=True):
+            self.data.joint(name).qpos[0] = value
+        self.data.ctrl[:len(q)] = q
+        mujoco.mj_forward(self.model, self.data)
+
     # -- truth -------------------------------------------------------------------------
     def tube_pose(self, index: int) -> np.ndarray:
         """(4, 4) current ``T_world_tube`` of tube ``index``."""

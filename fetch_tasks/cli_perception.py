@@ -1,0 +1,226 @@
+"""``fetchbench dataset|train|eval keypoints``: thin wrappers over perception's library code."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+
+from sim.scenario import available_scenarios
+
+DEFAULT_TRAIN_SCENARIOS = ("nominal", "low_sun", "dusty", "occluded", "multi_tube", "high_mast")
+
+
+def _seeds(text: str) -> range:
+    from perception.dataset import parse_seeds
+
+    try:
+        return parse_seeds(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _scenarios(text: str) -> list[str]:
+    names = [s for s in text.replace(",", " ").split() if s]
+    if not names:
+        raise argparse.ArgumentTypeError("give at least one scenario")
+    return names
+
+
+def _command_line() -> str:
+    return "fetchbench " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+
+
+def add_dataset(sub: argparse._SubParsersAction, workers_default: int) -> None:
+    p = sub.add_parser("dataset", help="render training data for the estimator's models",
+                       description="Renders training data. `dataset keypoints` makes stage-2 "
+                       "crops (see perception/dataset.py for the folder format).")
+    kinds = p.add_subparsers(dest="kind", metavar="KIND")
+    kinds.required = True
+    k = kinds.add_parser(
+        "keypoints", help="128x128 tube crops with keypoints, masks and poses",
+        description="Renders every (scenario, seed) scene, cuts crops around each tube that "
+        "is at least 30%% visible in the NavCam pair and in --wrist-views wrist views, with "
+        "the true box jittered the way a detector errs, and stores compressed shards plus "
+        "manifest.jsonl. Re-running the same command resumes an interrupted generation.")
+    k.add_argument("--scenarios", type=_scenarios, default=list(DEFAULT_TRAIN_SCENARIOS),
+                   help="scenario names, comma- or space-separated (default: all shipped: "
+                   f"{','.join(DEFAULT_TRAIN_SCENARIOS)})")
+    k.add_argument("--seeds", type=_seeds, required=True, help="scene seeds A:B (B exclusive)")
+    k.add_argument("--out", type=Path, required=True, help="dataset folder (created or resumed)")
+    k.add_argument("--wrist-views", type=int, default=4, help="wrist views per scene (default 4)")
+    k.add_argument("--jitters", type=int, default=2,
+                   help="jittered crops per tube and view (default 2)")
+    k.add_argument("--workers", type=int, default=workers_default,
+                   help=f"parallel renderer processes (default {workers_default})")
+    k.set_defaults(func=_cmd_dataset_keypoints)
+
+
+def _cmd_dataset_keypoints(args: argparse.Namespace) -> int:
+    from fetch_tasks.views import wrist_look_qs
+    from perception.dataset import generate, write_manifest
+    from sim.errors import ScenarioError
+
+    known = set(available_scenarios())
+    for name in args.scenarios:
+        if name not in known and not Path(name).exists():
+            raise ScenarioError(f"unknown scenario {name!r} in --scenarios; shipped: "
+                                f"{', '.join(sorted(known))}")
+    generate(args.scenarios, list(args.seeds), args.out, workers=args.workers,
+             wrist_poser=wrist_look_qs, n_wrist=args.wrist_views, jitters=args.jitters,
+             command=_command_line())
+    n = write_manifest(Path(args.out))
+    print(f"{args.out}: {n} crops (manifest.jsonl)")
+    return 0
+
+
+def add_train(sub: argparse._SubParsersAction) -> None:
+    from perception.encodings import REPRESENTATIONS
+    from sim.tube import SCHEMES
+
+    p = sub.add_parser("train", help="train one of the estimator's models on rendered data",
+                       description="Trains a model on the CPU. `train keypoints` trains the "
+                       "paper's U-Net (perception/train.py has the recipe).")
+    kinds = p.add_subparsers(dest="kind", metavar="KIND")
+    kinds.required = True
+    k = kinds.add_parser(
+        "keypoints", help="the stage-2 keypoint U-Net",
+        description="Trains the keypoint U-Net with a progress bar and a validation pass "
+        "each epoch (whole scenes held out). Writes CKPT (weights + history) and CKPT's "
+        ".png loss curves after every epoch, and CKPT.resume.pt for --resume.")
+    k.add_argument("--data", type=Path, required=True, help="dataset folder (dataset keypoints)")
+    k.add_argument("--repr", dest="representation", choices=REPRESENTATIONS, default="color",
+                   help="keypoint representation (default: color)")
+    k.add_argument("--scheme", choices=SCHEMES, default="axis",
+                   help="keypoint scheme (default: axis)")
+    k.add_argument("--out", type=Path, required=True, help="checkpoint path (.pt)")
+    k.add_argument("--epochs", type=int, default=12, help="epochs (default 12)")
+    k.add_argument("--batch-size", type=int, default=32, help="batch size (default 32)")
+    k.add_argument("--width", type=float, default=1.0,
+                   help="filter multiplier (default 1.0 = the paper's U-Net)")
+    k.add_argument("--lr", type=float, default=2e-4, help="Adam learning rate (default 2e-4)")
+    k.add_argument("--threads", type=int, default=0, help="torch threads (default: all)")
+    k.add_argument("--seed", type=int, default=0, help="initialisation and shuffling seed")
+    k.add_argument("--resume", action="store_true", help="continue from CKPT.resume.pt")
+    k.add_argument("--force", action="store_true", help="overwrite an existing CKPT")
+    k.set_defaults(func=_cmd_train_keypoints)
+
+
+def _cmd_train_keypoints(args: argparse.Namespace) -> int:
+    from perception.train import TrainOptions, train
+    from sim.errors import FetchbenchError
+
+    if args.out.exists() and not (args.resume or args.force):
+        raise FetchbenchError(f"{args.out} exists; pass --resume to continue it or --force to "
+                              "start over")
+    opts = TrainOptions(representation=args.representation, scheme=args.scheme,
+                        width=args.width, epochs=args.epochs, batch_size=args.batch_size,
+                        lr=args.lr, seed=args.seed, threads=args.threads)
+    history = train(args.data, args.out, opts, resume=args.resume, command=_command_line())
+    last = history[-1] if history else {}
+    print(f"{args.out}: {len(history)} epochs; validation keypoint error "
+          f"{last.get('val_keypoint_error_px_median', float('nan')):.2f} px (median); "
+          f"curves in {args.out.with_suffix('.png')}")
+    return 0
+
+
+def add_eval(sub: argparse._SubParsersAction, workers_default: int) -> None:
+    p = sub.add_parser("eval", help="evaluate one of the estimator's models on held-out seeds",
+                       description="Evaluates a model on scenes the training never saw.")
+    kinds = p.add_subparsers(dest="kind", metavar="KIND")
+    kinds.required = True
+    k = kinds.add_parser(
+        "keypoints", help="keypoint errors and the PnP / stereo pose they give",
+        description="Renders N scenes per scenario from seed S (cached in --data), runs the "
+        "U-Net on crops around the true boxes jittered like a detector's, decodes keypoints, "
+        "solves PnP (wrist, each NavCam) and stereo (NavCam pair), and reports keypoint "
+        "errors, PCK, position / axis errors, flip rate, ADD-S and MSSD by camera and scenario.")
+    k.add_argument("--weights", type=Path, default=None,
+                   help="checkpoint (default: the shipped perception/weights/keypoints.pt)")
+    k.add_argument("--seed", type=int, default=900000,
+                   help="first held-out seed (default 900000; training used 0..63)")
+    k.add_argument("--n", type=int, default=10, help="scenes per scenario (default 10)")
+    k.add_argument("--scenarios", type=_scenarios, default=list(DEFAULT_TRAIN_SCENARIOS),
+                   help="scenarios (default: all shipped)")
+    k.add_argument("--data", type=Path, default=None,
+                   help="where the held-out crops are rendered / cached "
+                   "(default: out/eval-keypoints-S-N)")
+    k.add_argument("--json", type=Path, default=None, help="write the report here")
+    k.add_argument("--workers", type=int, default=workers_default,
+                   help=f"renderer processes (default {workers_default})")
+    k.set_defaults(func=_cmd_eval_keypoints)
+    c = kinds.add_parser(
+        "compare", help="several keypoint checkpoints on one held-out set: table + Fig. 7",
+        description="Evaluates every --weights on the same held-out crops (rendered as for "
+        "`eval keypoints`) and writes comparison.md, eval_REPR-SCHEME.json per model and "
+        "fig7_comparison.png (input, true and predicted mask and maps, keypoints).")
+    c.add_argument("--weights", type=Path, nargs="+", required=True, help="checkpoints")
+    c.add_argument("--seed", type=int, default=900000, help="first held-out seed")
+    c.add_argument("--n", type=int, default=10, help="scenes per scenario (default 10)")
+    c.add_argument("--scenarios", type=_scenarios, default=list(DEFAULT_TRAIN_SCENARIOS),
+                   help="scenarios (default: all shipped)")
+    c.add_argument("--data", type=Path, default=None,
+                   help="held-out crops folder (default: out/eval-keypoints-S-N)")
+    c.add_argument("--out", type=Path, required=True, help="folder for the table and figure")
+    c.add_argument("--workers", type=int, default=workers_default,
+                   help=f"renderer processes (default {workers_default})")
+    c.set_defaults(func=_cmd_eval_compare)
+
+
+def _cmd_eval_keypoints(args: argparse.Namespace) -> int:
+    from fetch_tasks.views import wrist_look_qs
+    from perception.dataset import generate, load
+    from perception.evaluate import evaluate, format_table
+    from perception.keypoints import DEFAULT_WEIGHTS, KeypointModel, load_checkpoint
+
+    weights = args.weights or DEFAULT_WEIGHTS
+    model = KeypointModel.load(weights)
+    data = args.data or Path(f"out/eval-keypoints-{args.seed}-{args.n}")
+    ckpt = load_checkpoint(weights)
+    _warn_overlap(ckpt.get("data", ""), range(args.seed, args.seed + args.n))
+    generate(args.scenarios, list(range(args.seed, args.seed + args.n)), data,
+             workers=args.workers, wrist_poser=wrist_look_qs, command=_command_line())
+    crops = load(data, scenarios=args.scenarios)
+    report = evaluate(model, crops, progress=True)
+    report["weights"] = str(weights)
+    report["seeds"] = [args.seed, args.seed + args.n]
+    print(format_table(report))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=1))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _cmd_eval_compare(args: argparse.Namespace) -> int:
+    from fetch_tasks.views import wrist_look_qs
+    from perception.compare import compare, table_markdown
+    from perception.dataset import generate, load
+    from perception.keypoints import load_checkpoint
+
+    for w in args.weights:
+        _warn_overlap(load_checkpoint(w).get("data", ""), range(args.seed, args.seed + args.n))
+    data = args.data or Path(f"out/eval-keypoints-{args.seed}-{args.n}")
+    generate(args.scenarios, list(range(args.seed, args.seed + args.n)), data,
+             workers=args.workers, wrist_poser=wrist_look_qs, command=_command_line())
+    reports = compare(args.weights, load(data, scenarios=args.scenarios), args.out)
+    print(table_markdown(reports), end="")
+    print(f"wrote {args.out}/comparison.md and {args.out}/fig7_comparison.png")
+    return 0
+
+
+def _warn_overlap(train_data: str, seeds: range) -> None:
+    from perception.dataset import seed_ranges
+
+    for a, b in seed_ranges(train_data) if train_data else []:
+        if max(a, seeds.start) < min(b, seeds.stop):
+            print(f"warning: seeds {seeds.start}:{seeds.stop} overlap the training seeds "
+                  f"{a}:{b} of these weights; the numbers are not held-out", file=sys.stderr)
+
+
+def add_all(sub: argparse._SubParsersAction, workers_default: int) -> None:
+    add_dataset(sub, workers_default)
+    add_train(sub)
+    add_eval(sub, workers_default)

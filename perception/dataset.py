@@ -1,0 +1,337 @@
+"""Rendered keypoint crops: generation (resumable, parallel), shards, manifest, loading.
+
+A dataset folder holds::
+
+    dataset.json            what was asked for (scenarios, seeds, crop size, format)
+    shards/NAME.npz         compressed arrays of one chunk of scenes (see SHARD_ARRAYS)
+    shards/NAME.jsonl       one line per crop: scenario, seed, camera, K, T_cam_tube, ...
+    manifest.jsonl          all shards' lines, written when generation completes
+
+A chunk is a few consecutive seeds of one scenario; a chunk whose shard exists
+is skipped, so an interrupted generation resumes where it stopped. Shards are
+written to a temporary name and renamed, so a killed run never leaves half a
+shard behind.
+
+Crops are cut around the tube's true visible box jittered the way a detector
+errs (:func:`perception.crops.jitter_box`), from the NavCam pair at its stow
+pose and from the wrist camera at several look poses per scene.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from perception.crops import CROP_SIZE, cut, jitter_box, make_crop
+from sim.errors import FetchbenchError
+from sim.tube import SCHEMES
+
+FORMAT_VERSION = 1
+SCENES_PER_SHARD = 4
+MIN_VISIBLE_FRACTION = 0.3
+MIN_BOX_PX = 10
+CAMERA_CODES = {"navcam_left": 0, "navcam_right": 1, "wrist": 2}
+SHARD_ARRAYS = ("rgb", "mask", "K", "A", "K_frame", "T_cam_tube", "T_world_cam",
+                "kp_paper8", "vis_paper8", "kp_axis", "vis_axis", "visible_fraction",
+                "camera", "seed", "scenario", "tube", "view", "jitter", "box")
+
+WristPoser = Callable[..., list]
+"""``(world, rng, n) -> list of arm joint vectors`` placing the wrist camera over tubes."""
+
+
+class DatasetError(FetchbenchError):
+    """A dataset folder is missing, incomplete or corrupt."""
+
+
+@dataclass(frozen=True)
+class Chunk:
+    scenario: str
+    seeds: tuple[int, ...]
+
+    @property
+    def name(self) -> str:
+        return f"{self.scenario}-{self.seeds[0]:07d}-{self.seeds[-1]:07d}"
+
+
+def plan_chunks(scenarios: Sequence[str], seeds: Iterable[int],
+                per_shard: int | None = None) -> list[Chunk]:
+    per_shard = per_shard or SCENES_PER_SHARD
+    seeds = list(seeds)
+    chunks = []
+    for name in scenarios:
+        for i in range(0, len(seeds), per_shard):
+            chunks.append(Chunk(name, tuple(seeds[i:i + per_shard])))
+    return chunks
+
+
+def parse_seeds(text: str) -> range:
+    """'A:B' (B exclusive) or a single seed 'A'."""
+    try:
+        if ":" in text:
+            a, b = (int(x) for x in text.split(":", 1))
+        else:
+            a = int(text)
+            b = a + 1
+    except ValueError:
+        raise ValueError(f"seeds must look like A:B (B exclusive) or A, got {text!r}") from None
+    if b <= a or a < 0:
+        raise ValueError(f"seeds {text!r}: need 0 <= A < B")
+    return range(a, b)
+
+
+# -- generation -------------------------------------------------------------------------
+def render_scene_crops(scenario_name: str, seed: int, renderer, *, wrist_poser: WristPoser | None,
+                       n_wrist: int = 4, jitters: int = 2, size: int = CROP_SIZE,
+                       min_visible: float = MIN_VISIBLE_FRACTION) -> list[dict]:
+    """Crops of every sufficiently visible tube in the NavCam pair and ``n_wrist`` wrist views."""
+    from sim.scenario import load_scenario
+    from sim.scene import build_scene
+    from sim.truth import tube_views
+
+    scenario = load_scenario(scenario_name)
+    world = build_scene(scenario, seed)
+    renderer.bind(world)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 7331]))
+    views: list[tuple[str, int, np.ndarray | None]] = [("navcam_left", 0, None),
+                                                       ("navcam_right", 0, None)]
+    if wrist_poser is not None and n_wrist > 0:
+        for v, q in enumerate(wrist_poser(world, rng, n_wrist)):
+            views.append(("wrist", v, q))
+    records = []
+    for camera, view, q in views:
+        if q is None:
+            world.reset("stow")
+        else:
+            world.set_arm_q(q)
+        cam = world.camera_model(camera)
+        labels = renderer.segmentation(camera)
+        rgb = renderer.rgb(camera)
+        for tv_index, tv in enumerate(tube_views(world, renderer, camera, labels=labels)):
+            if tv.bbox_xyxy is None or tv.visible_fraction < min_visible:
+                continue
+            x0, y0, x1, y1 = tv.bbox_xyxy
+            if max(x1 - x0, y1 - y0) < MIN_BOX_PX:
+                continue
+            T_cam_tube = cam.T_cam_world @ tv.T_world_tube_canonical
+            for j in range(jitters):
+                box = jitter_box(tv.bbox_xyxy, rng)
+                crop = make_crop(rgb, cam.K, box, size)
+                mask = cut(tv.mask.astype(np.uint8), crop.A, size, nearest=True) > 0
+                rec = {"rgb": crop.rgb, "mask": mask, "K": crop.K, "A": crop.A,
+                       "K_frame": cam.K, "T_cam_tube": T_cam_tube, "T_world_cam": cam.T_world_cam,
+                       "visible_fraction": tv.visible_fraction,
+                       "camera": CAMERA_CODES[camera], "seed": seed, "scenario": scenario_name,
+                       "tube": tv_index, "view": view, "jitter": j, "box": np.array(box)}
+                for s in SCHEMES:
+                    kp = crop.from_frame(tv.keypoints_uv[s])
+                    inside = np.isfinite(kp).all(axis=1) & (kp >= -0.5).all(axis=1) & \
+                        (kp <= size - 0.5).all(axis=1)
+                    rec[f"kp_{s}"] = kp
+                    rec[f"vis_{s}"] = tv.keypoints_visible[s] & inside
+                records.append(rec)
+    world.reset("stow")
+    return records
+
+
+def _write_shard(out: Path, chunk: Chunk, records: list[dict]) -> int:
+    shards = out / "shards"
+    shards.mkdir(parents=True, exist_ok=True)
+    arrays = {}
+    for key in SHARD_ARRAYS:
+        vals = [r[key] for r in records]
+        if key == "scenario":
+            arrays[key] = np.array(vals, dtype="U32")
+        else:
+            arrays[key] = np.stack([np.asarray(v) for v in vals]) if vals else np.zeros((0,))
+    tmp = shards / f".{chunk.name}.tmp.npz"
+    np.savez_compressed(tmp, **arrays)
+    lines = []
+    inv_codes = {v: k for k, v in CAMERA_CODES.items()}
+    for i, r in enumerate(records):
+        lines.append(json.dumps({
+            "shard": chunk.name, "index": i, "scenario": r["scenario"], "seed": int(r["seed"]),
+            "camera": inv_codes[int(r["camera"])], "view": int(r["view"]), "tube": int(r["tube"]),
+            "jitter": int(r["jitter"]), "K": np.round(r["K"], 4).tolist(),
+            "T_cam_tube": np.round(r["T_cam_tube"], 6).tolist(),
+            "visible_fraction": round(float(r["visible_fraction"]), 4),
+            **{f"keypoints_{s}": np.round(r[f"kp_{s}"], 3).tolist() for s in SCHEMES},
+            **{f"visible_{s}": r[f"vis_{s}"].tolist() for s in SCHEMES}}))
+    tmp_j = shards / f".{chunk.name}.tmp.jsonl"
+    tmp_j.write_text("".join(line + "\n" for line in lines))
+    os.replace(tmp_j, shards / f"{chunk.name}.jsonl")
+    os.replace(tmp, shards / f"{chunk.name}.npz")  # last: its presence marks the chunk done
+    return len(records)
+
+
+_WORKER: dict = {}
+
+
+def _worker_init() -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import torch
+
+    torch.set_num_threads(1)
+    from sim.render import Renderer
+
+    _WORKER["renderer"] = Renderer()
+
+
+def _do_chunk(args) -> tuple[str, int, int]:
+    chunk, out, options = args
+    records = []
+    for seed in chunk.seeds:
+        records += render_scene_crops(chunk.scenario, seed, _WORKER["renderer"], **options)
+    return chunk.name, _write_shard(Path(out), chunk, records), len(chunk.seeds)
+
+
+def generate(scenarios: Sequence[str], seeds: Sequence[int], out_dir: str | Path, *,
+             workers: int = 1, wrist_poser: WristPoser | None = None, n_wrist: int = 4,
+             jitters: int = 2, size: int = CROP_SIZE, progress: bool = True,
+             command: str = "") -> dict:
+    """Renders (or resumes rendering) a keypoint dataset; returns ``dataset.json``'s content."""
+    from sim.scenario import load_scenario
+
+    out = Path(out_dir)
+    for name in scenarios:
+        load_scenario(name)  # fail early on a bad name, with the scenario error
+    seeds = list(seeds)
+    meta = {"format_version": FORMAT_VERSION, "kind": "keypoints", "scenarios": list(scenarios),
+            "seed_ranges": _ranges(seeds), "crop_size": size,
+            "n_wrist": n_wrist, "jitters": jitters, "commands": [command]}
+    meta_path = out / "dataset.json"
+    if meta_path.exists():
+        # Resuming, or adding seeds: everything but the seeds must agree.
+        old = json.loads(meta_path.read_text())
+        same = {k: old.get(k) for k in ("scenarios", "crop_size", "n_wrist", "jitters")}
+        if same != {k: meta[k] for k in same}:
+            raise DatasetError(
+                f"{out} holds a dataset made with other options ({same}); resume or extend "
+                f"it with the same --scenarios, --wrist-views and --jitters, or choose another "
+                f"--out")
+        old_seeds = [s for a, b in old.get("seed_ranges", []) for s in range(a, b)]
+        meta["seed_ranges"] = _ranges(sorted(set(old_seeds) | set(seeds)))
+        meta["commands"] = list(dict.fromkeys([*old.get("commands", []), command]))
+    out.mkdir(parents=True, exist_ok=True)
+    meta_path.write_text(json.dumps(meta, indent=1))
+    chunks = [c for c in plan_chunks(scenarios, seeds)
+              if not (out / "shards" / f"{c.name}.npz").exists()]
+    options = {"wrist_poser": wrist_poser, "n_wrist": n_wrist, "jitters": jitters, "size": size}
+    total_scenes = sum(len(c.seeds) for c in plan_chunks(scenarios, seeds))
+    done_scenes = total_scenes - sum(len(c.seeds) for c in chunks)
+    from tqdm import tqdm
+
+    bar = tqdm(total=total_scenes, initial=done_scenes, unit="scene", disable=not progress,
+               desc="rendering crops")
+    n_crops = 0
+    jobs = [(c, str(out), options) for c in chunks]
+    if workers <= 1:
+        _worker_init()
+        for job in jobs:
+            _, n, k = _do_chunk(job)
+            n_crops += n
+            bar.update(k)
+            bar.set_postfix(crops=n_crops)
+    else:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(workers, initializer=_worker_init) as pool:
+            for _, n, k in pool.imap_unordered(_do_chunk, jobs):
+                n_crops += n
+                bar.update(k)
+                bar.set_postfix(crops=n_crops)
+    bar.close()
+    write_manifest(out)
+    return meta
+
+
+def _ranges(seeds: Iterable[int]) -> list[list[int]]:
+    """Sorted seeds as [start, stop) ranges."""
+    out: list[list[int]] = []
+    for s in sorted(set(seeds)):
+        if out and out[-1][1] == s:
+            out[-1][1] = s + 1
+        else:
+            out.append([s, s + 1])
+    return out
+
+
+def seed_ranges(data_dir: str | Path) -> list[list[int]]:
+    meta = Path(data_dir) / "dataset.json"
+    return json.loads(meta.read_text()).get("seed_ranges", []) if meta.exists() else []
+
+
+def write_manifest(out: Path) -> int:
+    lines = []
+    for p in sorted((out / "shards").glob("*.jsonl")):
+        if (out / "shards" / f"{p.stem}.npz").exists():
+            lines.append(p.read_text())
+    (out / "manifest.jsonl").write_text("".join(lines))
+    return sum(t.count("\n") for t in lines)
+
+
+# -- loading ----------------------------------------------------------------------------
+@dataclass
+class CropSet:
+    """All crops of a dataset in memory (arrays as in :data:`SHARD_ARRAYS`)."""
+
+    arrays: dict[str, np.ndarray]
+
+    def __len__(self) -> int:
+        return len(self.arrays["rgb"])
+
+    def subset(self, idx: np.ndarray) -> CropSet:
+        return CropSet({k: v[idx] for k, v in self.arrays.items()})
+
+    def keypoints(self, scheme: str) -> tuple[np.ndarray, np.ndarray]:
+        return self.arrays[f"kp_{scheme}"], self.arrays[f"vis_{scheme}"]
+
+
+def load(data_dir: str | Path, *, scenarios: Sequence[str] | None = None) -> CropSet:
+    """Loads every complete shard; corrupt shards are skipped with a warning."""
+    d = Path(data_dir)
+    if not (d / "dataset.json").exists():
+        raise DatasetError(f"{d} is not a keypoint dataset (no dataset.json); make one with "
+                           f"`fetchbench dataset keypoints --out {d}`")
+    paths = sorted((d / "shards").glob("*.npz"))
+    paths = [p for p in paths if not p.name.startswith(".")]
+    if not paths:
+        raise DatasetError(f"{d} has no shards yet; run `fetchbench dataset keypoints` into it")
+    parts: dict[str, list] = {k: [] for k in SHARD_ARRAYS}
+    for p in paths:
+        try:
+            with np.load(p) as z:
+                if len(z["rgb"]) == 0:
+                    continue
+                arrs = {k: z[k] for k in SHARD_ARRAYS}
+        except Exception as exc:  # zipfile / numpy errors: report, never use
+            warnings.warn(f"skipping corrupt shard {p}: {exc}", stacklevel=2)
+            continue
+        for k in SHARD_ARRAYS:
+            parts[k].append(arrs[k])
+    if not parts["rgb"]:
+        raise DatasetError(f"{d}: no readable crops")
+    arrays = {k: np.concatenate(v) for k, v in parts.items()}
+    cs = CropSet(arrays)
+    if scenarios:
+        cs = cs.subset(np.isin(cs.arrays["scenario"], list(scenarios)))
+    return cs
+
+
+def split_by_scene(crops: CropSet, val_fraction: float = 0.1,
+                   seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Train / validation indices with whole scenes on one side (no leakage between views)."""
+    if val_fraction <= 0:
+        return np.arange(len(crops)), np.zeros(0, int)
+    keys = np.char.add(crops.arrays["scenario"], crops.arrays["seed"].astype(str))
+    uniq = np.unique(keys)
+    rng = np.random.default_rng(seed)
+    val_keys = set(rng.choice(uniq, size=max(1, int(round(len(uniq) * val_fraction))),
+                              replace=False).tolist())
+    is_val = np.array([k in val_keys for k in keys])
+    return np.flatnonzero(~is_val), np.flatnonzero(is_val)

@@ -1,0 +1,171 @@
+"""Held-out evaluation of stage 2 and the pose: keypoint errors, PnP, stereo, pose metrics.
+
+Everything the estimator sees is a crop and its intrinsics (and, for stereo,
+the two NavCam camera models); the truth stored with each crop is used only
+to score. Keypoint errors are in crop pixels (128 px crops) and in frame
+pixels (crop error over the crop's scale). Pose metrics follow DESIGN.md:
+position error (mm), axis angle (deg, sign-free), end flip rate, ADD-S and
+BOP's MSSD with the continuous symmetry about the axis declared.
+
+``by_camera``: ``wrist`` (one view, PnP), ``navcam`` (the stereo pair: both
+views' keypoints triangulated and refined together), ``navcam_mono`` (each
+NavCam view alone). ``by_scenario`` holds the same per scenario.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass
+
+import numpy as np
+
+from perception.dataset import CAMERA_CODES, CropSet
+from perception.keypoints import KeypointModel
+from perception.pose import model_points, pose_errors, solve_pnp, solve_stereo
+from sim.camera import CameraModel
+
+PCK_THRESHOLDS_PX = (2.0, 5.0)
+
+
+@dataclass
+class CropResult:
+    scenario: str
+    seed: int
+    camera: str
+    tube: int
+    view: int
+    jitter: int
+    kp_err_px: np.ndarray  # (N,) crop pixels
+    kp_err_frame_px: np.ndarray  # (N,)
+    pose: dict | None  # pose_errors() or None when PnP failed
+    uv_frame: np.ndarray
+    conf: np.ndarray
+
+
+def predict_all(model: KeypointModel, crops: CropSet, batch: int = 32,
+                progress: bool = False) -> list:
+    from tqdm import tqdm
+
+    preds = []
+    for i in tqdm(range(0, len(crops), batch), desc="predicting", unit="batch",
+                  disable=not progress):
+        preds += model.predict(crops.arrays["rgb"][i:i + batch])
+    return preds
+
+
+def evaluate(model: KeypointModel, crops: CropSet, *, progress: bool = False,
+             preds: list | None = None) -> dict:
+    """Scores a model on held-out crops; returns the documented JSON object."""
+    scheme = model.config.scheme
+    pts = model_points(model.geometry)
+    preds = predict_all(model, crops, progress=progress) if preds is None else preds
+    inv_codes = {v: k for k, v in CAMERA_CODES.items()}
+    a = crops.arrays
+    results: list[CropResult] = []
+    for i, pred in enumerate(preds):
+        kp_true = a[f"kp_{scheme}"][i]
+        err = np.linalg.norm(pred.keypoints_uv - kp_true, axis=1)
+        scale = float(a["A"][i][0, 0])
+        est = solve_pnp(pred.keypoints_uv, a["K"][i], model.p_tube, pred.confidence)
+        pose = pose_errors(est.T_cam_tube, a["T_cam_tube"][i], pts) if est is not None else None
+        A = a["A"][i]
+        uv_frame = (pred.keypoints_uv - A[:, 2]) / A[0, 0]
+        results.append(CropResult(str(a["scenario"][i]), int(a["seed"][i]),
+                                  inv_codes[int(a["camera"][i])], int(a["tube"][i]),
+                                  int(a["view"][i]), int(a["jitter"][i]), err, err / scale,
+                                  pose, uv_frame, pred.confidence))
+    stereo = _stereo_results(results, crops, model, pts)
+    groups: dict[str, dict[str, list]] = {"by_camera": defaultdict(list),
+                                          "by_scenario": defaultdict(list)}
+    per_scn_cam: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
+    for r in results:
+        cam = "wrist" if r.camera == "wrist" else "navcam_mono"
+        groups["by_camera"][cam].append((r.kp_err_px, r.kp_err_frame_px, r.pose))
+        per_scn_cam[r.scenario][cam].append((r.kp_err_px, r.kp_err_frame_px, r.pose))
+        groups["by_scenario"][r.scenario].append((r.kp_err_px, r.kp_err_frame_px, r.pose))
+    for scenario, kp_err, kp_err_f, pose in stereo:
+        groups["by_camera"]["navcam"].append((kp_err, kp_err_f, pose))
+        per_scn_cam[scenario]["navcam"].append((kp_err, kp_err_f, pose))
+    out = {"model": model.config.to_json(),
+           "by_camera": {k: _metrics(v) for k, v in sorted(groups["by_camera"].items())},
+           "by_scenario": {}}
+    for name, rows in sorted(groups["by_scenario"].items()):
+        m = _metrics(rows)
+        m["by_camera"] = {k: _metrics(v) for k, v in sorted(per_scn_cam[name].items())}
+        out["by_scenario"][name] = m
+    out["all"] = _metrics([x for v in groups["by_scenario"].values() for x in v])
+    return out
+
+
+def _stereo_results(results: list[CropResult], crops: CropSet, model: KeypointModel,
+                    pts: np.ndarray) -> list[tuple[str, np.ndarray, np.ndarray, dict | None]]:
+    a = crops.arrays
+    index = {}
+    for i, r in enumerate(results):
+        if r.camera != "wrist":
+            index[(r.scenario, r.seed, r.tube, r.jitter, r.camera)] = i
+    out = []
+    for (scn, seed, tube, jit, cam), i in index.items():
+        if cam != "navcam_left":
+            continue
+        j = index.get((scn, seed, tube, jit, "navcam_right"))
+        if j is None:
+            continue
+        cams = []
+        for k, name in ((i, "navcam_left"), (j, "navcam_right")):
+            cams.append(CameraModel(name, a["K_frame"][k], a["T_world_cam"][k], 0, 0))
+        sol = solve_stereo(results[i].uv_frame, results[j].uv_frame, cams[0], cams[1],
+                           model.p_tube, results[i].conf, results[j].conf)
+        T_true = a["T_world_cam"][i] @ a["T_cam_tube"][i]
+        pose = pose_errors(sol[0], T_true, pts) if sol is not None else None
+        out.append((scn, np.concatenate([results[i].kp_err_px, results[j].kp_err_px]),
+                    np.concatenate([results[i].kp_err_frame_px, results[j].kp_err_frame_px]),
+                    pose))
+    return out
+
+
+def _q(x: list[float] | np.ndarray, q: float) -> float | None:
+    x = np.asarray(x, float)
+    return round(float(np.percentile(x, q)), 3) if len(x) else None
+
+
+def _metrics(rows: list[tuple[np.ndarray, np.ndarray, dict | None]]) -> dict:
+    kp = np.concatenate([r[0] for r in rows]) if rows else np.zeros(0)
+    kpf = np.concatenate([r[1] for r in rows]) if rows else np.zeros(0)
+    poses = [r[2] for r in rows if r[2] is not None]
+    m = {"n": len(rows),
+         "keypoint_error_px_median": _q(kp, 50), "keypoint_error_px_p90": _q(kp, 90),
+         "keypoint_error_frame_px_median": _q(kpf, 50),
+         "keypoint_error_frame_px_p90": _q(kpf, 90)}
+    for t in PCK_THRESHOLDS_PX:
+        m[f"pck_{t:g}px"] = round(float(np.mean(kp <= t)), 4) if len(kp) else None
+    m["pose_failure_rate"] = round(1 - len(poses) / len(rows), 4) if rows else None
+    for key in ("position_error_mm", "axis_error_deg", "add_s_mm", "mssd_mm"):
+        vals = [p[key] for p in poses]
+        m[f"{key}_median"] = _q(vals, 50)
+        m[f"{key}_p90"] = _q(vals, 90)
+    m["flip_rate"] = round(float(np.mean([p["flipped"] for p in poses])), 4) if poses else None
+    return m
+
+
+def format_table(report: dict) -> str:
+    """A plain-text summary of an evaluation report."""
+    cols = ("n", "keypoint_error_px_median", "pck_2px", "position_error_mm_median",
+            "axis_error_deg_median", "flip_rate", "add_s_mm_median", "mssd_mm_median")
+    heads = ("n", "kp px", "PCK@2", "pos mm", "axis deg", "flip", "ADD-S mm", "MSSD mm")
+    lines = [f"{'':24s}" + "".join(f"{h:>10s}" for h in heads)]
+
+    def row(name: str, m: dict) -> str:
+        cells = []
+        for c in cols:
+            v = m.get(c)
+            cells.append(f"{'-':>10s}" if v is None else (f"{v:>10d}" if c == "n" else
+                                                          f"{v:>10.2f}"))
+        return f"{name:24s}" + "".join(cells)
+
+    for cam, m in report["by_camera"].items():
+        lines.append(row(f"camera {cam}", m))
+    for scn, m in report["by_scenario"].items():
+        for cam, mc in m.get("by_camera", {}).items():
+            lines.append(row(f"{scn}/{cam}", mc))
+    return "\n".join(lines)

@@ -1,0 +1,111 @@
+"""Stage 2 at run time: a trained U-Net checkpoint, crops in, keypoints and masks out.
+
+Checkpoints are plain ``torch.save`` dicts of tensors and JSON-like values,
+loaded with ``weights_only=True`` (loading never executes code):
+``{"format": "fetchbench-keypoints", "version": 1, "config": UNetConfig fields,
+"state_dict": ..., "history": [...], "command": str}``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from perception.encodings import decode
+from perception.unet import KeypointUNet, UNetConfig
+from sim.errors import FetchbenchError
+from sim.tube import TubeGeometry
+
+CHECKPOINT_FORMAT = "fetchbench-keypoints"
+CHECKPOINT_VERSION = 1
+WEIGHTS_DIR = Path(__file__).parent / "weights"
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "keypoints.pt"
+MASK_THRESHOLD = 0.5
+
+
+class WeightsError(FetchbenchError):
+    """A weights file is missing, unreadable or of the wrong kind."""
+
+
+@dataclass(frozen=True)
+class KeypointPrediction:
+    """Decoded output for one crop.
+
+    Attributes:
+        keypoints_uv: (N, 2) crop pixels.
+        confidence: (N,) in [0, 1].
+        mask: (S, S) bool predicted tube mask.
+        maps: (N*C, S, S) raw predicted maps (kept for figures).
+    """
+
+    keypoints_uv: np.ndarray
+    confidence: np.ndarray
+    mask: np.ndarray
+    maps: np.ndarray
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    import torch
+
+    p = Path(path)
+    if not p.is_file():
+        raise WeightsError(f"keypoint weights {p} not found; train them with "
+                           "`fetchbench train keypoints` or omit --weights for the shipped ones")
+    try:
+        ckpt = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise WeightsError(f"{p} is not a readable fetchbench keypoint checkpoint "
+                           f"({type(exc).__name__}: {str(exc).splitlines()[0][:200]})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise WeightsError(f"{p} is not a fetchbench keypoint checkpoint "
+                           f"(expected format {CHECKPOINT_FORMAT!r})")
+    return ckpt
+
+
+class KeypointModel:
+    """A loaded U-Net with its representation and scheme."""
+
+    def __init__(self, net: KeypointUNet, geometry: TubeGeometry | None = None) -> None:
+        self.net = net.eval()
+        self.config: UNetConfig = net.config
+        self.geometry = geometry or TubeGeometry()
+        self.p_tube = self.geometry.keypoints(self.config.scheme).p_tube
+
+    @classmethod
+    def load(cls, path: str | Path = DEFAULT_WEIGHTS) -> KeypointModel:
+        ckpt = load_checkpoint(path)
+        try:
+            config = UNetConfig(**ckpt["config"])
+            net = KeypointUNet(config)
+            net.load_state_dict(ckpt["state_dict"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise WeightsError(f"{path}: weights do not fit the keypoint U-Net "
+                               f"({str(exc).splitlines()[0][:200]})") from None
+        return cls(net)
+
+    def forward(self, rgb_uint8: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(B, S, S, 3) uint8 -> mask probabilities (B, S, S), maps (B, N*C, S, S)."""
+        import torch
+
+        x = torch.from_numpy(np.ascontiguousarray(rgb_uint8)).permute(0, 3, 1, 2).float() / 255
+        with torch.inference_mode():
+            y = self.net(x)
+        return torch.sigmoid(y[:, 0]).numpy(), y[:, 1:].numpy()
+
+    def predict(self, rgb_uint8: np.ndarray) -> list[KeypointPrediction]:
+        rgb = np.asarray(rgb_uint8)
+        if rgb.ndim == 3:
+            rgb = rgb[None]
+        S = self.config.input_size
+        if rgb.shape[1:] != (S, S, 3):
+            raise ValueError(f"crops must be (B, {S}, {S}, 3) uint8, got {rgb.shape}")
+        mask_p, maps = self.forward(rgb)
+        out = []
+        n = self.config.n_keypoints
+        for b in range(len(rgb)):
+            mask = mask_p[b] > MASK_THRESHOLD
+            uv, conf = decode(self.config.representation, maps[b], n, mask)
+            out.append(KeypointPrediction(uv, conf, mask, maps[b]))
+        return out

@@ -1,0 +1,78 @@
+"""The keypoint U-Net is the paper's, and a tiny training run on rendered crops learns."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import nn
+
+from perception.unet import KeypointUNet, UNetConfig
+
+
+def test_layers_match_the_paper():
+    net = KeypointUNet(UNetConfig.for_scheme("color", "paper8"))
+    enc = [net.e1, net.e2, net.e3, net.e4]
+    dec = [net.d1, net.d2, net.d3]
+    assert [m[0].out_channels for m in enc] == [16, 32, 64, 128]
+    assert [m[0].out_channels for m in dec] == [64, 32, 16]
+    for m in [*enc, *dec, nn.Sequential(net.out)]:
+        conv = m[0]
+        assert conv.kernel_size == (4, 4) and conv.stride == (2, 2)
+    assert all(isinstance(m[-1], nn.LeakyReLU) and m[-1].negative_slope == 0.2 for m in enc)
+    assert all(isinstance(m[-1], nn.ReLU) and any(isinstance(x, nn.Dropout) and x.p == 0.5
+                                                   for x in m) for m in dec)
+    # Skips concatenate: each decoder stage after the first reads its input plus the skip.
+    assert net.d2[0].in_channels == 64 + 64 and net.d3[0].in_channels == 32 + 32
+    assert net.out.in_channels == 16 + 16
+    x = torch.rand(2, 3, 128, 128)
+    shapes = []
+    h = x
+    for m in enc:
+        h = m(h)
+        shapes.append(tuple(h.shape[1:]))
+    assert shapes == [(16, 64, 64), (32, 32, 32), (64, 16, 16), (128, 8, 8)]
+    assert net(x).shape == (2, 1 + 8 * 3, 128, 128)
+
+
+@pytest.mark.parametrize("representation,channels", [("heatmap", 1 + 7), ("color", 1 + 21),
+                                                     ("masked_color", 1 + 21)])
+def test_outputs_mask_plus_representation(representation, channels):
+    cfg = UNetConfig.for_scheme(representation, "axis")
+    assert cfg.out_channels == channels
+
+
+def test_init_is_normal_0_02_and_width_scales_filters():
+    torch.manual_seed(0)
+    net = KeypointUNet(UNetConfig.for_scheme("color", "axis"))
+    w = torch.cat([m.weight.detach().flatten() for m in net.modules()
+                   if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d))])
+    assert abs(float(w.mean())) < 1e-3 and float(w.std()) == pytest.approx(0.02, rel=0.05)
+    half = KeypointUNet(UNetConfig.for_scheme("color", "axis", width=0.5))
+    assert half.e4[0].out_channels == 64
+    with pytest.raises(ValueError, match="scheme"):
+        UNetConfig("color", "corners", 8)
+
+
+def test_tiny_training_on_rendered_crops_lowers_the_loss(renderer, tmp_path):
+    from fetch_tasks.views import wrist_look_qs
+    from perception.dataset import Chunk, _write_shard, load, render_scene_crops
+    from perception.train import TrainOptions, train
+
+    records = render_scene_crops("nominal", 11, renderer, wrist_poser=wrist_look_qs, n_wrist=3)
+    records += render_scene_crops("multi_tube", 12, renderer, wrist_poser=wrist_look_qs,
+                                  n_wrist=3)
+    assert len(records) >= 12
+    _write_shard(tmp_path, Chunk("mix", (11, 12)), records)
+    (tmp_path / "dataset.json").write_text("{}")
+    assert len(load(tmp_path)) == len(records)
+    hist = train(tmp_path, tmp_path / "k.pt",
+                 TrainOptions(representation="color", epochs=6, batch_size=8, lr=1e-3,
+                              val_fraction=0.0, threads=1), progress=False)
+    losses = [h["train_loss"] for h in hist]
+    assert losses[-1] < 0.8 * losses[0], losses
+    assert (tmp_path / "k.png").exists()
+    # Resume continues the history instead of starting over.
+    hist2 = train(tmp_path, tmp_path / "k.pt",
+                  TrainOptions(representation="color", epochs=7, batch_size=8, lr=1e-3,
+                               val_fraction=0.0, threads=1), resume=True, progress=False)
+    assert len(hist2) == 7 and hist2[:6] == hist
