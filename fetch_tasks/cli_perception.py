@@ -100,7 +100,11 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     k.add_argument("--batch-size", type=int, default=32, help="batch size (default 32)")
     k.add_argument("--width", type=float, default=1.0,
                    help="filter multiplier (default 1.0 = the paper's U-Net)")
-    k.add_argument("--lr", type=float, default=2e-4, help="Adam learning rate (default 2e-4)")
+    k.add_argument("--lr", type=float, default=2e-4,
+                   help="Adam learning rate (default 2e-4, the paper's)")
+    k.add_argument("--schedule", choices=("constant", "cosine"), default="constant",
+                   help="learning-rate schedule (default constant, the paper's; cosine decays "
+                   "to 1%% of --lr over the run)")
     k.add_argument("--threads", type=int, default=0, help="torch threads (default: all)")
     k.add_argument("--seed", type=int, default=0, help="initialisation and shuffling seed")
     k.add_argument("--resume", action="store_true", help="continue from CKPT.resume.pt")
@@ -117,7 +121,8 @@ def _cmd_train_keypoints(args: argparse.Namespace) -> int:
                               "start over")
     opts = TrainOptions(representation=args.representation, scheme=args.scheme,
                         width=args.width, epochs=args.epochs, batch_size=args.batch_size,
-                        lr=args.lr, seed=args.seed, threads=args.threads)
+                        lr=args.lr, seed=args.seed, threads=args.threads,
+                        schedule=args.schedule)
     history = train(args.data, args.out, opts, resume=args.resume, command=_command_line())
     last = history[-1] if history else {}
     print(f"{args.out}: {len(history)} epochs; validation keypoint error "

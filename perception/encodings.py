@@ -10,10 +10,11 @@ coordinates, x right, y down):
 - ``masked_color``: the colour encoding inside the tube mask, black outside.
 
 Decoding returns (N, 2) keypoints and (N,) confidences in [0, 1]. Heatmaps:
-argmax, refined to sub-pixel by a log-parabola fit. Vector fields: every pixel
-votes for the point it points at (PVNet's idea) and a weighted mean shift over
-the votes picks the keypoint; pixels near the keypoint vote more precisely
-(their magnitude error is small in pixels), so votes are weighted by proximity.
+argmax near the predicted mask, refined to sub-pixel by a log-parabola fit.
+Vector fields: every pixel votes for the point it points at (PVNet's idea) and
+a weighted mean shift over the votes picks the keypoint; pixels near the
+keypoint vote more precisely (their magnitude error is small in pixels), so
+votes are weighted by proximity.
 """
 
 from __future__ import annotations
@@ -25,13 +26,18 @@ REPRESENTATIONS: tuple[str, ...] = ("heatmap", "color", "masked_color")
 HEATMAP_SIGMA_PX = 2.0
 """Standard deviation of the keypoint Gaussian on a 128-pixel crop."""
 
-COLOR_MAX_DIST_PX = 128.0
-"""Vector magnitude mapped to value 1 (larger distances saturate and do not vote)."""
+COLOR_MAX_DIST_PX = 64.0
+"""Vector magnitude mapped to value 1 (larger distances saturate and do not vote). Half the
+crop: near a keypoint, where votes are precise, the value is not crushed toward black."""
 
 VOTE_MAX_DIST_PX = 48.0
 """Only pixels this close to their keypoint vote (their encoded vector is sharp)."""
 
 MEAN_SHIFT_BANDWIDTH_PX = 2.0
+
+HEATMAP_MASK_DILATE_PX = 4
+"""Heatmap peaks are searched within this distance of the predicted tube mask."""
+MIN_MASK_PX = 20
 
 
 def channels_per_keypoint(representation: str) -> int:
@@ -133,8 +139,16 @@ def decode(representation: str, maps: np.ndarray, n_keypoints: int,
     out = np.full((n_keypoints, 2), np.nan)
     conf = np.zeros(n_keypoints)
     if representation == "heatmap":
+        gate = None
+        if mask is not None and np.count_nonzero(mask) >= MIN_MASK_PX:
+            # Keypoints lie on the tube's outline: search near the predicted mask only.
+            import cv2
+
+            k = 2 * HEATMAP_MASK_DILATE_PX + 1
+            gate = cv2.dilate(np.asarray(mask, np.uint8), np.ones((k, k), np.uint8)) > 0
         for k in range(n_keypoints):
-            out[k], conf[k] = _decode_heatmap(maps[k])
+            hm = maps[k] if gate is None else np.where(gate, maps[k], -np.inf)
+            out[k], conf[k] = _decode_heatmap(hm, maps[k])
         return out, conf
     voters = np.ones((S, S), bool)
     if representation == "masked_color" and mask is not None and mask.sum() >= 3:
@@ -146,11 +160,11 @@ def decode(representation: str, maps: np.ndarray, n_keypoints: int,
     return out, conf
 
 
-def _decode_heatmap(hm: np.ndarray) -> tuple[np.ndarray, float]:
-    """Argmax, then a parabola through the log of the peak and its neighbours
-    (exact for a Gaussian) in x and in y."""
+def _decode_heatmap(gated: np.ndarray, hm: np.ndarray) -> tuple[np.ndarray, float]:
+    """Argmax of ``gated``, then a parabola through the log of ``hm`` at the peak and
+    its neighbours (exact for a Gaussian) in x and in y."""
     S = hm.shape[-1]
-    iy, ix = np.unravel_index(int(np.argmax(hm)), hm.shape)
+    iy, ix = np.unravel_index(int(np.argmax(gated)), hm.shape)
     peak = float(hm[iy, ix])
     uv = np.array([ix, iy], float)
     if peak > 1e-6:
@@ -211,6 +225,39 @@ def _mean_shift(votes: np.ndarray, weight: np.ndarray, iters: int = 20) -> np.nd
     return x
 
 
+def snap_to_outline(keypoints_uv: np.ndarray, mask: np.ndarray, on_outline: np.ndarray,
+                    max_move_px: float = 4.0) -> np.ndarray:
+    """Moves outline keypoints onto the nearest boundary of the predicted mask.
+
+    The paper's suggested fix (§4.4): predicted points near the silhouette are pulled
+    onto it. Only points within ``max_move_px`` of the boundary move, so a keypoint on
+    an occluded part (where the mask ends early) stays where the network put it.
+
+    Args:
+        keypoints_uv: (N, 2) crop pixels.
+        mask: (S, S) bool predicted mask.
+        on_outline: (N,) bool, True for keypoints that lie on the tube's silhouette.
+    """
+    import cv2
+
+    out = np.array(keypoints_uv, dtype=float, copy=True)
+    m = np.asarray(mask, np.uint8)
+    if m.sum() < MIN_MASK_PX:
+        return out
+    contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return out
+    boundary = np.concatenate([c.reshape(-1, 2) for c in contours]).astype(float)
+    for k in np.flatnonzero(on_outline):
+        if not np.isfinite(out[k]).all():
+            continue
+        d = np.linalg.norm(boundary - out[k], axis=1)
+        j = int(np.argmin(d))
+        if d[j] <= max_move_px:
+            out[k] = boundary[j]
+    return out
+
+
 def to_display(representation: str, maps: np.ndarray, keypoint: int | None = None) -> np.ndarray:
     """(S, S, 3) float [0, 1] picture of the maps (one keypoint, or all combined)."""
     C = channels_per_keypoint(representation)
@@ -218,6 +265,7 @@ def to_display(representation: str, maps: np.ndarray, keypoint: int | None = Non
     ks = range(n) if keypoint is None else [keypoint]
     if representation == "heatmap":
         hm = np.max(np.stack([maps[k] for k in ks]), axis=0)
+        hm = hm / max(float(hm.max()), 1e-6)  # predicted peaks are low: show their shape
         return np.repeat(np.clip(hm, 0, 1)[..., None], 3, axis=2)
     k = 0 if keypoint is None else keypoint
     return np.clip(maps[3 * k:3 * k + 3].transpose(1, 2, 0), 0, 1)

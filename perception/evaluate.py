@@ -66,7 +66,9 @@ def evaluate(model: KeypointModel, crops: CropSet, *, progress: bool = False,
         kp_true = a[f"kp_{scheme}"][i]
         err = np.linalg.norm(pred.keypoints_uv - kp_true, axis=1)
         scale = float(a["A"][i][0, 0])
-        est = solve_pnp(pred.keypoints_uv, a["K"][i], model.p_tube, pred.confidence)
+        S = model.config.input_size
+        est = solve_pnp(pred.keypoints_uv, a["K"][i], model.p_tube, pred.confidence,
+                        image_size=(S, S))
         pose = pose_errors(est.T_cam_tube, a["T_cam_tube"][i], pts) if est is not None else None
         A = a["A"][i]
         uv_frame = (pred.keypoints_uv - A[:, 2]) / A[0, 0]

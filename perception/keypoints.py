@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from perception.encodings import decode
+from perception.encodings import decode, snap_to_outline
 from perception.unet import KeypointUNet, UNetConfig
 from sim.errors import FetchbenchError
 from sim.tube import TubeGeometry
@@ -67,11 +67,16 @@ def load_checkpoint(path: str | Path) -> dict:
 class KeypointModel:
     """A loaded U-Net with its representation and scheme."""
 
-    def __init__(self, net: KeypointUNet, geometry: TubeGeometry | None = None) -> None:
+    def __init__(self, net: KeypointUNet, geometry: TubeGeometry | None = None, *,
+                 snap_outline: bool = False) -> None:
         self.net = net.eval()
         self.config: UNetConfig = net.config
         self.geometry = geometry or TubeGeometry()
-        self.p_tube = self.geometry.keypoints(self.config.scheme).p_tube
+        kps = self.geometry.keypoints(self.config.scheme)
+        self.p_tube = kps.p_tube
+        # Every keypoint but the axis scheme's centre lies on the tube's silhouette.
+        self.on_outline = np.array([n != "centre" for n in kps.names])
+        self.snap_outline = snap_outline
 
     @classmethod
     def load(cls, path: str | Path = DEFAULT_WEIGHTS) -> KeypointModel:
@@ -107,5 +112,7 @@ class KeypointModel:
         for b in range(len(rgb)):
             mask = mask_p[b] > MASK_THRESHOLD
             uv, conf = decode(self.config.representation, maps[b], n, mask)
+            if self.snap_outline:
+                uv = snap_to_outline(uv, mask, self.on_outline)
             out.append(KeypointPrediction(uv, conf, mask, maps[b]))
         return out

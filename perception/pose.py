@@ -89,7 +89,7 @@ def _reproj(T: np.ndarray, K: np.ndarray, p_tube: np.ndarray) -> np.ndarray:
 def solve_pnp(uv_px: np.ndarray, K: np.ndarray, p_tube: np.ndarray,
               weights: np.ndarray | None = None, *, solver: str = DEFAULT_SOLVER,
               reproj_px: float = RANSAC_REPROJ_PX, min_weight: float = 0.05,
-              seed: int = 0) -> PoseEstimate | None:
+              seed: int = 0, image_size: tuple[int, int] | None = None) -> PoseEstimate | None:
     """Pose of the tube from keypoints in one image.
 
     Args:
@@ -99,6 +99,10 @@ def solve_pnp(uv_px: np.ndarray, K: np.ndarray, p_tube: np.ndarray,
         weights: (N,) decoder confidences; points under ``min_weight`` are dropped.
         solver: a key of :data:`PNP_SOLVERS` for RANSAC's minimal solutions.
         reproj_px: RANSAC inlier threshold.
+        image_size: (width, height) of the image the keypoints come from; when given, a
+            pose whose model does not reproject mostly inside it, or reprojects far
+            smaller or larger than it, is implausible for a crop cut around the tube and
+            is rejected (see :func:`plausible_in_crop`).
 
     Returns:
         The pose, or None when fewer than :data:`MIN_KEYPOINTS` usable points remain
@@ -115,10 +119,15 @@ def solve_pnp(uv_px: np.ndarray, K: np.ndarray, p_tube: np.ndarray,
     obj = np.ascontiguousarray(p_tube[idx], np.float64)
     img = np.ascontiguousarray(uv[idx], np.float64)
     K = np.asarray(K, float)
+    if np.ptp(img, axis=0).max() < 1.0:
+        return None  # all keypoints on one pixel: no pose in them
     cv2.setRNGSeed(seed)
-    ok, rvec, tvec, inl = cv2.solvePnPRansac(
-        obj, img, K, NO_DIST, iterationsCount=RANSAC_ITERATIONS, reprojectionError=reproj_px,
-        confidence=0.999, flags=PNP_SOLVERS[solver])
+    try:
+        ok, rvec, tvec, inl = cv2.solvePnPRansac(
+            obj, img, K, NO_DIST, iterationsCount=RANSAC_ITERATIONS,
+            reprojectionError=reproj_px, confidence=0.999, flags=PNP_SOLVERS[solver])
+    except cv2.error:  # degenerate configurations (e.g. SQPnP's variance check)
+        ok, rvec, tvec, inl = False, None, None, None
     if ok and inl is not None and len(inl) >= MIN_KEYPOINTS:
         inl = inl.reshape(-1)
     else:
@@ -140,7 +149,10 @@ def solve_pnp(uv_px: np.ndarray, K: np.ndarray, p_tube: np.ndarray,
     for r0, t0 in candidates:
         if float(np.asarray(t0).reshape(3)[2]) <= 0:
             continue
-        r, t = cv2.solvePnPRefineLM(obj[inl], img[inl], K, NO_DIST, r0.copy(), t0.copy())
+        try:
+            r, t = cv2.solvePnPRefineLM(obj[inl], img[inl], K, NO_DIST, r0.copy(), t0.copy())
+        except cv2.error:
+            continue
         T = _T_from(r, t)
         res = np.linalg.norm(_reproj(T, K, obj[inl]) - img[inl], axis=1)
         rms = float(np.sqrt(np.mean(res**2)))
@@ -149,12 +161,32 @@ def solve_pnp(uv_px: np.ndarray, K: np.ndarray, p_tube: np.ndarray,
     if best is None:
         return None
     T, rms = best
+    if image_size is not None and not plausible_in_crop(T, K, p_tube, image_size):
+        return None
     # Final inliers over all usable points with the refined pose.
     res_all = np.linalg.norm(_reproj(T, K, obj) - img, axis=1)
     inliers = np.zeros(len(uv), bool)
     inliers[idx[res_all <= reproj_px]] = True
     return PoseEstimate(canonical_T_cam_tube(T), int(inliers.sum()), rms,
                         pose_confidence(int(inliers.sum()), len(uv), rms, w[inliers]), inliers)
+
+
+def plausible_in_crop(T_cam_tube: np.ndarray, K: np.ndarray, p_tube: np.ndarray,
+                      image_size: tuple[int, int]) -> bool:
+    """True when the posed model reprojects into the image at a sensible size.
+
+    A crop is cut around the tube with a margin, so the tube's reprojected extent
+    must be between 15 % and 160 % of the crop side and 80 % of its keypoints must land
+    within a quarter-crop of the border.
+    """
+    W, H = image_size
+    uv = _reproj(T_cam_tube, K, p_tube)
+    if not np.isfinite(uv).all():
+        return False
+    inside = (uv[:, 0] > -0.25 * W) & (uv[:, 0] < 1.25 * W) & (uv[:, 1] > -0.25 * H) & \
+        (uv[:, 1] < 1.25 * H)
+    extent = float(np.max(np.ptp(uv, axis=0)))
+    return bool(inside.mean() >= 0.8 and 0.15 * max(W, H) <= extent <= 1.6 * max(W, H))
 
 
 def _consensus_by_subsets(obj: np.ndarray, img: np.ndarray, K: np.ndarray, reproj_px: float,
@@ -242,16 +274,21 @@ def solve_stereo(uv_left: np.ndarray, uv_right: np.ndarray, cam_left: CameraMode
         for uv, ok, cam in ((uv_l, ok_l, cam_left), (uv_r, ok_r, cam_right)):
             T_cam = canonical_T_cam_tube(cam.T_cam_world @ T)
             out.append((_reproj(T_cam, cam.K, p_tube[ok]) - uv[ok]).ravel())
-        return np.concatenate(out)
+        # A point behind a camera has no projection: a large, finite residual instead.
+        return np.nan_to_num(np.concatenate(out), nan=1e3, posinf=1e3, neginf=-1e3)
 
     best = None
     for name, T0 in starts:
+        if not np.isfinite(T0).all():
+            continue
         x0 = np.concatenate([cv2.Rodrigues(T0[:3, :3])[0].ravel(), T0[:3, 3]])
         sol = least_squares(residuals, x0, loss="huber", f_scale=reproj_px / 2, max_nfev=200)
         r = sol.fun.reshape(-1, 2)
         rms = float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
         if best is None or rms < best[2]:
             best = (name, sol.x, rms, r)
+    if best is None:
+        return None
     name, x, rms, r = best
     T = canonical_T_world_tube(_T_from(x[:3], x[3:]), cam_left.centre_world)
     inl = np.linalg.norm(r, axis=1) <= reproj_px

@@ -47,6 +47,7 @@ class TrainOptions:
     seed: int = 0
     threads: int = 0  # 0: torch's default
     max_train_crops: int = 0  # 0: all
+    schedule: str = "constant"  # or "cosine": lr decays to 1 % over the run
 
 
 def _atomic_save(obj, path: Path) -> None:
@@ -158,10 +159,17 @@ def train(data_dir: str | Path, out: str | Path, options: TrainOptions, *,
         opt.load_state_dict(state["optimizer"])
         history = list(state["history"])
         start_epoch = int(state["epoch"])
+    steps = math.ceil(len(train_idx) / options.batch_size)
+    total_steps = steps * options.epochs
+
+    def lr_at(step: int) -> float:
+        if options.schedule == "cosine":
+            return options.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * step / total_steps)))
+        return options.lr
+
     rng = np.random.default_rng([options.seed, start_epoch])
     val_decode = val_idx[np.linspace(0, len(val_idx) - 1, min(VAL_DECODE_CROPS, len(val_idx)))
                          .astype(int)] if len(val_idx) else val_idx
-    steps = math.ceil(len(train_idx) / options.batch_size)
     for epoch in range(start_epoch, options.epochs):
         net.train()
         t0 = time.perf_counter()
@@ -173,6 +181,8 @@ def train(data_dir: str | Path, out: str | Path, options: TrainOptions, *,
             b = order[s * options.batch_size:(s + 1) * options.batch_size]
             rgb, mask, kp = _batch(crops, b, options.scheme)
             rgb, mask, kp = augment(rgb, mask, kp, rng)
+            for group in opt.param_groups:
+                group["lr"] = lr_at(epoch * steps + s)
             loss, _, _ = loss_fn(net(rgb), mask, kp, options.representation)
             opt.zero_grad()
             loss.backward()

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from perception.encodings import REPRESENTATIONS, decode, encode, encode_batch
+from perception.encodings import COLOR_MAX_DIST_PX, REPRESENTATIONS, decode, encode, encode_batch
 
 
 def _case(seed: int = 0):
@@ -61,9 +61,10 @@ def test_batched_torch_encoding_equals_numpy(representation):
 def test_colour_encoding_is_hsv_of_the_vector():
     # One keypoint to the right of a pixel: hue 0 (red); below: hue 1/4 (chartreuse).
     maps = encode("color", np.array([[64.0, 64.0]]), 128)
-    assert np.allclose(maps[:, 64, 32], [32 / 128, 0, 0], atol=1e-6)
+    v = 32 / COLOR_MAX_DIST_PX
+    assert np.allclose(maps[:, 64, 32], [v, 0, 0], atol=1e-6)
     r, g, b = maps[:, 32, 64]  # pixel above the keypoint -> vector points down (+y)
-    assert g == pytest.approx(32 / 128) and b == pytest.approx(0) and 0 < r < g
+    assert g == pytest.approx(v) and b == pytest.approx(0) and 0 < r < g
 
 
 def test_unknown_representation_is_named():

@@ -146,3 +146,30 @@ def test_pose_metrics_respect_the_symmetry():
     shifted[0, 3] += 0.003
     assert pose_errors(shifted, T, pts)["position_error_mm"] == pytest.approx(3.0)
     assert invert_T(T) @ T == pytest.approx(np.eye(4))
+
+
+def test_degenerate_keypoints_give_no_pose_instead_of_an_exception():
+    P = G.keypoints("axis").p_tube
+    clustered = np.tile([[320.0, 240.0]], (len(P), 1)) + np.random.default_rng(0).normal(
+        0, 0.3, (len(P), 2))
+    assert solve_pnp(clustered, K_WRIST, P) is None
+    # Collinear points (SQPnP's variance check fails on such sets): no cv2.error escapes.
+    collinear = np.stack([np.linspace(300, 340, len(P)), np.full(len(P), 240.0)], axis=1)
+    est = solve_pnp(collinear, K_WRIST, P)
+    assert est is None or np.isfinite(est.T_cam_tube).all()
+
+
+def test_implausible_crop_poses_are_rejected():
+    from perception.pose import plausible_in_crop
+
+    P = G.keypoints("axis").p_tube
+    T = _poses(1, seed=4)[0]
+    uv = _project(T, K_WRIST, P)
+    crop = make_crop(np.zeros((480, 640, 3), np.uint8), K_WRIST,
+                     (*(uv.min(0) - 5), *(uv.max(0) + 5)))
+    assert plausible_in_crop(T, crop.K, P, (128, 128))
+    far = T.copy()
+    far[:3, 3] *= 8  # same direction, 8x farther: a speck in the crop
+    assert not plausible_in_crop(far, crop.K, P, (128, 128))
+    est = solve_pnp(crop.from_frame(uv), crop.K, P, image_size=(128, 128))
+    assert est is not None and np.linalg.norm(est.centre_cam - T[:3, 3]) < 1e-4

@@ -75,4 +75,5 @@ def test_tiny_training_on_rendered_crops_lowers_the_loss(renderer, tmp_path):
     hist2 = train(tmp_path, tmp_path / "k.pt",
                   TrainOptions(representation="color", epochs=7, batch_size=8, lr=1e-3,
                                val_fraction=0.0, threads=1), resume=True, progress=False)
-    assert len(hist2) == 7 and hist2[:6] == hist
+    assert len(hist2) == 7
+    assert [h["train_loss"] for h in hist2[:6]] == losses  # resumed, not restarted
