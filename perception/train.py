@@ -16,7 +16,6 @@ predictions on a fixed subset. ``CKPT`` gets the latest weights each epoch
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
@@ -266,4 +265,4 @@ def checkpoint_summary(path: str | Path) -> dict:
             "command": ckpt.get("command", "")}
 
 
-__all__ = ["TrainOptions", "train", "augment", "plot_history", "json"]
+__all__ = ["TrainOptions", "train", "augment", "plot_history", "checkpoint_summary"]
