@@ -38,9 +38,9 @@ def compare_solvers(g, scheme: str, n: int = 300, noise_px: float = 1.0) -> dict
     """Median pose errors of each RANSAC solver on noisy projections (wrist-like views)."""
     from scipy.spatial.transform import Rotation
 
-    from perception.pose import PNP_SOLVERS, axis_error_deg, canonical_T_cam_tube, solve_pnp
+    from perception.pose import PNP_SOLVERS, canonical_T_cam_tube, solve_pnp
     from sim.camera import intrinsics_from_fovy, project_cam
-    from sim.transforms import make_T
+    from sim.transforms import axis_angle_deg, make_T, transform_points
 
     K = intrinsics_from_fovy(58, 640, 480)
     P = g.keypoints(scheme).p_tube
@@ -52,7 +52,7 @@ def compare_solvers(g, scheme: str, n: int = 300, noise_px: float = 1.0) -> dict
                                         np.pi / 2]).as_matrix()
         t = np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng.uniform(0.25, 0.5)])
         T = canonical_T_cam_tube(make_T(R, t))
-        uv = project_cam(K, P @ T[:3, :3].T + T[:3, 3]) + rng.normal(0, noise_px, (len(P), 2))
+        uv = project_cam(K, transform_points(T, P)) + rng.normal(0, noise_px, (len(P), 2))
         cases.append((T, uv))
     out = {}
     for name in PNP_SOLVERS:
@@ -63,7 +63,7 @@ def compare_solvers(g, scheme: str, n: int = 300, noise_px: float = 1.0) -> dict
                 fail += 1
                 continue
             pos.append(np.linalg.norm(est.centre_cam - T[:3, 3]) * 1000)
-            ax.append(axis_error_deg(est.axis_cam, T[:3, 2]))
+            ax.append(axis_angle_deg(est.axis_cam, T[:3, 2]))
         out[name] = {"position_error_mm_median": round(float(np.median(pos)), 2),
                      "axis_error_deg_median": round(float(np.median(ax)), 2),
                      "failure_rate": round(fail / n, 3), "noise_px": noise_px}
@@ -76,7 +76,7 @@ def main() -> None:
     from perception.pose import solve_pnp, solve_stereo
     from perception.unet import KeypointUNet, UNetConfig, n_parameters
     from sim.camera import CameraModel, intrinsics_from_fovy, project_cam
-    from sim.transforms import make_T
+    from sim.transforms import make_T, transform_points
     from sim.tube import TubeGeometry
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -114,7 +114,7 @@ def main() -> None:
     P = g.keypoints(cfg.scheme).p_tube
     K = intrinsics_from_fovy(58, 640, 480)
     T = make_T(np.array([[0, 1.0, 0], [0, 0, 1.0], [1.0, 0, 0]]).T, [0.02, 0.01, 0.35])
-    uv = project_cam(K, P @ T[:3, :3].T + T[:3, 3])
+    uv = project_cam(K, transform_points(T, P))
     kp_crop = (uv - uv.mean(0)) * 0.5 + 64
     msk = np.zeros((128, 128), bool)
     msk[30:98, 55:73] = True
@@ -133,7 +133,7 @@ def main() -> None:
     uvs = []
     for cam in (left, right):
         Tc = cam.T_cam_world @ Tw
-        uvs.append(project_cam(Kn, P @ Tc[:3, :3].T + Tc[:3, 3]) + rng.normal(0, 0.3, uv.shape))
+        uvs.append(project_cam(Kn, transform_points(Tc, P)) + rng.normal(0, 0.3, uv.shape))
     res["stereo_ms"] = round(_median_s(lambda: solve_stereo(uvs[0], uvs[1], left, right, P),
                                        max(5, args.reps // 3)) * 1e3, 2)
 

@@ -8,8 +8,6 @@ import shlex
 import sys
 from pathlib import Path
 
-from sim.scenario import available_scenarios
-
 DEFAULT_TRAIN_SCENARIOS = ("nominal", "low_sun", "dusty", "occluded", "multi_tube", "high_mast")
 
 
@@ -33,12 +31,47 @@ def _command_line() -> str:
     return "fetchbench " + " ".join(shlex.quote(a) for a in sys.argv[1:])
 
 
-def add_dataset(sub: argparse._SubParsersAction, workers_default: int) -> None:
-    p = sub.add_parser("dataset", help="render training data for the estimator's models",
-                       description="Renders training data. `dataset keypoints` makes stage-2 "
-                       "crops (see perception/dataset.py for the folder format).")
+def _kinds(sub: argparse._SubParsersAction, name: str, help: str,
+           description: str) -> argparse._SubParsersAction:
+    """A ``fetchbench NAME KIND`` group (``KIND`` required)."""
+    p = sub.add_parser(name, help=help, description=description)
     kinds = p.add_subparsers(dest="kind", metavar="KIND")
     kinds.required = True
+    return kinds
+
+
+def _add_heldout_args(p: argparse.ArgumentParser, workers_default: int) -> None:
+    """The held-out set options shared by ``eval keypoints`` and ``eval compare``."""
+    p.add_argument("--seed", type=int, default=900000,
+                   help="first held-out seed (default 900000; training used 0..95)")
+    p.add_argument("--n", type=int, default=10, help="scenes per scenario (default 10)")
+    p.add_argument("--scenarios", type=_scenarios, default=list(DEFAULT_TRAIN_SCENARIOS),
+                   help="scenarios (default: all shipped)")
+    p.add_argument("--data", type=Path, default=None,
+                   help="where the held-out crops are rendered / cached "
+                   "(default: out/eval-keypoints-S-N)")
+    p.add_argument("--workers", type=int, default=workers_default,
+                   help=f"renderer processes (default {workers_default})")
+
+
+def _heldout_crops(args: argparse.Namespace, models: list) -> object:
+    """Renders (or reuses) the held-out crops of ``args``; warns if they overlap training."""
+    from fetch_tasks.views import wrist_look_qs
+    from perception.dataset import generate, load
+
+    seeds = range(args.seed, args.seed + args.n)
+    for model in models:
+        _warn_overlap(model.train_data, seeds)
+    data = args.data or Path(f"out/eval-keypoints-{args.seed}-{args.n}")
+    generate(args.scenarios, list(seeds), data, workers=args.workers,
+             wrist_poser=wrist_look_qs, command=_command_line())
+    return load(data, scenarios=args.scenarios)
+
+
+def add_dataset(sub: argparse._SubParsersAction, workers_default: int) -> None:
+    kinds = _kinds(sub, "dataset", help="render training data for the estimator's models",
+                   description="Renders training data. `dataset keypoints` makes stage-2 "
+                   "crops (see perception/dataset.py for the folder format).")
     k = kinds.add_parser(
         "keypoints", help="128x128 tube crops with keypoints, masks and poses",
         description="Renders every (scenario, seed) scene, cuts crops around each tube that "
@@ -60,19 +93,12 @@ def add_dataset(sub: argparse._SubParsersAction, workers_default: int) -> None:
 
 def _cmd_dataset_keypoints(args: argparse.Namespace) -> int:
     from fetch_tasks.views import wrist_look_qs
-    from perception.dataset import generate, write_manifest
-    from sim.errors import ScenarioError
+    from perception.dataset import generate
 
-    known = set(available_scenarios())
-    for name in args.scenarios:
-        if name not in known and not Path(name).exists():
-            raise ScenarioError(f"unknown scenario {name!r} in --scenarios; shipped: "
-                                f"{', '.join(sorted(known))}")
-    generate(args.scenarios, list(args.seeds), args.out, workers=args.workers,
-             wrist_poser=wrist_look_qs, n_wrist=args.wrist_views, jitters=args.jitters,
-             command=_command_line())
-    n = write_manifest(Path(args.out))
-    print(f"{args.out}: {n} crops (manifest.jsonl)")
+    meta = generate(args.scenarios, list(args.seeds), args.out, workers=args.workers,
+                    wrist_poser=wrist_look_qs, n_wrist=args.wrist_views,
+                    jitters=args.jitters, command=_command_line())
+    print(f"{args.out}: {meta['n_crops']} crops (manifest.jsonl)")
     return 0
 
 
@@ -80,11 +106,9 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     from perception.encodings import REPRESENTATIONS
     from sim.tube import SCHEMES
 
-    p = sub.add_parser("train", help="train one of the estimator's models on rendered data",
-                       description="Trains a model on the CPU. `train keypoints` trains the "
-                       "paper's U-Net (perception/train.py has the recipe).")
-    kinds = p.add_subparsers(dest="kind", metavar="KIND")
-    kinds.required = True
+    kinds = _kinds(sub, "train", help="train one of the estimator's models on rendered data",
+                   description="Trains a model on the CPU. `train keypoints` trains the "
+                   "paper's U-Net (perception/train.py has the recipe).")
     k = kinds.add_parser(
         "keypoints", help="the stage-2 keypoint U-Net",
         description="Trains the keypoint U-Net with a progress bar and a validation pass "
@@ -132,10 +156,8 @@ def _cmd_train_keypoints(args: argparse.Namespace) -> int:
 
 
 def add_eval(sub: argparse._SubParsersAction, workers_default: int) -> None:
-    p = sub.add_parser("eval", help="evaluate one of the estimator's models on held-out seeds",
-                       description="Evaluates a model on scenes the training never saw.")
-    kinds = p.add_subparsers(dest="kind", metavar="KIND")
-    kinds.required = True
+    kinds = _kinds(sub, "eval", help="evaluate one of the estimator's models on held-out seeds",
+                   description="Evaluates a model on scenes the training never saw.")
     k = kinds.add_parser(
         "keypoints", help="keypoint errors and the PnP / stereo pose they give",
         description="Renders N scenes per scenario from seed S (cached in --data), runs the "
@@ -144,17 +166,8 @@ def add_eval(sub: argparse._SubParsersAction, workers_default: int) -> None:
         "errors, PCK, position / axis errors, flip rate, ADD-S and MSSD by camera and scenario.")
     k.add_argument("--weights", type=Path, default=None,
                    help="checkpoint (default: the shipped perception/weights/keypoints.pt)")
-    k.add_argument("--seed", type=int, default=900000,
-                   help="first held-out seed (default 900000; training used 0..63)")
-    k.add_argument("--n", type=int, default=10, help="scenes per scenario (default 10)")
-    k.add_argument("--scenarios", type=_scenarios, default=list(DEFAULT_TRAIN_SCENARIOS),
-                   help="scenarios (default: all shipped)")
-    k.add_argument("--data", type=Path, default=None,
-                   help="where the held-out crops are rendered / cached "
-                   "(default: out/eval-keypoints-S-N)")
+    _add_heldout_args(k, workers_default)
     k.add_argument("--json", type=Path, default=None, help="write the report here")
-    k.add_argument("--workers", type=int, default=workers_default,
-                   help=f"renderer processes (default {workers_default})")
     k.set_defaults(func=_cmd_eval_keypoints)
     c = kinds.add_parser(
         "compare", help="several keypoint checkpoints on one held-out set: table + Fig. 7",
@@ -162,33 +175,18 @@ def add_eval(sub: argparse._SubParsersAction, workers_default: int) -> None:
         "`eval keypoints`) and writes comparison.md, eval_REPR-SCHEME.json per model and "
         "fig7_comparison.png (input, true and predicted mask and maps, keypoints).")
     c.add_argument("--weights", type=Path, nargs="+", required=True, help="checkpoints")
-    c.add_argument("--seed", type=int, default=900000, help="first held-out seed")
-    c.add_argument("--n", type=int, default=10, help="scenes per scenario (default 10)")
-    c.add_argument("--scenarios", type=_scenarios, default=list(DEFAULT_TRAIN_SCENARIOS),
-                   help="scenarios (default: all shipped)")
-    c.add_argument("--data", type=Path, default=None,
-                   help="held-out crops folder (default: out/eval-keypoints-S-N)")
     c.add_argument("--out", type=Path, required=True, help="folder for the table and figure")
-    c.add_argument("--workers", type=int, default=workers_default,
-                   help=f"renderer processes (default {workers_default})")
+    _add_heldout_args(c, workers_default)
     c.set_defaults(func=_cmd_eval_compare)
 
 
 def _cmd_eval_keypoints(args: argparse.Namespace) -> int:
-    from fetch_tasks.views import wrist_look_qs
-    from perception.dataset import generate, load
     from perception.evaluate import evaluate, format_table
-    from perception.keypoints import DEFAULT_WEIGHTS, KeypointModel, load_checkpoint
+    from perception.keypoints import DEFAULT_WEIGHTS, KeypointModel
 
     weights = args.weights or DEFAULT_WEIGHTS
     model = KeypointModel.load(weights)
-    data = args.data or Path(f"out/eval-keypoints-{args.seed}-{args.n}")
-    ckpt = load_checkpoint(weights)
-    _warn_overlap(ckpt.get("data", ""), range(args.seed, args.seed + args.n))
-    generate(args.scenarios, list(range(args.seed, args.seed + args.n)), data,
-             workers=args.workers, wrist_poser=wrist_look_qs, command=_command_line())
-    crops = load(data, scenarios=args.scenarios)
-    report = evaluate(model, crops, progress=True)
+    report = evaluate(model, _heldout_crops(args, [model]), progress=True)
     report["weights"] = str(weights)
     report["seeds"] = [args.seed, args.seed + args.n]
     print(format_table(report))
@@ -200,17 +198,11 @@ def _cmd_eval_keypoints(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval_compare(args: argparse.Namespace) -> int:
-    from fetch_tasks.views import wrist_look_qs
     from perception.compare import compare, table_markdown
-    from perception.dataset import generate, load
-    from perception.keypoints import load_checkpoint
+    from perception.keypoints import KeypointModel
 
-    for w in args.weights:
-        _warn_overlap(load_checkpoint(w).get("data", ""), range(args.seed, args.seed + args.n))
-    data = args.data or Path(f"out/eval-keypoints-{args.seed}-{args.n}")
-    generate(args.scenarios, list(range(args.seed, args.seed + args.n)), data,
-             workers=args.workers, wrist_poser=wrist_look_qs, command=_command_line())
-    reports = compare(args.weights, load(data, scenarios=args.scenarios), args.out)
+    models = [KeypointModel.load(w) for w in args.weights]
+    reports = compare(models, _heldout_crops(args, models), args.out)
     print(table_markdown(reports), end="")
     print(f"wrote {args.out}/comparison.md and {args.out}/fig7_comparison.png")
     return 0

@@ -30,19 +30,17 @@ TABLE_COLUMNS = (
 )
 
 
-def compare(weights: list[Path], crops: CropSet, out_dir: Path, *, progress: bool = True,
-            figure_samples: tuple[int, ...] | None = None) -> list[dict]:
-    """Evaluates every checkpoint on ``crops``; writes reports, a table and the figure."""
+def compare(models: list[KeypointModel], crops: CropSet, out_dir: Path, *,
+            progress: bool = True, figure_samples: tuple[int, ...] | None = None) -> list[dict]:
+    """Evaluates every model on ``crops``; writes reports, a table and the figure."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    reports, models = [], []
-    for w in weights:
-        model = KeypointModel.load(w)
+    reports = []
+    for model in models:
         rep = evaluate(model, crops, progress=progress)
-        rep["weights"] = str(w)
+        rep["weights"] = str(model.path)
         name = f"{model.config.representation}-{model.config.scheme}"
         (out_dir / f"eval_{name}.json").write_text(json.dumps(rep, indent=1))
         reports.append(rep)
-        models.append(model)
     (out_dir / "comparison.md").write_text(table_markdown(reports))
     idx = figure_samples or _pick_samples(crops)
     figure(models, crops, list(idx), out_dir / "fig7_comparison.png")

@@ -194,7 +194,10 @@ def generate(scenarios: Sequence[str], seeds: Sequence[int], out_dir: str | Path
              workers: int = 1, wrist_poser: WristPoser | None = None, n_wrist: int = 4,
              jitters: int = 2, size: int = CROP_SIZE, progress: bool = True,
              command: str = "") -> dict:
-    """Renders (or resumes rendering) a keypoint dataset; returns ``dataset.json``'s content."""
+    """Renders (or resumes rendering) a keypoint dataset.
+
+    Returns ``dataset.json``'s content plus ``n_crops``, the crops in the manifest.
+    """
     from sim.scenario import load_scenario
 
     out = Path(out_dir)
@@ -246,8 +249,7 @@ def generate(scenarios: Sequence[str], seeds: Sequence[int], out_dir: str | Path
                 bar.update(k)
                 bar.set_postfix(crops=n_crops)
     bar.close()
-    write_manifest(out)
-    return meta
+    return {**meta, "n_crops": write_manifest(out)}
 
 
 def _ranges(seeds: Iterable[int]) -> list[list[int]]:

@@ -68,8 +68,11 @@ class KeypointModel:
     """A loaded U-Net with its representation and scheme."""
 
     def __init__(self, net: KeypointUNet, geometry: TubeGeometry | None = None, *,
-                 snap_outline: bool = False) -> None:
+                 snap_outline: bool = False, path: Path | None = None,
+                 train_data: str = "") -> None:
         self.net = net.eval()
+        self.path = path  # the checkpoint it came from, if any
+        self.train_data = train_data  # the dataset folder it was trained on, if recorded
         self.config: UNetConfig = net.config
         self.geometry = geometry or TubeGeometry()
         kps = self.geometry.keypoints(self.config.scheme)
@@ -88,7 +91,7 @@ class KeypointModel:
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise WeightsError(f"{path}: weights do not fit the keypoint U-Net "
                                f"({str(exc).splitlines()[0][:200]})") from None
-        return cls(net)
+        return cls(net, path=Path(path), train_data=str(ckpt.get("data", "")))
 
     def forward(self, rgb_uint8: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(B, S, S, 3) uint8 -> mask probabilities (B, S, S), maps (B, N*C, S, S)."""

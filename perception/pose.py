@@ -22,7 +22,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from sim.camera import CameraModel, project_cam
-from sim.transforms import make_T
+from sim.transforms import axis_angle_deg, make_T, transform_points
 from sim.tube import TubeGeometry, canonical_T_world_tube
 
 PNP_SOLVERS: dict[str, int] = {
@@ -83,7 +83,7 @@ def _T_from(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
 
 
 def _reproj(T: np.ndarray, K: np.ndarray, p_tube: np.ndarray) -> np.ndarray:
-    return project_cam(K, p_tube @ T[:3, :3].T + T[:3, 3])
+    return project_cam(K, transform_points(T, p_tube))
 
 
 def solve_pnp(uv_px: np.ndarray, K: np.ndarray, p_tube: np.ndarray,
@@ -312,12 +312,6 @@ def _kabsch(p_model: np.ndarray, p_world: np.ndarray) -> np.ndarray | None:
 
 
 # -- metrics ----------------------------------------------------------------------------
-def axis_error_deg(a: np.ndarray, b: np.ndarray) -> float:
-    """Angle between two axes as lines (sign-free), degrees."""
-    c = abs(float(np.dot(a, b)) / (np.linalg.norm(a) * np.linalg.norm(b)))
-    return float(np.degrees(np.arccos(np.clip(c, 0.0, 1.0))))
-
-
 def is_flipped(a_est: np.ndarray, a_true: np.ndarray) -> bool:
     """True when the estimate points its seal end the wrong way."""
     return float(np.dot(a_est, a_true)) < 0
@@ -333,8 +327,8 @@ def add_s_m(T_est: np.ndarray, T_true: np.ndarray, pts: np.ndarray) -> float:
     """ADD-S: mean distance from each estimated model point to the closest true one."""
     from scipy.spatial import cKDTree
 
-    pe = pts @ T_est[:3, :3].T + T_est[:3, 3]
-    pt = pts @ T_true[:3, :3].T + T_true[:3, 3]
+    pe = transform_points(T_est, pts)
+    pt = transform_points(T_true, pts)
     d, _ = cKDTree(pt).query(pe)
     return float(np.mean(d))
 
@@ -342,7 +336,7 @@ def add_s_m(T_est: np.ndarray, T_true: np.ndarray, pts: np.ndarray) -> float:
 def mssd_m(T_est: np.ndarray, T_true: np.ndarray, pts: np.ndarray, n_sym: int = 36) -> float:
     """BOP's MSSD with the continuous symmetry about Z declared (discretised, as BOP does):
     min over symmetry rotations S of max over points of |T_est p - T_true S p|."""
-    pe = pts @ T_est[:3, :3].T + T_est[:3, 3]
+    pe = transform_points(T_est, pts)
     best = np.inf
     for a in np.linspace(0, 2 * np.pi, n_sym, endpoint=False):
         c, s = np.cos(a), np.sin(a)
@@ -356,7 +350,7 @@ def pose_errors(T_est: np.ndarray, T_true: np.ndarray, pts: np.ndarray) -> dict[
     """position_error_mm, axis_error_deg, flipped, add_s_mm, mssd_mm."""
     return {
         "position_error_mm": float(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3]) * 1000),
-        "axis_error_deg": axis_error_deg(T_est[:3, 2], T_true[:3, 2]),
+        "axis_error_deg": axis_angle_deg(T_est[:3, 2], T_true[:3, 2]),
         "flipped": is_flipped(T_est[:3, 2], T_true[:3, 2]),
         "add_s_mm": add_s_m(T_est, T_true, pts) * 1000,
         "mssd_mm": mssd_m(T_est, T_true, pts) * 1000,
@@ -364,4 +358,4 @@ def pose_errors(T_est: np.ndarray, T_true: np.ndarray, pts: np.ndarray) -> dict[
 
 
 __all__ = ["PNP_SOLVERS", "PoseEstimate", "solve_pnp", "solve_stereo", "triangulate",
-           "pose_errors", "axis_error_deg"]
+           "pose_errors"]

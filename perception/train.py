@@ -26,7 +26,7 @@ import numpy as np
 
 from perception.dataset import CropSet, load, split_by_scene
 from perception.encodings import decode, encode_batch
-from perception.keypoints import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, load_checkpoint
+from perception.keypoints import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
 from perception.unet import KeypointUNet, UNetConfig, n_parameters
 
 MAP_LOSS_WEIGHT = {"heatmap": 1000.0, "color": 10.0, "masked_color": 10.0}
@@ -258,11 +258,4 @@ def plot_history(history: list[dict], path: Path, title: str = "") -> None:
     os.replace(tmp, path)
 
 
-def checkpoint_summary(path: str | Path) -> dict:
-    ckpt = load_checkpoint(path)
-    return {"config": ckpt["config"], "epochs": len(ckpt["history"]),
-            "last": ckpt["history"][-1] if ckpt["history"] else None,
-            "command": ckpt.get("command", "")}
-
-
-__all__ = ["TrainOptions", "train", "augment", "plot_history", "checkpoint_summary"]
+__all__ = ["TrainOptions", "train", "augment", "plot_history"]

@@ -9,7 +9,6 @@ from scipy.spatial.transform import Rotation
 from perception.crops import crop_affine, make_crop
 from perception.pose import (
     PNP_SOLVERS,
-    axis_error_deg,
     canonical_T_cam_tube,
     model_points,
     mssd_m,
@@ -19,7 +18,7 @@ from perception.pose import (
     triangulate,
 )
 from sim.camera import CameraModel, intrinsics_from_fovy, project_cam
-from sim.transforms import invert_T, make_T
+from sim.transforms import axis_angle_deg, invert_T, make_T
 from sim.tube import SCHEMES, TubeGeometry
 
 G = TubeGeometry()
@@ -52,7 +51,7 @@ def test_pnp_recovers_exact_pose(scheme):
         est = solve_pnp(_project(T, K_WRIST, P), K_WRIST, P)
         assert est is not None
         assert np.linalg.norm(est.centre_cam - T[:3, 3]) < 1e-4
-        assert axis_error_deg(est.axis_cam, T[:3, 2]) < 0.05
+        assert axis_angle_deg(est.axis_cam, T[:3, 2]) < 0.05
         assert est.axis_cam @ T[:3, 2] > 0  # seal end the right way
         assert est.n_inliers == len(P) and est.reprojection_px < 1e-3
 
@@ -126,7 +125,7 @@ def test_triangulation_and_stereo_pose_on_exact_projections():
                 assert np.linalg.norm(X[i] - p) < 1e-4, (k, name)
         T_est, info = solve_stereo(uv["navcam_left"], uv["navcam_right"], left, right, P)
         assert np.linalg.norm(T_est[:3, 3] - T_world[:3, 3]) < 1e-4
-        assert axis_error_deg(T_est[:3, 2], T_world[:3, 2]) < 0.05
+        assert axis_angle_deg(T_est[:3, 2], T_world[:3, 2]) < 0.05
         assert T_est[:3, 2] @ T_world[:3, 2] > 0
 
 
