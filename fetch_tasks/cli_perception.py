@@ -40,16 +40,17 @@ def _kinds(sub: argparse._SubParsersAction, name: str, help: str,
     return kinds
 
 
-def _add_heldout_args(p: argparse.ArgumentParser, workers_default: int) -> None:
-    """The held-out set options shared by ``eval keypoints`` and ``eval compare``."""
+def _add_heldout_args(p: argparse.ArgumentParser, workers_default: int,
+                      kind: str = "keypoints", trained: str = "0..95") -> None:
+    """The held-out set options shared by the ``eval`` commands."""
     p.add_argument("--seed", type=int, default=900000,
-                   help="first held-out seed (default 900000; training used 0..95)")
+                   help=f"first held-out seed (default 900000; training used {trained})")
     p.add_argument("--n", type=int, default=10, help="scenes per scenario (default 10)")
     p.add_argument("--scenarios", type=_scenarios, default=list(DEFAULT_TRAIN_SCENARIOS),
                    help="scenarios (default: all shipped)")
     p.add_argument("--data", type=Path, default=None,
-                   help="where the held-out crops are rendered / cached "
-                   "(default: out/eval-keypoints-S-N)")
+                   help=f"where the held-out {'crops' if kind == 'keypoints' else 'frames'} "
+                   f"are rendered / cached (default: out/eval-{kind}-S-N)")
     p.add_argument("--workers", type=int, default=workers_default,
                    help=f"renderer processes (default {workers_default})")
 
@@ -89,6 +90,33 @@ def add_dataset(sub: argparse._SubParsersAction, workers_default: int) -> None:
     k.add_argument("--workers", type=int, default=workers_default,
                    help=f"parallel renderer processes (default {workers_default})")
     k.set_defaults(func=_cmd_dataset_keypoints)
+    d = kinds.add_parser(
+        "detector", help="full NavCam and wrist frames with visible-part tube boxes",
+        description="Renders every (scenario, seed) scene: the NavCam pair, --wrist-views "
+        "wrist views at look poses and --negatives tube-free frames (rocks only), resized to "
+        "416x312 with each tube's visible-part box; tubes under 30%% visible or under 10 px "
+        "are marked ignore. Re-running the same command resumes an interrupted generation.")
+    d.add_argument("--scenarios", type=_scenarios, default=list(DEFAULT_TRAIN_SCENARIOS),
+                   help="scenario names, comma- or space-separated (default: all shipped)")
+    d.add_argument("--seeds", type=_seeds, required=True, help="scene seeds A:B (B exclusive)")
+    d.add_argument("--out", type=Path, required=True, help="dataset folder (created or resumed)")
+    d.add_argument("--wrist-views", type=int, default=4, help="wrist views per scene (default 4)")
+    d.add_argument("--negatives", type=int, default=2, choices=(0, 1, 2),
+                   help="tube-free frames per scene (default 2: NavCam left and a wrist view)")
+    d.add_argument("--workers", type=int, default=workers_default,
+                   help=f"parallel renderer processes (default {workers_default})")
+    d.set_defaults(func=_cmd_dataset_detector)
+
+
+def _cmd_dataset_detector(args: argparse.Namespace) -> int:
+    from fetch_tasks.views import wrist_look_qs
+    from perception.detector_data import generate
+
+    meta = generate(args.scenarios, list(args.seeds), args.out, workers=args.workers,
+                    wrist_poser=wrist_look_qs, n_wrist=args.wrist_views,
+                    negatives=args.negatives, command=_command_line())
+    print(f"{args.out}: {meta['n_frames']} frames (manifest.jsonl)")
+    return 0
 
 
 def _cmd_dataset_keypoints(args: argparse.Namespace) -> int:
@@ -134,15 +162,63 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     k.add_argument("--resume", action="store_true", help="continue from CKPT.resume.pt")
     k.add_argument("--force", action="store_true", help="overwrite an existing CKPT")
     k.set_defaults(func=_cmd_train_keypoints)
+    d = kinds.add_parser(
+        "detector", help="the stage-1 tube detector (YOLOv3-tiny shaped), from scratch",
+        description="Trains the detector with a progress bar, augmentation and COCO AP on "
+        "held-out scenes each epoch; keeps the best epoch in CKPT (plus CKPT's .png curves), "
+        "the latest state in CKPT.resume.pt for --resume, and stops early after --patience "
+        "epochs without a better validation AP@0.5.")
+    d.add_argument("--data", type=Path, required=True, help="dataset folder (dataset detector)")
+    d.add_argument("--out", type=Path, required=True, help="checkpoint path (.pt)")
+    d.add_argument("--epochs", type=int, default=30, help="epochs at most (default 30)")
+    d.add_argument("--patience", type=int, default=8,
+                   help="early stop after this many epochs without a better AP@0.5 (default 8)")
+    d.add_argument("--batch-size", type=int, default=16, help="batch size (default 16)")
+    d.add_argument("--width", type=float, default=0.25,
+                   help="filter multiplier (default 0.25; 1.0 = the paper's)")
+    d.add_argument("--input-size", type=int, default=416,
+                   help="network input side in px, a multiple of 32 (default 416, the paper's)")
+    d.add_argument("--lr", type=float, default=1e-3, help="peak Adam learning rate (1e-3)")
+    d.add_argument("--threads", type=int, default=0, help="torch threads (default: all)")
+    d.add_argument("--seed", type=int, default=0, help="initialisation and shuffling seed")
+    d.add_argument("--resume", action="store_true", help="continue from CKPT.resume.pt")
+    d.add_argument("--force", action="store_true", help="overwrite an existing CKPT")
+    d.set_defaults(func=_cmd_train_detector)
 
 
-def _cmd_train_keypoints(args: argparse.Namespace) -> int:
-    from perception.train import TrainOptions, train
+def _refuse_existing(args: argparse.Namespace) -> None:
     from sim.errors import FetchbenchError
 
     if args.out.exists() and not (args.resume or args.force):
         raise FetchbenchError(f"{args.out} exists; pass --resume to continue it or --force to "
                               "start over")
+
+
+def _cmd_train_detector(args: argparse.Namespace) -> int:
+    from perception.detector_train import DetectorTrainOptions, train
+
+    _refuse_existing(args)
+    try:
+        opts = DetectorTrainOptions(width=args.width, input_size=args.input_size,
+                                    epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+                                    patience=args.patience, seed=args.seed, threads=args.threads)
+        from perception.detector import DetectorConfig
+
+        DetectorConfig(width=args.width, input_size=args.input_size)
+    except ValueError as exc:
+        raise SystemExit(f"fetchbench train detector: {exc}") from None
+    history = train(args.data, args.out, opts, resume=args.resume, command=_command_line())
+    best = max(history, key=lambda h: h["val_ap50"]) if history else {}
+    print(f"{args.out}: {len(history)} epochs; best validation AP@0.5 "
+          f"{best.get('val_ap50', float('nan')):.3f} (epoch {best.get('epoch')}); "
+          f"curves in {args.out.with_suffix('.png')}")
+    return 0
+
+
+def _cmd_train_keypoints(args: argparse.Namespace) -> int:
+    from perception.train import TrainOptions, train
+
+    _refuse_existing(args)
     opts = TrainOptions(representation=args.representation, scheme=args.scheme,
                         width=args.width, epochs=args.epochs, batch_size=args.batch_size,
                         lr=args.lr, seed=args.seed, threads=args.threads,
@@ -178,6 +254,22 @@ def add_eval(sub: argparse._SubParsersAction, workers_default: int) -> None:
     c.add_argument("--out", type=Path, required=True, help="folder for the table and figure")
     _add_heldout_args(c, workers_default)
     c.set_defaults(func=_cmd_eval_compare)
+    d = kinds.add_parser(
+        "detector", help="COCO AP of the tube detector on held-out frames",
+        description="Renders N scenes per scenario from seed S (NavCam pair, wrist views, "
+        "rock-only frames; cached in --data), runs the detector and reports COCO AP@0.5 and "
+        "AP@[.5:.95] overall, per scenario and camera, recall by visible fraction and "
+        "distance, false positives per rock-only frame, and a precision-recall curve PNG.")
+    d.add_argument("--weights", type=Path, default=None,
+                   help="checkpoint (default: the shipped perception/weights/detector.pt)")
+    _add_heldout_args(d, workers_default, "detector", "0..63")
+    d.add_argument("--threshold", type=float, default=None,
+                   help="operating score threshold for recall / false positives "
+                   "(default: the detector's, 0.25)")
+    d.add_argument("--json", type=Path, default=None, help="write the report here")
+    d.add_argument("--pr", type=Path, default=None,
+                   help="precision-recall PNG (default: next to --json, else none)")
+    d.set_defaults(func=_cmd_eval_detector)
 
 
 def _cmd_eval_keypoints(args: argparse.Namespace) -> int:
@@ -194,6 +286,33 @@ def _cmd_eval_keypoints(args: argparse.Namespace) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=1))
         print(f"wrote {args.json}")
+    return 0
+
+
+def _cmd_eval_detector(args: argparse.Namespace) -> int:
+    from fetch_tasks.views import wrist_look_qs
+    from perception.detector import DEFAULT_WEIGHTS, TubeDetector
+    from perception.detector_data import generate, load
+    from perception.detector_eval import evaluate, format_table, plot_pr, write_json
+
+    weights = args.weights or DEFAULT_WEIGHTS
+    kwargs = {} if args.threshold is None else {"score_threshold": args.threshold}
+    detector = TubeDetector.load(weights, **kwargs)
+    seeds = range(args.seed, args.seed + args.n)
+    _warn_overlap(detector.train_data, seeds)
+    data = args.data or Path(f"out/eval-detector-{args.seed}-{args.n}")
+    generate(args.scenarios, list(seeds), data, workers=args.workers,
+             wrist_poser=wrist_look_qs, command=_command_line())
+    report = evaluate(detector, load(data, scenarios=args.scenarios), progress=True)
+    report = {"weights": str(weights), "seeds": [seeds.start, seeds.stop], **report}
+    print(format_table(report))
+    if args.json:
+        write_json(report, args.json)
+        print(f"wrote {args.json}")
+    pr = args.pr or (args.json.with_suffix(".png") if args.json else None)
+    if pr:
+        plot_pr(report, pr)
+        print(f"wrote {pr}")
     return 0
 
 

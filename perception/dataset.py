@@ -139,34 +139,48 @@ def render_scene_crops(scenario_name: str, seed: int, renderer, *, wrist_poser: 
     return records
 
 
-def _write_shard(out: Path, chunk: Chunk, records: list[dict]) -> int:
+def write_shard(out: Path, name: str, records: list[dict], keys: Sequence[str],
+                line: Callable[[int, dict], dict]) -> int:
+    """Writes ``shards/NAME.npz`` (the arrays ``keys`` of ``records``) and ``NAME.jsonl``.
+
+    Both go to temporary names first; the ``.npz`` is renamed last, so its
+    presence marks the chunk complete.
+    """
     shards = out / "shards"
     shards.mkdir(parents=True, exist_ok=True)
     arrays = {}
-    for key in SHARD_ARRAYS:
+    for key in keys:
         vals = [r[key] for r in records]
         if key == "scenario":
             arrays[key] = np.array(vals, dtype="U32")
         else:
             arrays[key] = np.stack([np.asarray(v) for v in vals]) if vals else np.zeros((0,))
-    tmp = shards / f".{chunk.name}.tmp.npz"
+    tmp = shards / f".{name}.tmp.npz"
     np.savez_compressed(tmp, **arrays)
-    lines = []
-    inv_codes = {v: k for k, v in CAMERA_CODES.items()}
-    for i, r in enumerate(records):
-        lines.append(json.dumps({
-            "shard": chunk.name, "index": i, "scenario": r["scenario"], "seed": int(r["seed"]),
-            "camera": inv_codes[int(r["camera"])], "view": int(r["view"]), "tube": int(r["tube"]),
-            "jitter": int(r["jitter"]), "K": np.round(r["K"], 4).tolist(),
-            "T_cam_tube": np.round(r["T_cam_tube"], 6).tolist(),
-            "visible_fraction": round(float(r["visible_fraction"]), 4),
-            **{f"keypoints_{s}": np.round(r[f"kp_{s}"], 3).tolist() for s in SCHEMES},
-            **{f"visible_{s}": r[f"vis_{s}"].tolist() for s in SCHEMES}}))
-    tmp_j = shards / f".{chunk.name}.tmp.jsonl"
-    tmp_j.write_text("".join(line + "\n" for line in lines))
-    os.replace(tmp_j, shards / f"{chunk.name}.jsonl")
-    os.replace(tmp, shards / f"{chunk.name}.npz")  # last: its presence marks the chunk done
+    tmp_j = shards / f".{name}.tmp.jsonl"
+    tmp_j.write_text("".join(json.dumps({"shard": name, "index": i, **line(i, r)}) + "\n"
+                             for i, r in enumerate(records)))
+    os.replace(tmp_j, shards / f"{name}.jsonl")
+    os.replace(tmp, shards / f"{name}.npz")
     return len(records)
+
+
+INV_CAMERA_CODES = {v: k for k, v in CAMERA_CODES.items()}
+
+
+def _crop_line(i: int, r: dict) -> dict:
+    return {
+        "scenario": r["scenario"], "seed": int(r["seed"]),
+        "camera": INV_CAMERA_CODES[int(r["camera"])], "view": int(r["view"]),
+        "tube": int(r["tube"]), "jitter": int(r["jitter"]), "K": np.round(r["K"], 4).tolist(),
+        "T_cam_tube": np.round(r["T_cam_tube"], 6).tolist(),
+        "visible_fraction": round(float(r["visible_fraction"]), 4),
+        **{f"keypoints_{s}": np.round(r[f"kp_{s}"], 3).tolist() for s in SCHEMES},
+        **{f"visible_{s}": r[f"vis_{s}"].tolist() for s in SCHEMES}}
+
+
+def _write_shard(out: Path, chunk: Chunk, records: list[dict]) -> int:
+    return write_shard(out, chunk.name, records, SHARD_ARRAYS, _crop_line)
 
 
 _WORKER: dict = {}
@@ -183,11 +197,11 @@ def _worker_init() -> None:
 
 
 def _do_chunk(args) -> tuple[str, int, int]:
-    chunk, out, options = args
+    chunk, out, render, write, options = args
     records = []
     for seed in chunk.seeds:
-        records += render_scene_crops(chunk.scenario, seed, _WORKER["renderer"], **options)
-    return chunk.name, _write_shard(Path(out), chunk, records), len(chunk.seeds)
+        records += render(chunk.scenario, seed, _WORKER["renderer"], **options)
+    return chunk.name, write(Path(out), chunk, records), len(chunk.seeds)
 
 
 def generate(scenarios: Sequence[str], seeds: Sequence[int], out_dir: str | Path, *,
@@ -198,58 +212,82 @@ def generate(scenarios: Sequence[str], seeds: Sequence[int], out_dir: str | Path
 
     Returns ``dataset.json``'s content plus ``n_crops``, the crops in the manifest.
     """
+    meta = generate_shards(
+        "keypoints", scenarios, seeds, out_dir, render=render_scene_crops, write=_write_shard,
+        options={"wrist_poser": wrist_poser, "n_wrist": n_wrist, "jitters": jitters,
+                 "size": size},
+        settings={"crop_size": size, "n_wrist": n_wrist, "jitters": jitters},
+        hint="--scenarios, --wrist-views and --jitters", workers=workers, progress=progress,
+        command=command, unit="crops")
+    meta["n_crops"] = meta.pop("n_records")
+    return meta
+
+
+def generate_shards(kind: str, scenarios: Sequence[str], seeds: Sequence[int],
+                    out_dir: str | Path, *, render: Callable[..., list[dict]],
+                    write: Callable[[Path, Chunk, list[dict]], int], options: dict,
+                    settings: dict, hint: str, workers: int = 1, progress: bool = True,
+                    command: str = "", unit: str = "records") -> dict:
+    """Renders (or resumes) a sharded dataset: ``render(scenario, seed, renderer, **options)``
+    gives one scene's records, ``write`` stores one chunk's.
+
+    ``settings`` go to ``dataset.json`` and must agree when resuming or adding
+    seeds (``hint`` names the options that set them). Returns ``dataset.json``'s
+    content plus ``n_records``, the records in the manifest.
+    """
     from sim.scenario import load_scenario
 
     out = Path(out_dir)
     for name in scenarios:
         load_scenario(name)  # fail early on a bad name, with the scenario error
     seeds = list(seeds)
-    meta = {"format_version": FORMAT_VERSION, "kind": "keypoints", "scenarios": list(scenarios),
-            "seed_ranges": _ranges(seeds), "crop_size": size,
-            "n_wrist": n_wrist, "jitters": jitters, "commands": [command]}
+    meta = {"format_version": FORMAT_VERSION, "kind": kind, "scenarios": list(scenarios),
+            "seed_ranges": _ranges(seeds), **settings, "commands": [command]}
     meta_path = out / "dataset.json"
     if meta_path.exists():
         # Resuming, or adding seeds: everything but the seeds must agree.
         old = json.loads(meta_path.read_text())
-        same = {k: old.get(k) for k in ("scenarios", "crop_size", "n_wrist", "jitters")}
-        if same != {k: meta[k] for k in same}:
+        keys = ("kind", "scenarios", *settings)
+        same = {k: old.get(k, kind if k == "kind" else None) for k in keys}
+        if same != {k: meta[k] for k in keys}:
             raise DatasetError(
                 f"{out} holds a dataset made with other options ({same}); resume or extend "
-                f"it with the same --scenarios, --wrist-views and --jitters, or choose another "
-                f"--out")
+                f"it with the same {hint}, or choose another --out")
         old_seeds = [s for a, b in old.get("seed_ranges", []) for s in range(a, b)]
         meta["seed_ranges"] = _ranges(sorted(set(old_seeds) | set(seeds)))
         meta["commands"] = list(dict.fromkeys([*old.get("commands", []), command]))
     out.mkdir(parents=True, exist_ok=True)
     meta_path.write_text(json.dumps(meta, indent=1))
-    chunks = [c for c in plan_chunks(scenarios, seeds)
-              if not (out / "shards" / f"{c.name}.npz").exists()]
-    options = {"wrist_poser": wrist_poser, "n_wrist": n_wrist, "jitters": jitters, "size": size}
-    total_scenes = sum(len(c.seeds) for c in plan_chunks(scenarios, seeds))
+    all_chunks = plan_chunks(scenarios, seeds)
+    chunks = [c for c in all_chunks if not (out / "shards" / f"{c.name}.npz").exists()]
+    total_scenes = sum(len(c.seeds) for c in all_chunks)
     done_scenes = total_scenes - sum(len(c.seeds) for c in chunks)
     from tqdm import tqdm
 
     bar = tqdm(total=total_scenes, initial=done_scenes, unit="scene", disable=not progress,
-               desc="rendering crops")
-    n_crops = 0
-    jobs = [(c, str(out), options) for c in chunks]
+               desc=f"rendering {kind}")
+    n_new = 0
+    jobs = [(c, str(out), render, write, options) for c in chunks]
     if workers <= 1:
         _worker_init()
-        for job in jobs:
-            _, n, k = _do_chunk(job)
-            n_crops += n
-            bar.update(k)
-            bar.set_postfix(crops=n_crops)
+        results = map(_do_chunk, jobs)
+        pool = None
     else:
         import multiprocessing as mp
 
-        with mp.get_context("spawn").Pool(workers, initializer=_worker_init) as pool:
-            for _, n, k in pool.imap_unordered(_do_chunk, jobs):
-                n_crops += n
-                bar.update(k)
-                bar.set_postfix(crops=n_crops)
-    bar.close()
-    return {**meta, "n_crops": write_manifest(out)}
+        pool = mp.get_context("spawn").Pool(workers, initializer=_worker_init)
+        results = pool.imap_unordered(_do_chunk, jobs)
+    try:
+        for _, n, k in results:
+            n_new += n
+            bar.update(k)
+            bar.set_postfix({unit: n_new})
+    finally:
+        if pool is not None:
+            pool.terminate()
+            pool.join()
+        bar.close()
+    return {**meta, "n_records": write_manifest(out)}
 
 
 def _ranges(seeds: Iterable[int]) -> list[list[int]]:
@@ -296,33 +334,49 @@ class CropSet:
 
 def load(data_dir: str | Path, *, scenarios: Sequence[str] | None = None) -> CropSet:
     """Loads every complete shard; corrupt shards are skipped with a warning."""
-    d = Path(data_dir)
-    if not (d / "dataset.json").exists():
-        raise DatasetError(f"{d} is not a keypoint dataset (no dataset.json); make one with "
-                           f"`fetchbench dataset keypoints --out {d}`")
-    paths = sorted((d / "shards").glob("*.npz"))
-    paths = [p for p in paths if not p.name.startswith(".")]
-    if not paths:
-        raise DatasetError(f"{d} has no shards yet; run `fetchbench dataset keypoints` into it")
-    parts: dict[str, list] = {k: [] for k in SHARD_ARRAYS}
-    for p in paths:
-        try:
-            with np.load(p) as z:
-                if len(z["rgb"]) == 0:
-                    continue
-                arrs = {k: z[k] for k in SHARD_ARRAYS}
-        except Exception as exc:  # zipfile / numpy errors: report, never use
-            warnings.warn(f"skipping corrupt shard {p}: {exc}", stacklevel=2)
-            continue
-        for k in SHARD_ARRAYS:
-            parts[k].append(arrs[k])
-    if not parts["rgb"]:
-        raise DatasetError(f"{d}: no readable crops")
-    arrays = {k: np.concatenate(v) for k, v in parts.items()}
-    cs = CropSet(arrays)
+    cs = CropSet(load_shards(data_dir, "keypoints", SHARD_ARRAYS, "rgb"))
     if scenarios:
         cs = cs.subset(np.isin(cs.arrays["scenario"], list(scenarios)))
     return cs
+
+
+def load_shards(data_dir: str | Path, kind: str, keys: Sequence[str],
+                first: str) -> dict[str, np.ndarray]:
+    """The concatenated arrays ``keys`` of a ``kind`` dataset's complete shards.
+
+    A shard that cannot be read is skipped with a warning naming it; a folder
+    that is not such a dataset, or has nothing readable, stops with a
+    :class:`DatasetError`. ``first`` is the array whose length counts records.
+    """
+    d = Path(data_dir)
+    meta = d / "dataset.json"
+    if not meta.exists():
+        raise DatasetError(f"{d} is not a {kind} dataset (no dataset.json); make one with "
+                           f"`fetchbench dataset {kind} --out {d}`")
+    try:
+        found = json.loads(meta.read_text()).get("kind", "keypoints")
+    except (json.JSONDecodeError, AttributeError) as exc:
+        raise DatasetError(f"{meta} is not readable JSON ({exc}); re-create the folder") from None
+    if found != kind:
+        raise DatasetError(f"{d} holds a {found} dataset, not a {kind} one")
+    paths = [p for p in sorted((d / "shards").glob("*.npz")) if not p.name.startswith(".")]
+    if not paths:
+        raise DatasetError(f"{d} has no shards yet; run `fetchbench dataset {kind}` into it")
+    parts: dict[str, list] = {k: [] for k in keys}
+    for p in paths:
+        try:
+            with np.load(p) as z:
+                if len(z[first]) == 0:
+                    continue
+                arrs = {k: z[k] for k in keys}
+        except Exception as exc:  # zipfile / numpy errors: report, never use
+            warnings.warn(f"skipping corrupt shard {p}: {exc}", stacklevel=3)
+            continue
+        for k in keys:
+            parts[k].append(arrs[k])
+    if not parts[first]:
+        raise DatasetError(f"{d}: no readable records")
+    return {k: np.concatenate(v) for k, v in parts.items()}
 
 
 def split_by_scene(crops: CropSet, val_fraction: float = 0.1,

@@ -46,21 +46,23 @@ class KeypointPrediction:
     maps: np.ndarray
 
 
-def load_checkpoint(path: str | Path) -> dict:
+def load_checkpoint(path: str | Path, fmt: str = CHECKPOINT_FORMAT, what: str = "keypoint",
+                    train_command: str = "`fetchbench train keypoints`") -> dict:
+    """A fetchbench checkpoint of format ``fmt``, loaded without executing any code."""
     import torch
 
     p = Path(path)
     if not p.is_file():
-        raise WeightsError(f"keypoint weights {p} not found; train them with "
-                           "`fetchbench train keypoints` or omit --weights for the shipped ones")
+        raise WeightsError(f"{what} weights {p} not found; train them with "
+                           f"{train_command} or omit --weights for the shipped ones")
     try:
         ckpt = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:
-        raise WeightsError(f"{p} is not a readable fetchbench keypoint checkpoint "
+        raise WeightsError(f"{p} is not a readable fetchbench {what} checkpoint "
                            f"({type(exc).__name__}: {str(exc).splitlines()[0][:200]})") from None
-    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-        raise WeightsError(f"{p} is not a fetchbench keypoint checkpoint "
-                           f"(expected format {CHECKPOINT_FORMAT!r})")
+    if not isinstance(ckpt, dict) or ckpt.get("format") != fmt:
+        raise WeightsError(f"{p} is not a fetchbench {what} checkpoint "
+                           f"(expected format {fmt!r})")
     return ckpt
 
 

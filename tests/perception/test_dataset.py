@@ -71,7 +71,7 @@ def test_generation_resumes_and_skips_corrupt_shards(tmp_path, monkeypatch):
 
 
 def test_bad_folders_and_seeds_are_explained(tmp_path):
-    with pytest.raises(DatasetError, match="not a keypoint dataset"):
+    with pytest.raises(DatasetError, match="not a keypoints dataset"):
         load(tmp_path)
     assert parse_seeds("3:6") == range(3, 6) and parse_seeds("4") == range(4, 5)
     with pytest.raises(ValueError, match="A:B"):

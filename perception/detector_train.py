@@ -1,0 +1,399 @@
+"""Training the stage-1 detector from scratch on rendered frames (CPU).
+
+Recipe: Adam (the paper's lr 3e-3 is for fine-tuning COCO weights; from scratch
+here 1e-3 with a warm-up and a cosine decay), YOLOv3's loss with binary
+cross-entropy on objectness and class and a GIoU loss on the boxes; anchors by
+k-means over the training boxes; photometric (gain, contrast, tint, noise, blur)
+and geometric (flip, scale, translation) augmentation on the letterboxed frame.
+
+Positives: for each box, its centre's cell and every anchor whose shape
+IoU with the box is at least ``ASSIGN_IOU`` (the best anchor always). Negatives:
+all other anchors, except those whose prediction already overlaps a box by
+``IGNORE_IOU`` (YOLOv3) and those mostly inside an *ignored* box (too little
+visible to teach or penalise).
+
+Every epoch ends with COCO AP on held-out scenes; the checkpoint keeps the best
+epoch's weights (``CKPT``), ``CKPT.resume.pt`` the latest state for ``--resume``,
+and training stops early when validation AP@0.5 has not improved for
+``patience`` epochs.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from perception.dataset import split_by_scene
+from perception.detector import (
+    CHECKPOINT_FORMAT,
+    CHECKPOINT_VERSION,
+    DEFAULT_ANCHORS,
+    N_ANCHORS,
+    STRIDE,
+    DetectorConfig,
+    TinyYolo,
+    decode_outputs,
+    kmeans_anchors,
+    letterbox,
+)
+from perception.detector_data import FrameSet, load
+from perception.train import _atomic_save
+from perception.unet import n_parameters
+
+ASSIGN_IOU = 0.3
+IGNORE_IOU = 0.5
+BOX_GAIN = 5.0
+MIN_AUG_BOX_PX = 2.0
+
+
+@dataclass(frozen=True)
+class DetectorTrainOptions:
+    width: float = 0.25
+    input_size: int = 416
+    epochs: int = 30
+    batch_size: int = 16
+    lr: float = 1e-3
+    val_fraction: float = 0.1
+    patience: int = 8
+    seed: int = 0
+    threads: int = 0  # 0: torch's default
+    max_train_frames: int = 0  # 0: all
+    augment: bool = True
+
+
+# -- data -------------------------------------------------------------------------------
+def frame_targets(frames: FrameSet, i: int, size: int) -> tuple[np.ndarray, np.ndarray,
+                                                                 np.ndarray]:
+    """Frame ``i`` letterboxed to ``size``: image, boxes in input px, ignore flags."""
+    img, scale, (px, py) = letterbox(frames.arrays["image"][i], size)
+    boxes, ignore = frames.boxes(i)
+    return img, boxes * scale + [px, py, px, py], ignore.copy()
+
+
+def augment(img: np.ndarray, boxes: np.ndarray, ignore: np.ndarray,
+            rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Random flip, scale 0.7-1.4 and shift, then gain, contrast, tint, blur and noise.
+
+    A box cut to less than 40 % of its area by the new frame edge becomes ignored;
+    one that leaves the frame or shrinks under 2 px is dropped.
+    """
+    S = img.shape[0]
+    s = rng.uniform(0.7, 1.4)
+    tx, ty = rng.uniform(-0.2, 0.2, 2) * S + (1 - s) * S / 2
+    flip = rng.random() < 0.5
+    M = np.array([[s * (-1 if flip else 1), 0, tx + (s * S if flip else 0)], [0, s, ty]])
+    out = cv2.warpAffine(img, M, (S, S), flags=cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=(114, 114, 114))
+    if len(boxes):
+        xs = boxes[:, [0, 2]] * M[0, 0] + M[0, 2]
+        ys = boxes[:, [1, 3]] * s + M[1, 2]
+        nb = np.column_stack([xs.min(1), ys.min(1), xs.max(1), ys.max(1)])
+        area = np.prod(nb[:, 2:] - nb[:, :2], axis=1)
+        cb = nb.clip(0, S)
+        carea = np.prod(np.clip(cb[:, 2:] - cb[:, :2], 0, None), axis=1)
+        keep = (np.min(cb[:, 2:] - cb[:, :2], axis=1) >= MIN_AUG_BOX_PX)
+        ignore = ignore | (carea < 0.4 * np.maximum(area, 1e-9))
+        boxes, ignore = cb[keep], ignore[keep]
+    x = out.astype(np.float32)
+    x = (x - x.mean()) * rng.uniform(0.7, 1.3) + x.mean()
+    x = x * rng.uniform(0.65, 1.35) * rng.uniform(0.9, 1.1, 3)
+    if rng.random() < 0.3:
+        x = cv2.GaussianBlur(x, (0, 0), rng.uniform(0.3, 1.2))
+    x = x + rng.normal(0, rng.uniform(0, 6), x.shape)
+    return np.clip(x, 0, 255).astype(np.uint8), boxes, ignore
+
+
+def make_batch(frames: FrameSet, idx: np.ndarray, size: int,
+               rng: np.random.Generator | None):
+    import torch
+
+    imgs, targets = [], []
+    for i in idx:
+        img, boxes, ignore = frame_targets(frames, int(i), size)
+        if rng is not None:
+            img, boxes, ignore = augment(img, boxes, ignore, rng)
+        imgs.append(img)
+        targets.append((boxes.astype(np.float32), ignore.astype(bool)))
+    x = torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2).float() / 255
+    return x, targets
+
+
+# -- loss -------------------------------------------------------------------------------
+def _wh_iou(wh: np.ndarray, anchors: np.ndarray) -> np.ndarray:
+    inter = np.minimum(wh[:, None, 0], anchors[None, :, 0]) * \
+        np.minimum(wh[:, None, 1], anchors[None, :, 1])
+    return inter / (wh[:, None].prod(-1) + anchors[None].prod(-1) - inter)
+
+
+def _giou(a, b):
+    import torch
+
+    lt = torch.max(a[:, :2], b[:, :2])
+    rb = torch.min(a[:, 2:], b[:, 2:])
+    inter = (rb - lt).clamp(min=0).prod(1)
+    area_a = (a[:, 2:] - a[:, :2]).prod(1)
+    area_b = (b[:, 2:] - b[:, :2]).prod(1)
+    union = area_a + area_b - inter
+    iou = inter / union.clamp(min=1e-9)
+    clt = torch.min(a[:, :2], b[:, :2])
+    crb = torch.max(a[:, 2:], b[:, 2:])
+    c = (crb - clt).prod(1).clamp(min=1e-9)
+    return iou - (c - union) / c
+
+
+def _box_overlaps(pred, gt, *, over_pred: bool = False):
+    """(N, 4) x (M, 4) torch xyxy -> (N, M) IoU, or intersection / pred area."""
+    import torch
+
+    lt = torch.max(pred[:, None, :2], gt[None, :, :2])
+    rb = torch.min(pred[:, None, 2:], gt[None, :, 2:])
+    inter = (rb - lt).clamp(min=0).prod(2)
+    ap = (pred[:, 2:] - pred[:, :2]).prod(1)[:, None]
+    if over_pred:
+        return inter / ap.clamp(min=1e-9)
+    ag = (gt[:, 2:] - gt[:, :2]).prod(1)[None, :]
+    return inter / (ap + ag - inter).clamp(min=1e-9)
+
+
+def yolo_loss(raw, anchors, targets: list[tuple[np.ndarray, np.ndarray]]):
+    """YOLOv3's loss, summed per image and averaged over the batch.
+
+    Returns (total, parts) with parts = {"box", "obj", "cls"} floats.
+    """
+    import torch
+    import torch.nn.functional as F  # noqa: N812
+
+    B, A, G, _, _ = raw.shape
+    boxes, _ = decode_outputs(raw, anchors)
+    anchors_np = anchors.detach().numpy()
+    obj_logit, cls_logit = raw[..., 4], raw[..., 5]
+    obj_t = torch.zeros_like(obj_logit)
+    obj_w = torch.ones_like(obj_logit)  # 0 = no objectness loss
+    box_loss = raw.new_zeros(())
+    cls_loss = raw.new_zeros(())
+    for b, (gt, ign) in enumerate(targets):
+        if len(gt) == 0:
+            continue
+        pred = boxes[b].reshape(-1, 4).detach()
+        gt_t = torch.from_numpy(gt)
+        no_neg = torch.zeros(pred.shape[0], dtype=torch.bool)
+        if (~ign).any():
+            no_neg |= _box_overlaps(pred, gt_t[torch.from_numpy(~ign)]).max(1).values > IGNORE_IOU
+        if ign.any():
+            no_neg |= _box_overlaps(pred, gt_t[torch.from_numpy(ign)],
+                                    over_pred=True).max(1).values > 0.5
+        obj_w[b] = (~no_neg).float().view(A, G, G)
+        pos = gt[~ign]
+        if len(pos) == 0:
+            continue
+        wh = np.maximum(pos[:, 2:] - pos[:, :2], 1e-3)
+        ious = _wh_iou(wh, anchors_np)
+        cx = ((pos[:, 0] + pos[:, 2]) / 2 / STRIDE).astype(int).clip(0, G - 1)
+        cy = ((pos[:, 1] + pos[:, 3]) / 2 / STRIDE).astype(int).clip(0, G - 1)
+        sel_a, sel_i, sel_j, sel_g = [], [], [], []
+        for g in range(len(pos)):
+            anchors_g = set(np.flatnonzero(ious[g] >= ASSIGN_IOU).tolist())
+            anchors_g.add(int(np.argmax(ious[g])))
+            for a in sorted(anchors_g):
+                sel_a.append(a)
+                sel_i.append(cy[g])
+                sel_j.append(cx[g])
+                sel_g.append(g)
+        ia, ii, ij = (torch.tensor(v) for v in (sel_a, sel_i, sel_j))
+        obj_t[b, ia, ii, ij] = 1.0
+        obj_w[b, ia, ii, ij] = 1.0
+        pb = boxes[b, ia, ii, ij]
+        tb = torch.from_numpy(pos[sel_g])
+        box_loss = box_loss + (1.0 - _giou(pb, tb)).sum()
+        cls_loss = cls_loss + F.binary_cross_entropy_with_logits(
+            cls_logit[b, ia, ii, ij], torch.ones(len(sel_a)), reduction="sum")
+    obj_loss = (F.binary_cross_entropy_with_logits(obj_logit, obj_t, reduction="none")
+                * obj_w).sum()
+    total = (BOX_GAIN * box_loss + obj_loss + cls_loss) / B
+    return total, {"box": box_loss.item() / B, "obj": obj_loss.item() / B,
+                   "cls": cls_loss.item() / B}
+
+
+# -- training ---------------------------------------------------------------------------
+def _fixed(options: dict) -> dict:
+    """The options a resumed run must share (the epoch count may grow)."""
+    return {k: v for k, v in options.items() if k not in ("epochs", "threads", "patience")}
+
+
+def training_anchors(frames: FrameSet, idx: np.ndarray, size: int) -> np.ndarray:
+    """k-means anchors (input pixels) over the non-ignored training boxes."""
+    wh = []
+    for i in idx:
+        _, boxes, ignore = frame_targets(frames, int(i), size)
+        wh.append(boxes[~ignore, 2:] - boxes[~ignore, :2])
+    wh = np.concatenate(wh) if wh else np.zeros((0, 2))
+    if len(wh) < 10 * N_ANCHORS:
+        warnings.warn(f"only {len(wh)} training boxes: using the default anchors instead of "
+                      "k-means", stacklevel=2)
+        return np.array(DEFAULT_ANCHORS) * size / 416
+    return kmeans_anchors(wh)
+
+
+def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, *,
+          resume: bool = False, progress: bool = True, command: str = "") -> list[dict]:
+    """Trains (or resumes) the detector; returns the per-epoch history."""
+    import torch
+    from tqdm import tqdm
+
+    if options.threads:
+        torch.set_num_threads(options.threads)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    resume_path = out.with_name(out.stem + ".resume.pt")
+    frames = load(data_dir)
+    train_idx, val_idx = split_by_scene(frames, options.val_fraction, seed=options.seed)
+    if options.max_train_frames:
+        train_idx = train_idx[:options.max_train_frames]
+    S = options.input_size
+    state = None
+    if resume and resume_path.exists():
+        state = torch.load(resume_path, map_location="cpu", weights_only=True)
+        if _fixed(state.get("options", {})) != _fixed(asdict(options)):
+            raise ValueError(f"{resume_path} was trained with other options "
+                             f"({state.get('options')}); drop --resume or change --out")
+        anchors = np.array(state["config"]["anchors"])
+    else:
+        anchors = training_anchors(frames, train_idx, S)
+    config = DetectorConfig(width=options.width, input_size=S,
+                            anchors=tuple(map(tuple, anchors.tolist())))
+    torch.manual_seed(options.seed)
+    net = TinyYolo(config)
+    opt = torch.optim.Adam(net.parameters(), lr=options.lr, weight_decay=5e-5)
+    history: list[dict] = []
+    start_epoch = 0
+    best = {"ap50": -1.0}
+    if state is not None:
+        net.load_state_dict(state["state_dict"])
+        opt.load_state_dict(state["optimizer"])
+        history = list(state["history"])
+        start_epoch = int(state["epoch"])
+        best = dict(state["best"])
+    steps = math.ceil(len(train_idx) / options.batch_size)
+    total = steps * options.epochs
+    warmup = min(steps, 300)
+
+    def lr_at(step: int) -> float:
+        if step < warmup:
+            return options.lr * (step + 1) / warmup
+        return options.lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * step / total)))
+
+    rng = np.random.default_rng([options.seed, start_epoch])
+    for epoch in range(start_epoch, options.epochs):
+        if history and epoch - best.get("epoch", 0) >= options.patience:
+            if progress:
+                tqdm.write(f"early stop: no better validation AP@0.5 since epoch "
+                           f"{best['epoch']}")
+            break
+        net.train()
+        t0 = time.perf_counter()
+        order = rng.permutation(train_idx)
+        sums = {"loss": 0.0, "box": 0.0, "obj": 0.0, "cls": 0.0}
+        n = 0
+        bar = tqdm(range(steps), desc=f"epoch {epoch + 1}/{options.epochs}", unit="batch",
+                   disable=not progress, leave=False)
+        for s in bar:
+            b = order[s * options.batch_size:(s + 1) * options.batch_size]
+            x, targets = make_batch(frames, b, S, rng if options.augment else None)
+            for group in opt.param_groups:
+                group["lr"] = lr_at(epoch * steps + s)
+            loss, parts = yolo_loss(net(x), net.anchors, targets)
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+            opt.step()
+            sums["loss"] += loss.item() * len(b)
+            for k, v in parts.items():
+                sums[k] += v * len(b)
+            n += len(b)
+            bar.set_postfix(loss=f"{sums['loss'] / n:.3f}")
+        train_s = time.perf_counter() - t0
+        val = validate(net, frames, val_idx) if len(val_idx) else {"ap50": float("nan"),
+                                                                    "ap50_95": float("nan")}
+        rec = {"epoch": epoch + 1, "train_loss": sums["loss"] / max(n, 1),
+               **{f"train_{k}": sums[k] / max(n, 1) for k in ("box", "obj", "cls")},
+               "val_ap50": val["ap50"],
+               "val_ap50_95": val["ap50_95"], "train_s": round(train_s, 1),
+               "frames_per_s": round(n / train_s, 2)}
+        history.append(rec)
+        improved = not (rec["val_ap50"] <= best["ap50"])  # nan (no validation) counts
+        if improved:
+            best = {"ap50": rec["val_ap50"] if rec["val_ap50"] == rec["val_ap50"] else -1.0,
+                    "epoch": epoch + 1}
+        if progress:
+            tqdm.write(f"epoch {epoch + 1}: train loss {rec['train_loss']:.3f}  val AP@0.5 "
+                       f"{rec['val_ap50']:.3f}  AP@[.5:.95] {rec['val_ap50_95']:.3f}  "
+                       f"({rec['frames_per_s']:.1f} frames/s){'  best' if improved else ''}")
+        ckpt_common = {"config": config.to_json(), "history": history, "command": command,
+                       "data": str(data_dir), "n_train": int(len(train_idx)),
+                       "n_val": int(len(val_idx)), "n_parameters": n_parameters(net)}
+        if improved:
+            _atomic_save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
+                          "state_dict": net.state_dict(), "best_epoch": epoch + 1,
+                          **ckpt_common}, out)
+        else:  # keep the best weights, update the history
+            ckpt = torch.load(out, map_location="cpu", weights_only=True)
+            ckpt.update(ckpt_common)
+            _atomic_save(ckpt, out)
+        _atomic_save({"config": config.to_json(), "state_dict": net.state_dict(),
+                      "optimizer": opt.state_dict(), "history": history, "epoch": epoch + 1,
+                      "best": best, "options": asdict(options)}, resume_path)
+        plot_history(history, out.with_suffix(".png"))
+    return history
+
+
+def validate(net: TinyYolo, frames: FrameSet, idx: np.ndarray, batch: int = 16) -> dict:
+    """COCO AP of ``net`` on frames ``idx`` (at the stored resolution)."""
+    from perception.detector import TubeDetector
+    from perception.detector_eval import coco_ap
+
+    det = TubeDetector(net, score_threshold=0.001)
+    preds = []
+    for k in range(0, len(idx), batch):
+        imgs = [frames.arrays["image"][int(i)] for i in idx[k:k + batch]]
+        preds += det.detect(imgs)
+    net.train()
+    gts = [frames.boxes(int(i)) for i in idx]
+    return coco_ap(gts, preds)
+
+
+def plot_history(history: list[dict], path: Path) -> None:
+    """Loss curves and validation AP per epoch."""
+    import os
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ep = [h["epoch"] for h in history]
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.4))
+    for k, style in (("train_loss", "o-"), ("train_box", "--"), ("train_obj", "--"),
+                     ("train_cls", ":")):
+        ax[0].plot(ep, [h[k] for h in history], style, label=k.replace("train_", "train "))
+    ax[0].set_xlabel("epoch")
+    ax[0].set_ylabel("loss per frame")
+    ax[0].set_yscale("log")
+    ax[0].legend(fontsize=8)
+    ax[1].plot(ep, [h["val_ap50"] for h in history], "o-", label="AP@0.5")
+    ax[1].plot(ep, [h["val_ap50_95"] for h in history], "s-", label="AP@[.5:.95]")
+    ax[1].set_xlabel("epoch")
+    ax[1].set_ylabel("validation AP")
+    ax[1].set_ylim(0, 1)
+    ax[1].legend()
+    fig.suptitle("tube detector")
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)

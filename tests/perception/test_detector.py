@@ -1,0 +1,163 @@
+"""Stage 1: the detector's layers, box coding, NMS, letterbox, anchors, AP, weights, training."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from perception.detector import (
+    CHECKPOINT_FORMAT,
+    DetectorConfig,
+    Detection,
+    TinyYolo,
+    TubeDetector,
+    decode_outputs,
+    encode_box,
+    kmeans_anchors,
+    letterbox,
+    nms,
+)
+from perception.detector_eval import coco_ap, match
+from perception.keypoints import WeightsError
+
+# The paper's table at 416 x 416: (filters, output side) after each module.
+PAPER_SHAPES = [(16, 208), (32, 104), (64, 52), (128, 26), (256, 13), (512, 13), (1024, 13),
+                (256, 13), (512, 13)]
+
+
+def test_layer_shapes_match_the_paper():
+    net = TinyYolo(DetectorConfig(width=1.0, input_size=416))
+    shapes = []
+    x = torch.zeros(1, 3, 416, 416)
+    mods = list(net.features)
+    for k, m in enumerate(mods):
+        x = m(x)
+        ends_ckbm = isinstance(m, torch.nn.MaxPool2d)
+        ends_ckb = isinstance(m, torch.nn.LeakyReLU) and (
+            k + 1 == len(mods) or not isinstance(mods[k + 1], (torch.nn.MaxPool2d,
+                                                              torch.nn.ZeroPad2d)))
+        if ends_ckbm or ends_ckb:
+            shapes.append((x.shape[1], x.shape[2]))
+    assert shapes == PAPER_SHAPES
+    assert [m.kernel_size for m in mods if isinstance(m, torch.nn.Conv2d)] == \
+        [(3, 3)] * 7 + [(1, 1), (3, 3)]
+    assert [m.stride for m in mods if isinstance(m, torch.nn.MaxPool2d)] == [2] * 5 + [1]
+    assert net.head.kernel_size == (1, 1) and net.head.out_channels == 36
+    out = net(torch.zeros(2, 3, 416, 416))
+    assert out.shape == (2, 6, 13, 13, 6)
+    # The width multiplier scales every layer but the 36-channel head.
+    half = TinyYolo(DetectorConfig(width=0.5, input_size=320))
+    assert half.config.filters() == tuple(f // 2 for f, _ in PAPER_SHAPES)
+    assert half(torch.zeros(1, 3, 320, 320)).shape == (1, 6, 10, 10, 6)
+
+
+def test_config_rejects_bad_sizes():
+    with pytest.raises(ValueError, match="multiple of 32"):
+        DetectorConfig(input_size=400)
+    with pytest.raises(ValueError, match="6 anchors"):
+        DetectorConfig(anchors=((1, 1),))
+
+
+@pytest.mark.parametrize("box,anchor", [((37.0, 50.5, 61.0, 58.0), 3),
+                                        ((300.2, 10.0, 412.0, 200.0), 5),
+                                        ((0.5, 0.5, 4.0, 9.0), 0)])
+def test_box_encode_decode_round_trip(box, anchor):
+    anchors = torch.tensor(DetectorConfig().anchors)
+    i, j, t = encode_box(np.array(box), tuple(anchors[anchor].tolist()))
+    raw = torch.zeros(1, 6, 13, 13, 6)
+    raw[0, anchor, i, j, :4] = torch.from_numpy(t).float()
+    boxes, _ = decode_outputs(raw, anchors)
+    np.testing.assert_allclose(boxes[0, anchor, i, j].numpy(), box, atol=1e-3)
+
+
+def test_nms_keeps_the_best_of_overlapping_boxes():
+    boxes = np.array([[10, 10, 50, 30], [12, 11, 52, 31], [11, 9, 49, 29], [100, 100, 120, 140.]])
+    scores = np.array([0.6, 0.9, 0.7, 0.5])
+    keep = nms(boxes, scores, score_threshold=0.1, iou_threshold=0.45)
+    assert keep.tolist() == [1, 3]
+    assert nms(boxes, scores, score_threshold=0.8).tolist() == [1]
+    assert nms(np.zeros((0, 4)), np.zeros(0)).tolist() == []
+
+
+def test_letterbox_maps_boxes_back_to_the_frame():
+    frame = np.zeros((960, 1280, 3), np.uint8)
+    frame[400:440, 600:700] = 255
+    img, scale, (px, py) = letterbox(frame, 416)
+    assert img.shape == (416, 416, 3) and px == 0 and py == 52
+    ys, xs = np.nonzero(img[..., 0] > 127)
+    back = (np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1]) - [px, py, px, py]) / scale
+    np.testing.assert_allclose(back, [600, 400, 700, 440], atol=1 / scale)
+
+
+def test_kmeans_anchors_find_the_clusters():
+    rng = np.random.default_rng(0)
+    centres = np.array([[5, 8], [12, 6], [10, 30], [40, 15], [30, 70], [90, 60.]])
+    wh = np.concatenate([c * rng.uniform(0.95, 1.05, (50, 2)) for c in centres])
+    found = kmeans_anchors(wh, seed=1)
+    np.testing.assert_allclose(found, centres[np.argsort(centres.prod(1))], rtol=0.06)
+
+
+def test_ap_on_a_hand_made_fixture():
+    # Image 1: one tube, found (0.9), plus a false positive (0.8). Image 2: one tube found at
+    # 0.7 and an ignored tube with a confident detection on it (neither TP nor FP).
+    gts = [(np.array([[10, 10, 50, 30.]]), np.array([False])),
+           (np.array([[100, 100, 140, 120.], [0, 0, 20, 20.]]), np.array([False, True]))]
+    preds = [[Detection(np.array([10, 10, 50, 30.]), 0.9),
+              Detection(np.array([200, 200, 240, 220.]), 0.8)],
+             [Detection(np.array([101, 100, 140, 121.]), 0.7),
+              Detection(np.array([2, 2, 12, 12.]), 0.95)]]
+    r = coco_ap(gts, preds)
+    # Ranked: TP, FP, TP -> precision 1 up to recall 0.5, 2/3 at recall 1 (101 points).
+    assert r["ap50"] == pytest.approx((51 + 50 * 2 / 3) / 101, abs=1e-6)
+    assert r["n_tubes"] == 2
+    # At IoU 0.9 and above the shifted second box (IoU 0.905) fails from 0.95: AP@[.5:.95] lower.
+    assert r["ap50_95"] < r["ap50"]
+    # Perfect detections give 1; none give 0.
+    perfect = [[Detection(g[0][0], 0.9)] for g in gts]
+    assert coco_ap(gts, perfect)["ap50"] == pytest.approx(1.0)
+    assert coco_ap(gts, [[], []])["ap50"] == 0.0
+    found = match(gts[0][0], preds[0])
+    assert found.tolist() == [True]
+
+
+def test_bad_detector_weights(tmp_path):
+    with pytest.raises(WeightsError, match="not found"):
+        TubeDetector.load(tmp_path / "none.pt")
+    torch.save({"format": "fetchbench-keypoints", "state_dict": {}}, tmp_path / "k.pt")
+    with pytest.raises(WeightsError, match="not a fetchbench detector checkpoint"):
+        TubeDetector.load(tmp_path / "k.pt")
+    cfg = DetectorConfig(width=0.25)
+    other = TinyYolo(DetectorConfig(width=0.5)).state_dict()
+    torch.save({"format": CHECKPOINT_FORMAT, "config": cfg.to_json(), "state_dict": other},
+               tmp_path / "w.pt")
+    with pytest.raises(WeightsError, match="do not fit the tube detector"):
+        TubeDetector.load(tmp_path / "w.pt")
+    torch.save({"format": CHECKPOINT_FORMAT, "config": cfg.to_json(),
+                "state_dict": TinyYolo(cfg).state_dict()}, tmp_path / "ok.pt")
+    det = TubeDetector.load(tmp_path / "ok.pt")
+    out = det.detect(np.zeros((480, 640, 3), np.uint8))
+    assert isinstance(out, list) and all(isinstance(d, Detection) for d in out)
+
+
+def test_tiny_training_on_rendered_frames_lowers_the_loss(tmp_path):
+    from fetch_tasks.views import wrist_look_qs
+    from perception.detector_data import generate, load
+    from perception.detector_train import DetectorTrainOptions, train
+
+    meta = generate(["nominal"], [11], tmp_path / "d", wrist_poser=wrist_look_qs, n_wrist=2,
+                    negatives=1, progress=False)
+    assert meta["n_frames"] == 5
+    frames = load(tmp_path / "d")
+    assert frames.arrays["negative"].sum() == 1 and frames.arrays["n_boxes"].max() == 1
+    opts = DetectorTrainOptions(width=0.125, input_size=224, epochs=6, batch_size=5, lr=3e-3,
+                                val_fraction=0.0, augment=False, threads=1)
+    with pytest.warns(UserWarning, match="default anchors"):
+        hist = train(tmp_path / "d", tmp_path / "det.pt", opts, progress=False)
+    assert hist[-1]["train_loss"] < 0.7 * hist[0]["train_loss"]
+    assert (tmp_path / "det.png").exists()
+    # Resuming with more epochs continues the history.
+    opts2 = DetectorTrainOptions(**{**opts.__dict__, "epochs": 7})
+    hist2 = train(tmp_path / "d", tmp_path / "det.pt", opts2, resume=True, progress=False)
+    assert [h["epoch"] for h in hist2] == list(range(1, 8))
+    TubeDetector.load(tmp_path / "det.pt")
