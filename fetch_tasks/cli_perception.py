@@ -103,6 +103,11 @@ def add_dataset(sub: argparse._SubParsersAction, workers_default: int) -> None:
     d.add_argument("--wrist-views", type=int, default=4, help="wrist views per scene (default 4)")
     d.add_argument("--negatives", type=int, default=2, choices=(0, 1, 2),
                    help="tube-free frames per scene (default 2: NavCam left and a wrist view)")
+    d.add_argument("--cameras", choices=("all", "navcam", "wrist"), default="all",
+                   help="which cameras' frames (default all)")
+    d.add_argument("--store-scale", type=float, default=0.0,
+                   help="stored pixels per camera pixel (default 0: every frame 416 px "
+                   "wide; 0.65 keeps NavCam tubes twice as large, at 832 x 624)")
     d.add_argument("--workers", type=int, default=workers_default,
                    help=f"parallel renderer processes (default {workers_default})")
     d.set_defaults(func=_cmd_dataset_detector)
@@ -114,7 +119,8 @@ def _cmd_dataset_detector(args: argparse.Namespace) -> int:
 
     meta = generate(args.scenarios, list(args.seeds), args.out, workers=args.workers,
                     wrist_poser=wrist_look_qs, n_wrist=args.wrist_views,
-                    negatives=args.negatives, command=_command_line())
+                    negatives=args.negatives, cameras=args.cameras,
+                    store_scale=args.store_scale, command=_command_line())
     print(f"{args.out}: {meta['n_frames']} frames (manifest.jsonl)")
     return 0
 
@@ -168,7 +174,8 @@ def add_train(sub: argparse._SubParsersAction) -> None:
         "held-out scenes each epoch; keeps the best epoch in CKPT (plus CKPT's .png curves), "
         "the latest state in CKPT.resume.pt for --resume, and stops early after --patience "
         "epochs without a better validation AP@0.5.")
-    d.add_argument("--data", type=Path, required=True, help="dataset folder (dataset detector)")
+    d.add_argument("--data", type=Path, nargs="+", required=True,
+                   help="dataset folder(s) (dataset detector); several are trained on together")
     d.add_argument("--out", type=Path, required=True, help="checkpoint path (.pt)")
     d.add_argument("--epochs", type=int, default=30, help="epochs at most (default 30)")
     d.add_argument("--patience", type=int, default=8,
@@ -178,6 +185,10 @@ def add_train(sub: argparse._SubParsersAction) -> None:
                    help="filter multiplier (default 0.25; 1.0 = the paper's)")
     d.add_argument("--input-size", type=int, default=416,
                    help="network input side in px, a multiple of 32 (default 416, the paper's)")
+    d.add_argument("--frame-scale", type=float, default=0.0,
+                   help="run frames resized by this factor instead of letterboxed to "
+                   "--input-size (0.65: NavCam at 832 x 640, wrist at 416 x 320; frames stored "
+                   "at another scale are skipped); default 0 = letterbox, the paper's")
     d.add_argument("--lr", type=float, default=1e-3, help="peak Adam learning rate (1e-3)")
     d.add_argument("--threads", type=int, default=0, help="torch threads (default: all)")
     d.add_argument("--seed", type=int, default=0, help="initialisation and shuffling seed")
@@ -201,13 +212,15 @@ def _cmd_train_detector(args: argparse.Namespace) -> int:
     try:
         opts = DetectorTrainOptions(width=args.width, input_size=args.input_size,
                                     epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
-                                    patience=args.patience, seed=args.seed, threads=args.threads)
+                                    patience=args.patience, seed=args.seed, threads=args.threads,
+                                    frame_scale=args.frame_scale)
         from perception.detector import DetectorConfig
 
         DetectorConfig(width=args.width, input_size=args.input_size)
     except ValueError as exc:
         raise SystemExit(f"fetchbench train detector: {exc}") from None
-    history = train(args.data, args.out, opts, resume=args.resume, command=_command_line())
+    data = args.data[0] if len(args.data) == 1 else args.data
+    history = train(data, args.out, opts, resume=args.resume, command=_command_line())
     best = max(history, key=lambda h: h["val_ap50"]) if history else {}
     print(f"{args.out}: {len(history)} epochs; best validation AP@0.5 "
           f"{best.get('val_ap50', float('nan')):.3f} (epoch {best.get('epoch')}); "
@@ -293,17 +306,32 @@ def _cmd_eval_detector(args: argparse.Namespace) -> int:
     from fetch_tasks.views import wrist_look_qs
     from perception.detector import DEFAULT_WEIGHTS, TubeDetector
     from perception.detector_data import generate, load
-    from perception.detector_eval import evaluate, format_table, plot_pr, write_json
+    from perception.detector_eval import (
+        evaluate,
+        format_table,
+        pick_examples,
+        plot_examples,
+        plot_pr,
+        write_json,
+    )
 
     weights = args.weights or DEFAULT_WEIGHTS
     kwargs = {} if args.threshold is None else {"score_threshold": args.threshold}
     detector = TubeDetector.load(weights, **kwargs)
     seeds = range(args.seed, args.seed + args.n)
     _warn_overlap(detector.train_data, seeds)
-    data = args.data or Path(f"out/eval-detector-{args.seed}-{args.n}")
-    generate(args.scenarios, list(seeds), data, workers=args.workers,
-             wrist_poser=wrist_look_qs, command=_command_line())
-    report = evaluate(detector, load(data, scenarios=args.scenarios), progress=True)
+    fs = detector.config.frame_scale
+    data = args.data or Path(f"out/eval-detector-{args.seed}-{args.n}" + (f"-x{fs:g}" if fs else ""))
+    if fs:  # NavCam frames at the detector's scale, wrist frames (416 px) beside them
+        folders = [(data / "wrist", {"cameras": "wrist"}),
+                   (data / f"navcam-x{fs:g}", {"cameras": "navcam", "store_scale": fs})]
+    else:
+        folders = [(data, {})]
+    for folder, opts in folders:
+        generate(args.scenarios, list(seeds), folder, workers=args.workers,
+                 wrist_poser=wrist_look_qs, command=_command_line(), **opts)
+    frames = load([f for f, _ in folders], scenarios=args.scenarios)
+    report = evaluate(detector, frames, progress=True)
     report = {"weights": str(weights), "seeds": [seeds.start, seeds.stop], **report}
     print(format_table(report))
     if args.json:
@@ -312,7 +340,9 @@ def _cmd_eval_detector(args: argparse.Namespace) -> int:
     pr = args.pr or (args.json.with_suffix(".png") if args.json else None)
     if pr:
         plot_pr(report, pr)
-        print(f"wrote {pr}")
+        examples = pr.with_name(pr.stem + "_examples.png")
+        plot_examples(detector, frames, pick_examples(frames), examples)
+        print(f"wrote {pr} and {examples}")
     return 0
 
 

@@ -248,7 +248,8 @@ def generate_shards(kind: str, scenarios: Sequence[str], seeds: Sequence[int],
         # Resuming, or adding seeds: everything but the seeds must agree.
         old = json.loads(meta_path.read_text())
         keys = ("kind", "scenarios", *settings)
-        same = {k: old.get(k, kind if k == "kind" else None) for k in keys}
+        defaults = {"kind": kind, "cameras": "all", "store_scale": 0.0}
+        same = {k: old.get(k, defaults.get(k)) for k in keys}
         if same != {k: meta[k] for k in keys}:
             raise DatasetError(
                 f"{out} holds a dataset made with other options ({same}); resume or extend "

@@ -47,13 +47,20 @@ class DetectorConfig:
 
     Attributes:
         width: multiplier on the paper's filter counts (1.0 = the paper's).
-        input_size: side of the square network input in pixels (a multiple of 32).
+        input_size: side of the square network input in pixels (a multiple of 32): the
+            training window, and the letterbox of every frame when ``frame_scale`` is 0.
         anchors: ``N_ANCHORS`` (w, h) priors in input pixels.
+        frame_scale: when > 0, frames are not squeezed into ``input_size`` but resized by
+            this factor (network pixels per camera pixel) and padded to a multiple of 32,
+            so a 1280 x 960 NavCam frame runs at 832 x 640 with 0.65 and its far tubes
+            keep twice the pixels they get in a 416 letterbox; the network is fully
+            convolutional, and a 640 x 480 wrist frame still runs at 416.
     """
 
     width: float = 0.5
     input_size: int = 416
     anchors: tuple[tuple[float, float], ...] = field(default=DEFAULT_ANCHORS)
+    frame_scale: float = 0.0
 
     def __post_init__(self) -> None:
         if self.input_size % STRIDE or self.input_size < 64:
@@ -109,20 +116,19 @@ class TinyYolo(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = self.head(self.features(x))
-        B, _, G, _ = y.shape
-        return y.view(B, N_ANCHORS, N_OUTPUTS, G, G).permute(0, 1, 3, 4, 2)
+        B, _, gh, gw = y.shape
+        return y.view(B, N_ANCHORS, N_OUTPUTS, gh, gw).permute(0, 1, 3, 4, 2)
 
 
 def decode_outputs(raw: torch.Tensor, anchors: torch.Tensor,
                    stride: int = STRIDE) -> tuple[torch.Tensor, torch.Tensor]:
-    """Raw outputs (B, A, G, G, 6) -> boxes (B, A, G, G, 4) xyxy in input pixels, scores.
+    """Raw outputs (B, A, Gh, Gw, 6) -> boxes (B, A, Gh, Gw, 4) xyxy in input pixels, scores.
 
     YOLOv3's parameterisation: centre = (sigmoid(t_xy) + cell) * stride,
     size = anchor * exp(t_wh); score = sigmoid(objectness) * sigmoid(class).
     """
-    G = raw.shape[2]
-    gy, gx = torch.meshgrid(torch.arange(G, dtype=raw.dtype), torch.arange(G, dtype=raw.dtype),
-                            indexing="ij")
+    gy, gx = torch.meshgrid(torch.arange(raw.shape[2], dtype=raw.dtype),
+                            torch.arange(raw.shape[3], dtype=raw.dtype), indexing="ij")
     cx = (torch.sigmoid(raw[..., 0]) + gx) * stride
     cy = (torch.sigmoid(raw[..., 1]) + gy) * stride
     wh = anchors.view(1, -1, 1, 1, 2) * torch.exp(raw[..., 2:4].clamp(max=6.0))
@@ -187,6 +193,25 @@ def letterbox(image: np.ndarray, size: int) -> tuple[np.ndarray, float, tuple[fl
     return canvas, scale, (float(px), float(py))
 
 
+def resize_pad(image: np.ndarray, scale: float) -> tuple[np.ndarray, float, tuple[float, float]]:
+    """Resizes ``image`` by ``scale`` and pads it (grey, centred) to multiples of 32.
+
+    Returns the canvas, the scale and the (x, y) padding, as :func:`letterbox`.
+    """
+    h, w = image.shape[:2]
+    nw, nh = max(1, int(round(w * scale))), max(1, int(round(h * scale)))
+    if (nw, nh) == (w, h):
+        resized = image
+    else:
+        interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
+        resized = cv2.resize(image, (nw, nh), interpolation=interp)
+    cw, ch = -(-nw // STRIDE) * STRIDE, -(-nh // STRIDE) * STRIDE
+    canvas = np.full((ch, cw, 3), PAD_VALUE, np.uint8)
+    px, py = (cw - nw) // 2, (ch - nh) // 2
+    canvas[py:py + nh, px:px + nw] = resized
+    return canvas, nw / w, (float(px), float(py))
+
+
 def kmeans_anchors(wh: np.ndarray, k: int = N_ANCHORS, *, seed: int = 0,
                    iters: int = 100) -> np.ndarray:
     """k-means on box sizes with the 1 - IoU distance (YOLOv2), sorted by area."""
@@ -247,40 +272,57 @@ class TubeDetector:
                                f"({str(exc).splitlines()[0][:200]})") from None
         return cls(net, path=Path(path), train_data=str(ckpt.get("data", "")), **kwargs)
 
-    def raw(self, images: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, list]:
-        """All candidate boxes (B, N, 4) in each frame's pixels and scores (B, N)."""
-        S = self.config.input_size
-        boxes_l = [letterbox(im, S) for im in images]
-        x = torch.from_numpy(np.stack([b[0] for b in boxes_l])).permute(0, 3, 1, 2).float() / 255
-        with torch.inference_mode():
-            boxes, scores = decode_outputs(self.net(x), self.net.anchors)
-        boxes = boxes.reshape(len(images), -1, 4).numpy().astype(float)
-        scores = scores.reshape(len(images), -1).numpy().astype(float)
-        for b, (_, scale, (px, py)) in enumerate(boxes_l):
-            boxes[b] = (boxes[b] - [px, py, px, py]) / scale
-        return boxes, scores, boxes_l
+    def network_input(self, image: np.ndarray, scale: float | None = None):
+        """The canvas the network sees for a frame, its scale and padding.
+
+        ``scale`` (network pixels per frame pixel) overrides the config's rule, e.g.
+        1.0 for frames already stored at the network's scale.
+        """
+        scale = scale or self.config.frame_scale
+        if scale:
+            return resize_pad(image, scale)
+        return letterbox(image, self.config.input_size)
+
+    def raw(self, images: list[np.ndarray],
+            scales: list[float | None] | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+        """All candidate boxes (N, 4) in each frame's pixels and their scores (N,)."""
+        scales = scales or [None] * len(images)
+        inputs = [self.network_input(im, s) for im, s in zip(images, scales, strict=True)]
+        out: list = [None] * len(images)
+        by_shape: dict[tuple, list[int]] = {}
+        for k, (canvas, _, _) in enumerate(inputs):
+            by_shape.setdefault(canvas.shape, []).append(k)
+        for ks in by_shape.values():  # frames of one size run as one batch
+            x = torch.from_numpy(np.stack([inputs[k][0] for k in ks])).permute(0, 3, 1, 2)
+            with torch.inference_mode():
+                boxes, scores = decode_outputs(self.net(x.float() / 255), self.net.anchors)
+            boxes = boxes.reshape(len(ks), -1, 4).numpy().astype(float)
+            scores = scores.reshape(len(ks), -1).numpy().astype(float)
+            for b, k in enumerate(ks):
+                _, scale, (px, py) = inputs[k]
+                out[k] = ((boxes[b] - [px, py, px, py]) / scale, scores[b])
+        return out
 
     def detect(self, images: np.ndarray | list[np.ndarray], *,
-               score_threshold: float | None = None) -> list:
+               score_threshold: float | None = None,
+               scales: list[float | None] | None = None) -> list:
         """Detections per frame (frames: (H, W, 3) uint8 RGB, any size), best first.
 
         One frame gives one list of :class:`Detection`; a list of frames a list of lists.
-
+        ``scales`` (per frame, see :meth:`network_input`) override the config's rule.
         Boxes are clipped to the frame.
         """
         single = isinstance(images, np.ndarray) and images.ndim == 3
         frames = [images] if single else list(images)
         thr = self.score_threshold if score_threshold is None else score_threshold
-        boxes, scores, _ = self.raw(frames)
+        raw = self.raw(frames, scales)
         out = []
-        for b, frame in enumerate(frames):
+        for (bx, sc), frame in zip(raw, frames, strict=True):
             h, w = frame.shape[:2]
-            bx = boxes[b].copy()
             bx[:, [0, 2]] = bx[:, [0, 2]].clip(0, w)
             bx[:, [1, 3]] = bx[:, [1, 3]].clip(0, h)
-            ok = (scores[b] >= thr) & (bx[:, 2] > bx[:, 0]) & (bx[:, 3] > bx[:, 1])
+            ok = (sc >= thr) & (bx[:, 2] > bx[:, 0]) & (bx[:, 3] > bx[:, 1])
             idx = np.flatnonzero(ok)
-            keep = idx[nms(bx[idx], scores[b][idx], score_threshold=thr,
-                           iou_threshold=self.nms_iou)]
-            out.append([Detection(bx[k], float(scores[b][k])) for k in keep])
+            keep = idx[nms(bx[idx], sc[idx], score_threshold=thr, iou_threshold=self.nms_iou)]
+            out.append([Detection(bx[k], float(sc[k])) for k in keep])
         return out[0] if single else out

@@ -43,6 +43,7 @@ from perception.dataset import (
 
 STORE_SIZE = (416, 312)
 MAX_TUBES = 8
+CAMERA_GROUPS = ("all", "navcam", "wrist")
 FRAME_ARRAYS = ("image", "boxes", "ignore", "visible_fraction", "distance_m", "n_boxes",
                 "scale", "camera", "seed", "scenario", "view", "negative")
 
@@ -59,8 +60,14 @@ def _hide_tubes(world) -> None:
 
 def render_scene_frames(scenario_name: str, seed: int, renderer, *,
                         wrist_poser: WristPoser | None, n_wrist: int = 4,
-                        negatives: int = 2) -> list[dict]:
-    """Frames of one scene: NavCam pair, wrist views, tube-free negatives."""
+                        negatives: int = 2, cameras: str = "all",
+                        store_scale: float = 0.0) -> list[dict]:
+    """Frames of one scene: NavCam pair, wrist views, tube-free negatives.
+
+    Args:
+        cameras: 'all', 'navcam' (the pair and its negative only) or 'wrist'.
+        store_scale: stored pixels per frame pixel (0: every frame 416 px wide).
+    """
     from sim.scenario import load_scenario
     from sim.scene import build_scene
     from sim.truth import tube_views
@@ -74,6 +81,8 @@ def render_scene_frames(scenario_name: str, seed: int, renderer, *,
         *[("wrist", v, q, False) for v, q in enumerate(qs)]]
     neg_views = [("navcam_left", 0, None, True)] + ([("wrist", 0, qs[0], True)] if qs else [])
     views += neg_views[:negatives]
+    if cameras != "all":
+        views = [v for v in views if v[0].startswith(cameras)]
     records = []
     for camera, view, q, negative in views:
         world.reset("stow")
@@ -84,8 +93,9 @@ def render_scene_frames(scenario_name: str, seed: int, renderer, *,
         cam = world.camera_model(camera)
         labels = renderer.segmentation(camera)
         rgb = renderer.rgb(camera)
-        scale = STORE_SIZE[0] / cam.width
-        image = cv2.resize(rgb, STORE_SIZE, interpolation=cv2.INTER_AREA)
+        scale = store_scale or STORE_SIZE[0] / cam.width
+        size = (int(round(cam.width * scale)), int(round(cam.height * scale)))
+        image = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
         boxes = np.full((MAX_TUBES, 4), np.nan, np.float32)
         ignore = np.zeros(MAX_TUBES, bool)
         fractions = np.zeros(MAX_TUBES, np.float32)
@@ -126,24 +136,53 @@ def _write_frames(out: Path, chunk: Chunk, records: list[dict]) -> int:
 
 def generate(scenarios, seeds, out_dir: str | Path, *, workers: int = 1,
              wrist_poser: WristPoser | None = None, n_wrist: int = 4, negatives: int = 2,
-             progress: bool = True, command: str = "") -> dict:
+             cameras: str = "all", store_scale: float = 0.0, progress: bool = True,
+             command: str = "") -> dict:
     """Renders (or resumes rendering) a detector dataset; returns ``dataset.json`` plus
-    ``n_frames``."""
+    ``n_frames``.
+
+    Every frame of one dataset must store at one size (shards stack them): mix
+    cameras of different resolutions only with ``store_scale`` 0 (416 px wide),
+    or render them into separate datasets (``cameras``) and train on both.
+    """
+    if cameras not in CAMERA_GROUPS:
+        raise ValueError(f"cameras must be one of {', '.join(CAMERA_GROUPS)}, got {cameras!r}")
     meta = generate_shards(
         "detector", scenarios, seeds, out_dir, render=render_scene_frames, write=_write_frames,
-        options={"wrist_poser": wrist_poser, "n_wrist": n_wrist, "negatives": negatives},
-        settings={"store_size": list(STORE_SIZE), "n_wrist": n_wrist, "negatives": negatives},
-        hint="--scenarios, --wrist-views and --negatives", workers=workers, progress=progress,
-        command=command, unit="frames")
+        options={"wrist_poser": wrist_poser, "n_wrist": n_wrist, "negatives": negatives,
+                 "cameras": cameras, "store_scale": store_scale},
+        settings={"store_size": list(STORE_SIZE), "n_wrist": n_wrist, "negatives": negatives,
+                  "cameras": cameras, "store_scale": store_scale},
+        hint="--scenarios, --wrist-views, --negatives, --cameras and --store-scale",
+        workers=workers, progress=progress, command=command, unit="frames")
     meta["n_frames"] = meta.pop("n_records")
     return meta
 
 
+class ImageList:
+    """Frames of several sizes, indexable like an array (an int, or an index array)."""
+
+    def __init__(self, images: list[np.ndarray]) -> None:
+        self.images = images
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    def __getitem__(self, idx):
+        if isinstance(idx, (int, np.integer)):
+            return self.images[int(idx)]
+        idx = np.asarray(idx)
+        if idx.dtype == bool:
+            idx = np.flatnonzero(idx)
+        return ImageList([self.images[int(i)] for i in idx])
+
+
 @dataclass
 class FrameSet:
-    """All frames of a detector dataset in memory (arrays as in :data:`FRAME_ARRAYS`)."""
+    """All frames of one or more detector datasets in memory (arrays as in
+    :data:`FRAME_ARRAYS`; ``image`` is an :class:`ImageList` when sizes differ)."""
 
-    arrays: dict[str, np.ndarray]
+    arrays: dict
 
     def __len__(self) -> int:
         return len(self.arrays["image"])
@@ -157,9 +196,18 @@ class FrameSet:
         return self.arrays["boxes"][i, :n], self.arrays["ignore"][i, :n]
 
 
-def load(data_dir: str | Path, *, scenarios=None) -> FrameSet:
-    """Loads every complete shard; corrupt shards are skipped with a warning."""
-    fs = FrameSet(load_shards(data_dir, "detector", FRAME_ARRAYS, "image"))
+def load(data_dirs, *, scenarios=None) -> FrameSet:
+    """Loads every complete shard of one dataset folder or a list of them; corrupt shards
+    are skipped with a warning."""
+    dirs = [data_dirs] if isinstance(data_dirs, (str, Path)) else list(data_dirs)
+    parts = [load_shards(d, "detector", FRAME_ARRAYS, "image") for d in dirs]
+    arrays: dict = {k: np.concatenate([p[k] for p in parts]) for k in FRAME_ARRAYS
+                    if k != "image"}
+    if len(parts) == 1:
+        arrays["image"] = parts[0]["image"]
+    else:
+        arrays["image"] = ImageList([im for p in parts for im in p["image"]])
+    fs = FrameSet(arrays)
     if scenarios:
         fs = fs.subset(np.isin(fs.arrays["scenario"], list(scenarios)))
     return fs

@@ -23,6 +23,7 @@ import numpy as np
 from perception.dataset import INV_CAMERA_CODES
 from perception.detector import Detection, TubeDetector, box_iou
 from perception.detector_data import FrameSet
+from perception.detector_train import stored_scales
 
 VISIBLE_BINS = ((0.3, 0.5), (0.5, 0.8), (0.8, 1.01))
 DISTANCE_BINS_M = ((0.0, 0.6), (0.6, 1.7), (1.7, 2.2), (2.2, 9.9))
@@ -95,16 +96,18 @@ def match(boxes: np.ndarray, dets: Sequence[Detection], iou: float = MATCH_IOU) 
 
 def evaluate(detector: TubeDetector, frames: FrameSet, *, batch: int = 8,
              progress: bool = False) -> dict:
-    """The full report on ``frames`` (detections on the stored frames, rescaled to
-    full-resolution pixels for the per-distance figures' box sizes)."""
+    """The full report on ``frames`` (detections on the stored frames, brought to the
+    detector's frame scale when it has one)."""
     from tqdm import tqdm
 
     n = len(frames)
     all_dets: list[list[Detection]] = []
     low = min(0.001, detector.score_threshold)
     for k in tqdm(range(0, n, batch), desc="detecting", unit="batch", disable=not progress):
-        imgs = [frames.arrays["image"][i] for i in range(k, min(n, k + batch))]
-        all_dets += detector.detect(imgs, score_threshold=low)
+        ids = list(range(k, min(n, k + batch)))
+        all_dets += detector.detect([frames.arrays["image"][i] for i in ids],
+                                    score_threshold=low,
+                                    scales=stored_scales(detector, frames, ids))
     op = detector.score_threshold
     op_dets = [[d for d in ds if d.score >= op] for ds in all_dets]
     a = frames.arrays
@@ -225,3 +228,58 @@ def plot_pr(report: dict, path: Path) -> None:
 def write_json(report: dict, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(report, indent=1) + "\n")
+
+
+def pick_examples(frames: FrameSet, n: int = 6, seed: int = 0) -> list[int]:
+    """Positive frames for a picture: alternately NavCam and wrist, across scenarios."""
+    a = frames.arrays
+    rng = np.random.default_rng(seed)
+    out: list[int] = []
+    pos = ~a["negative"].astype(bool)
+    for k in range(n):
+        cams = [0, 1] if k % 2 == 0 else [2]
+        scen = sorted(set(a["scenario"]))[k % len(set(a["scenario"]))]
+        idx = np.flatnonzero(pos & np.isin(a["camera"], cams) & (a["scenario"] == scen))
+        idx = np.setdiff1d(idx, out)
+        if len(idx):
+            out.append(int(rng.choice(idx)))
+    return out
+
+
+def plot_examples(detector: TubeDetector, frames: FrameSet, idx: Sequence[int],
+                  path: Path) -> None:
+    """Frames with the true boxes (green; ignored: grey) and the detections (red, score)."""
+    import os
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    cols = 3
+    rows = max(1, int(np.ceil(len(idx) / cols)))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.3 * rows))
+    for ax in np.atleast_1d(axes).ravel():
+        ax.axis("off")
+    a = frames.arrays
+    for ax, i in zip(np.atleast_1d(axes).ravel(), idx, strict=False):
+        ax.imshow(a["image"][i])
+        boxes, ignore = frames.boxes(i)
+        for b, ign in zip(boxes, ignore, strict=True):
+            ax.add_patch(Rectangle(b[:2], *(b[2:] - b[:2]), fill=False, lw=1.2,
+                                   ec="0.6" if ign else "lime"))
+        for d in detector.detect(a["image"][i], scales=stored_scales(detector, frames, [i])):
+            b = d.box_xyxy
+            ax.add_patch(Rectangle(b[:2], *(b[2:] - b[:2]), fill=False, lw=1.0, ec="red",
+                                   ls="--"))
+            ax.text(b[0], b[1] - 2, f"{d.score:.2f}", color="red", fontsize=7)
+        ax.set_title(f"{a['scenario'][i]} seed {int(a['seed'][i])} "
+                     f"{INV_CAMERA_CODES[int(a['camera'][i])]}", fontsize=8)
+    fig.suptitle("held-out frames: truth (green; grey = ignored) and detections (red)",
+                 fontsize=9)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)

@@ -65,15 +65,58 @@ class DetectorTrainOptions:
     threads: int = 0  # 0: torch's default
     max_train_frames: int = 0  # 0: all
     augment: bool = True
+    frame_scale: float = 0.0  # see DetectorConfig; 0: letterbox every frame to input_size
 
 
 # -- data -------------------------------------------------------------------------------
 def frame_targets(frames: FrameSet, i: int, size: int) -> tuple[np.ndarray, np.ndarray,
                                                                  np.ndarray]:
-    """Frame ``i`` letterboxed to ``size``: image, boxes in input px, ignore flags."""
-    img, scale, (px, py) = letterbox(frames.arrays["image"][i], size)
+    """Frame ``i`` letterboxed to ``size`` (frames larger than ``size`` as they are):
+    image, boxes in input px, ignore flags."""
+    img = frames.arrays["image"][i]
     boxes, ignore = frames.boxes(i)
+    if max(img.shape[:2]) > size:
+        return img, boxes.copy(), ignore.copy()
+    img, scale, (px, py) = letterbox(img, size)
     return img, boxes * scale + [px, py, px, py], ignore.copy()
+
+
+def _clip_boxes(boxes: np.ndarray, ignore: np.ndarray, S: int) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes clipped to an S x S image: under 40 % of their area left -> ignored; under 2 px
+    or outside -> dropped."""
+    if len(boxes) == 0:
+        return boxes, ignore
+    area = np.prod(boxes[:, 2:] - boxes[:, :2], axis=1)
+    cb = boxes.clip(0, S)
+    carea = np.prod(np.clip(cb[:, 2:] - cb[:, :2], 0, None), axis=1)
+    keep = np.min(cb[:, 2:] - cb[:, :2], axis=1) >= MIN_AUG_BOX_PX
+    ignore = ignore | (carea < 0.4 * np.maximum(area, 1e-9))
+    return cb[keep], ignore[keep]
+
+
+def window(img: np.ndarray, boxes: np.ndarray, ignore: np.ndarray, size: int,
+           rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A ``size`` square cut from a frame larger than the network's training input.
+
+    Three windows in four hold a random taught box (anywhere inside the window); the
+    rest lie anywhere. Without ``rng``, the window is centred on the first box.
+    """
+    h, w = img.shape[:2]
+    taught = np.flatnonzero(~ignore)
+    if rng is None:
+        c = ((boxes[0, :2] + boxes[0, 2:]) / 2) if len(boxes) else np.array([w / 2, h / 2])
+    elif len(taught) and rng.random() < 0.75:
+        b = boxes[rng.choice(taught)]
+        c = (b[:2] + b[2:]) / 2 + rng.uniform(-0.35, 0.35, 2) * size
+    else:
+        c = rng.uniform([0, 0], [w, h])
+    x0 = int(np.clip(round(c[0] - size / 2), 0, max(0, w - size)))
+    y0 = int(np.clip(round(c[1] - size / 2), 0, max(0, h - size)))
+    out = np.full((size, size, 3), 114, np.uint8)
+    cut = img[y0:y0 + size, x0:x0 + size]
+    out[:cut.shape[0], :cut.shape[1]] = cut
+    boxes, ignore = _clip_boxes(boxes - [x0, y0, x0, y0], ignore, size)
+    return out, boxes, ignore
 
 
 def augment(img: np.ndarray, boxes: np.ndarray, ignore: np.ndarray,
@@ -93,13 +136,8 @@ def augment(img: np.ndarray, boxes: np.ndarray, ignore: np.ndarray,
     if len(boxes):
         xs = boxes[:, [0, 2]] * M[0, 0] + M[0, 2]
         ys = boxes[:, [1, 3]] * s + M[1, 2]
-        nb = np.column_stack([xs.min(1), ys.min(1), xs.max(1), ys.max(1)])
-        area = np.prod(nb[:, 2:] - nb[:, :2], axis=1)
-        cb = nb.clip(0, S)
-        carea = np.prod(np.clip(cb[:, 2:] - cb[:, :2], 0, None), axis=1)
-        keep = (np.min(cb[:, 2:] - cb[:, :2], axis=1) >= MIN_AUG_BOX_PX)
-        ignore = ignore | (carea < 0.4 * np.maximum(area, 1e-9))
-        boxes, ignore = cb[keep], ignore[keep]
+        boxes, ignore = _clip_boxes(np.column_stack([xs.min(1), ys.min(1), xs.max(1),
+                                                     ys.max(1)]), ignore, S)
     x = out.astype(np.float32)
     x = (x - x.mean()) * rng.uniform(0.7, 1.3) + x.mean()
     x = x * rng.uniform(0.65, 1.35) * rng.uniform(0.9, 1.1, 3)
@@ -116,6 +154,8 @@ def make_batch(frames: FrameSet, idx: np.ndarray, size: int,
     imgs, targets = [], []
     for i in idx:
         img, boxes, ignore = frame_targets(frames, int(i), size)
+        if img.shape[:2] != (size, size):
+            img, boxes, ignore = window(img, boxes, ignore, size, rng)
         if rng is not None:
             img, boxes, ignore = augment(img, boxes, ignore, rng)
         imgs.append(img)
@@ -252,6 +292,16 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
     out.parent.mkdir(parents=True, exist_ok=True)
     resume_path = out.with_name(out.stem + ".resume.pt")
     frames = load(data_dir)
+    if options.frame_scale:
+        # Frames stored at another scale than the network's would teach the wrong sizes.
+        same = np.abs(frames.arrays["scale"] / options.frame_scale - 1) < 0.01
+        if not same.any():
+            raise ValueError(f"no frame of {data_dir} is stored at scale "
+                             f"{options.frame_scale}; render with --store-scale")
+        if progress and not same.all():
+            tqdm.write(f"using {int(same.sum())} of {len(frames)} frames: the others are "
+                       f"stored at another scale than --frame-scale {options.frame_scale}")
+        frames = frames.subset(np.flatnonzero(same))
     train_idx, val_idx = split_by_scene(frames, options.val_fraction, seed=options.seed)
     if options.max_train_frames:
         train_idx = train_idx[:options.max_train_frames]
@@ -266,7 +316,8 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
     else:
         anchors = training_anchors(frames, train_idx, S)
     config = DetectorConfig(width=options.width, input_size=S,
-                            anchors=tuple(map(tuple, anchors.tolist())))
+                            anchors=tuple(map(tuple, anchors.tolist())),
+                            frame_scale=options.frame_scale)
     torch.manual_seed(options.seed)
     net = TinyYolo(config)
     opt = torch.optim.Adam(net.parameters(), lr=options.lr, weight_decay=5e-5)
@@ -360,11 +411,19 @@ def validate(net: TinyYolo, frames: FrameSet, idx: np.ndarray, batch: int = 16) 
     det = TubeDetector(net, score_threshold=0.001)
     preds = []
     for k in range(0, len(idx), batch):
-        imgs = [frames.arrays["image"][int(i)] for i in idx[k:k + batch]]
-        preds += det.detect(imgs)
+        ids = [int(i) for i in idx[k:k + batch]]
+        preds += det.detect([frames.arrays["image"][i] for i in ids],
+                            scales=stored_scales(det, frames, ids))
     net.train()
     gts = [frames.boxes(int(i)) for i in idx]
     return coco_ap(gts, preds)
+
+
+def stored_scales(det, frames: FrameSet, ids: list[int]) -> list[float | None] | None:
+    """Per stored frame, the resize that brings it to the detector's frame scale (None:
+    the detector letterboxes every frame to its input size)."""
+    fs = det.config.frame_scale
+    return [fs / float(frames.arrays["scale"][i]) for i in ids] if fs else None
 
 
 def plot_history(history: list[dict], path: Path) -> None:

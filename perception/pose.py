@@ -277,19 +277,23 @@ def solve_stereo(uv_left: np.ndarray, uv_right: np.ndarray, cam_left: CameraMode
         # A point behind a camera has no projection: a large, finite residual instead.
         return np.nan_to_num(np.concatenate(out), nan=1e3, posinf=1e3, neginf=-1e3)
 
-    best = None
+    def huber(r: np.ndarray) -> float:
+        a = np.abs(r) / (reproj_px / 2)
+        return float(np.sum(np.where(a <= 1, a**2, 2 * a - 1)))
+
+    # Refine only the start that already agrees best with both views (one solve, not three).
+    scored = []
     for name, T0 in starts:
-        if not np.isfinite(T0).all():
-            continue
-        x0 = np.concatenate([cv2.Rodrigues(T0[:3, :3])[0].ravel(), T0[:3, 3]])
-        sol = least_squares(residuals, x0, loss="huber", f_scale=reproj_px / 2, max_nfev=200)
-        r = sol.fun.reshape(-1, 2)
-        rms = float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
-        if best is None or rms < best[2]:
-            best = (name, sol.x, rms, r)
-    if best is None:
+        if np.isfinite(T0).all():
+            x0 = np.concatenate([cv2.Rodrigues(T0[:3, :3])[0].ravel(), T0[:3, 3]])
+            scored.append((huber(residuals(x0)), name, x0))
+    if not scored:
         return None
-    name, x, rms, r = best
+    _, name, x0 = min(scored, key=lambda c: c[0])
+    sol = least_squares(residuals, x0, loss="huber", f_scale=reproj_px / 2, max_nfev=100)
+    x = sol.x
+    r = sol.fun.reshape(-1, 2)
+    rms = float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
     T = canonical_T_world_tube(_T_from(x[:3], x[3:]), cam_left.centre_world)
     inl = np.linalg.norm(r, axis=1) <= reproj_px
     total = int(ok_l.sum() + ok_r.sum())

@@ -161,3 +161,52 @@ def test_tiny_training_on_rendered_frames_lowers_the_loss(tmp_path):
     hist2 = train(tmp_path / "d", tmp_path / "det.pt", opts2, resume=True, progress=False)
     assert [h["epoch"] for h in hist2] == list(range(1, 8))
     TubeDetector.load(tmp_path / "det.pt")
+
+
+def test_frame_scale_runs_frames_at_their_own_size():
+    from perception.detector import resize_pad
+
+    frame = np.zeros((960, 1280, 3), np.uint8)
+    canvas, scale, (px, py) = resize_pad(frame, 0.65)
+    assert canvas.shape == (640, 832, 3) and scale == pytest.approx(0.65) and py == 8
+    # A non-square input gives a non-square grid; decoding places cells correctly.
+    net = TinyYolo(DetectorConfig(width=0.125, frame_scale=0.65))
+    raw = net(torch.zeros(1, 3, 640, 832))
+    assert raw.shape == (1, 6, 20, 26, 6)
+    anchors = torch.tensor(DetectorConfig().anchors)
+    box = (700.0, 500.0, 760.0, 530.0)
+    i, j, t = encode_box(np.array(box), tuple(anchors[3].tolist()))
+    raw = torch.zeros(1, 6, 20, 26, 6)
+    raw[0, 3, i, j, :4] = torch.from_numpy(t).float()
+    np.testing.assert_allclose(decode_outputs(raw, anchors)[0][0, 3, i, j].numpy(), box,
+                               atol=1e-3)
+    det = TubeDetector(net)
+    assert det.network_input(frame)[0].shape == (640, 832, 3)
+    assert det.network_input(np.zeros((480, 640, 3), np.uint8))[0].shape == (320, 416, 3)
+    assert det.network_input(frame, 1.0)[0].shape == (960, 1280, 3)
+
+
+def test_training_windows_keep_boxes_in_place():
+    from perception.detector_train import window
+
+    img = np.zeros((624, 832, 3), np.uint8)
+    img[300:320, 600:660] = 255
+    boxes = np.array([[600, 300, 660, 320.], [0, 0, 30, 30.]])
+    ignore = np.array([False, False])
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        w, b, ign = window(img, boxes, ignore, 416, rng)
+        assert w.shape == (416, 416, 3)
+        for box, ig in zip(b, ign, strict=True):
+            x0, y0, x1, y1 = box.astype(int)
+            if not ig and (x1 - x0) == 60:  # the bright box, whole in the window
+                assert w[y0:y1, x0:x1].min() == 255
+    # Without a random stream the window is centred on the first box, which stays whole.
+    w, b, ign = window(img, np.array([[400, 100, 420, 120.]]), np.array([False]), 416, None)
+    assert len(b) == 1 and not ign[0] and (b[0, 2:] - b[0, :2]).tolist() == [20, 20]
+    # A box cut to a sliver by the window's edge is ignored; one outside is dropped.
+    from perception.detector_train import _clip_boxes
+
+    kept, ign = _clip_boxes(np.array([[410, 0, 440, 20.], [500, 0, 540, 20.]]),
+                            np.array([False, False]), 416)
+    assert len(kept) == 1 and ign.tolist() == [True]
