@@ -15,12 +15,22 @@ paragraph that names the file, the key and what is allowed.
 
 from __future__ import annotations
 
+import difflib
 import math
+import typing
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    model_validator,
+)
 
 from sim.errors import ScenarioError
 
@@ -51,6 +61,24 @@ def available_suites() -> list[str]:
 
 # -- ranges ---------------------------------------------------------------------------------
 
+@dataclass(frozen=True)
+class _RangeInfo:
+    """Marks a range type in a field's metadata so error messages can say what is allowed."""
+
+    lo: float
+    hi: float
+    integer: bool = False
+    extent: bool = False
+
+    def describe(self) -> str:
+        if self.extent:
+            return f"[start, end] in metres with start < end, within [{self.lo:g}, {self.hi:g}]"
+        kind = "integer" if self.integer else "number"
+        article = "an" if self.integer else "a"
+        return (f"{article} {kind} or [min, max] of {kind}s with min <= max, within "
+                f"[{self.lo:g}, {self.hi:g}]")
+
+
 def _range(lo: float, hi: float, *, integer: bool = False) -> Any:
     """A ``[min, max]`` range type (or a single number) bounded to ``[lo, hi]``."""
     kind = "integer" if integer else "number"
@@ -77,7 +105,7 @@ def _range(lo: float, hi: float, *, integer: bool = False) -> Any:
         return (int(a), int(b)) if integer else (float(a), float(b))
 
     inner = tuple[int, int] if integer else tuple[float, float]
-    return Annotated[inner, BeforeValidator(parse)]
+    return Annotated[inner, BeforeValidator(parse), _RangeInfo(lo, hi, integer)]
 
 
 def _extent(lo: float, hi: float) -> Any:
@@ -91,7 +119,7 @@ def _extent(lo: float, hi: float) -> Any:
             raise ValueError("expected [start, end] in metres")
         return v
 
-    return Annotated[base, BeforeValidator(parse)]
+    return Annotated[base, BeforeValidator(parse), _RangeInfo(lo, hi, extent=True)]
 
 
 class _Strict(BaseModel):
@@ -145,14 +173,25 @@ class RocksConfig(_Strict):
 
 
 class TubeGeometryConfig(_Strict):
-    """Overrides of :class:`sim.tube.TubeGeometry` (metres, kg)."""
+    """Overrides of :class:`sim.tube.TubeGeometry` (metres, kg); its checks run here too."""
 
-    length_m: float | None = None
-    outer_diameter_m: float | None = None
-    cap_length_m: float | None = None
-    cap_diameter_m: float | None = None
-    dome_height_m: float | None = None
-    mass_kg: float | None = None
+    length_m: float | None = Field(None, ge=0.03, le=0.30)
+    outer_diameter_m: float | None = Field(None, ge=0.004, le=0.05)
+    cap_length_m: float | None = Field(None, ge=0.002, le=0.09)
+    cap_diameter_m: float | None = Field(None, ge=0.004, le=0.075)
+    dome_height_m: float | None = Field(None, gt=0.0, le=0.025)
+    mass_kg: float | None = Field(None, ge=0.001, le=1.0)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> TubeGeometryConfig:
+        from sim.tube import TubeGeometry  # the one place that knows the tube's shape
+
+        try:
+            TubeGeometry(**{k: v for k, v in self.model_dump().items() if v is not None})
+        except ScenarioError as exc:
+            reason = str(exc).removeprefix("invalid tube geometry: ").split(" (got ")[0]
+            raise ValueError(reason) from None
+        return self
 
 
 class TubesConfig(_Strict):
@@ -283,7 +322,7 @@ def load_suite(name_or_path: str | Path) -> list[Scenario]:
         if not path.is_file():
             raise ScenarioError(f"unknown suite {text!r}: there is no {path}. Shipped suites: "
                                 f"{', '.join(available_suites())}")
-    data = _read_yaml(path)
+    data = _read_yaml(path, Suite)
     data.setdefault("name", path.stem)
     data["source"] = str(path)
     suite = _validate(Suite, data, path)
@@ -299,23 +338,28 @@ def load_suite(name_or_path: str | Path) -> list[Scenario]:
     return scenarios
 
 
-def _read_yaml(path: Path) -> dict:
+def _read_yaml(path: Path, model: type[BaseModel] = Scenario) -> dict:
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError(f"cannot read {path}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not a YAML text file (byte {exc.start} is not UTF-8); "
+                            f"allowed: YAML with the keys {_keys(model)}") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.safe_load(text) if text.strip() else None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(exc, "problem", None) or str(exc)
         raise ScenarioError(f"{path}: not valid YAML{where}: {problem}") from None
     if data is None:
-        data = {}
+        start = "`base: nominal`" if model is Scenario else "`scenarios: [nominal, dusty]`"
+        raise ScenarioError(f"{path}: the file is empty (or only comments); write at least "
+                            f"{start}. Allowed keys: {_keys(model)}")
     if not isinstance(data, dict):
-        raise ScenarioError(f"{path}: the top level must be a mapping of keys "
-                            f"(name, terrain, rocks, tubes, ...), got {type(data).__name__}")
+        raise ScenarioError(f"{path}: the top level must be a mapping of keys, got "
+                            f"{type(data).__name__}; allowed keys: {_keys(model)}")
     return data
 
 
@@ -329,7 +373,9 @@ def _read_merged(path: Path, chain: tuple[Path, ...]) -> dict:
     if base is None:
         return data
     if not isinstance(base, str):
-        raise ScenarioError(f"{path}: key 'base': expected a scenario name, got {base!r}")
+        raise ScenarioError(f"{path}: key 'base': expected a scenario name, got {base!r}; "
+                            f"allowed: a shipped scenario ({', '.join(available_scenarios())}) "
+                            "or a path to a .yaml file")
     try:
         base_path = resolve_scenario_path(base if not base.endswith(".yaml")
                                           else str(path.parent / base))
@@ -361,22 +407,40 @@ def _validate(model: type[BaseModel], data: dict, path: Path) -> Any:
 def _explain(exc: ValidationError, model: type[BaseModel], path: Path) -> str:
     """One line per problem: file, dotted key, what is wrong and what is allowed."""
     lines = []
-    for err in exc.errors():
-        loc = [str(p) for p in err["loc"]]
+    errors = exc.errors()
+    for err in errors[:_MAX_PROBLEMS]:
+        loc = [str(p) for p in err["loc"] if p != "[key]"]
         key = ".".join(loc) or "(top level)"
         if err["type"] == "extra_forbidden":
             parent = _model_at(model, loc[:-1])
-            allowed = ", ".join(k for k in parent.model_fields if k != "source") if parent else ""
+            names = [k for k in parent.model_fields if k != "source"] if parent else []
+            close = difflib.get_close_matches(loc[-1], names, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
             where = ".".join(loc[:-1]) or "the top level"
-            lines.append(f"{path}: unknown key {key!r}; allowed keys in {where}: {allowed}")
+            lines.append(f"{path}: unknown key {key!r}{hint}; allowed keys in {where}: "
+                         f"{', '.join(names)}")
+            continue
+        if err["type"] == "missing":
+            lines.append(f"{path}: key {key!r} is required; allowed: {_allowed(model, loc)}")
             continue
         msg = err["msg"].removeprefix("Value error, ")
-        if err["type"] == "missing":
-            lines.append(f"{path}: key {key!r} is required")
-            continue
-        allowed = _allowed_values(model, loc)
-        lines.append(f"{path}: key {key!r}: {msg} (got {err.get('input')!r}){allowed}")
+        if err["type"] in ("model_type", "dict_type", "model_attributes_type"):
+            msg = "expected a mapping of keys"
+        elif err["type"] == "invalid_key":
+            msg = "keys must be text"
+        got = repr(err.get("input"))
+        got = got if len(got) <= 80 else got[:77] + "..."
+        lines.append(f"{path}: key {key!r}: {msg} (got {got}); allowed: {_allowed(model, loc)}")
+    if len(errors) > _MAX_PROBLEMS:
+        lines.append(f"{path}: ... and {len(errors) - _MAX_PROBLEMS} more problems")
     return "\n".join(lines)
+
+
+_MAX_PROBLEMS = 8
+
+
+def _keys(model: type[BaseModel]) -> str:
+    return ", ".join(k for k in model.model_fields if k != "source")
 
 
 def _model_at(model: type[BaseModel], loc: list[str]) -> type[BaseModel] | None:
@@ -391,17 +455,40 @@ def _model_at(model: type[BaseModel], loc: list[str]) -> type[BaseModel] | None:
     return current if isinstance(current, type) and issubclass(current, BaseModel) else None
 
 
-def _allowed_values(model: type[BaseModel], loc: list[str]) -> str:
+def _allowed(model: type[BaseModel], loc: list[str]) -> str:
+    """What the key at ``loc`` accepts, in words (ranges, bounds, choices, sub-keys)."""
+    while loc and loc[-1].isdigit():  # an item of a list: describe the list
+        loc = loc[:-1]
+    if not loc:
+        return f"a mapping with the keys {_keys(model)}"
     parent = _model_at(model, loc[:-1])
-    if parent is None or not loc:
-        return ""
-    field = parent.model_fields.get(loc[-1])
+    field = parent.model_fields.get(loc[-1]) if parent else None
     if field is None:
-        return ""
+        inner = _model_at(model, loc)
+        return f"a mapping with the keys {_keys(inner)}" if inner else "see the schema"
+    ranges = [m for m in field.metadata if isinstance(m, _RangeInfo)]
+    if ranges:
+        return ranges[-1].describe()  # an extent wraps a range: the outer one says more
+    annotation = field.annotation
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return f"a mapping with the keys {_keys(annotation)}"
+    args = [a for a in typing.get_args(annotation) if a is not type(None)]
+    optional = type(None) in typing.get_args(annotation)
+    if typing.get_origin(annotation) is Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(annotation))
+    base = args[0] if optional and len(args) == 1 else annotation
     bounds = []
     for meta in field.metadata:
         for attr, sym in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
             value = getattr(meta, attr, None)
             if value is not None:
                 bounds.append(f"{sym} {value}")
-    return f"; allowed: {' and '.join(bounds)}" if bounds else ""
+    words = {int: "an integer", float: "a number", str: "text", bool: "true or false"}
+    if typing.get_origin(base) is list:
+        what = (f"a list of scenario names ({', '.join(available_scenarios())}) or .yaml paths"
+                if loc[-1] == "scenarios" else "a list")
+    else:
+        what = words.get(base, getattr(base, "__name__", str(base)))
+    if bounds:
+        what += " " + " and ".join(bounds)
+    return what + (" or null (the default)" if optional else "")
