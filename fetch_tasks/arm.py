@@ -7,7 +7,8 @@
 - :class:`Executor` feeds a trajectory to the position actuators one physics
   step at a time and watches every contact: any touch between the arm and the
   ground, rocks or rover body (beyond a light brush of the fingertips) stops
-  the motion as a collision.
+  the motion as a collision, and any MuJoCo warning (instability, a full
+  contact buffer) raises :class:`~sim.errors.PhysicsError` at once.
 
 Frames: ``T_world_tcp`` (4x4), with the tcp's +Z the approach direction and
 +Y the direction the jaws open.
@@ -22,6 +23,7 @@ import mujoco
 import numpy as np
 
 from sim import rover
+from sim.physics import check_physics, physics_faulted
 from sim.scene import World
 from sim.transforms import make_T
 
@@ -299,6 +301,8 @@ class Executor:
         self.log.physics_wall_s += time.perf_counter() - t0
         self.log.steps += self.substeps
         self.log.sim_time_s += self.tick_s
+        if physics_faulted(d):  # MuJoCo reset the state or dropped contacts: stop here
+            check_physics(d, f"motion at t={self.log.sim_time_s:.2f} s")
         if self.step_hook is not None:
             self.step_hook(self.world)
         if self.check_collisions and d.ncon:

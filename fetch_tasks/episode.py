@@ -3,6 +3,12 @@
 ``Outcome.to_json()`` is one line of ``results.jsonl``. Wall-clock timings sit
 under ``"timings"`` and are the only part that differs between two runs of the
 same seeds.
+
+An estimator that computes a NaN/inf pose fails as it builds the
+:class:`~perception.estimate.TubeEstimate` (``ValueError``); physics that goes
+wrong (a MuJoCo warning: instability, a full contact or constraint buffer)
+raises :class:`~sim.errors.PhysicsError`. The runner records both as the
+episode's failure ``error``.
 """
 
 from __future__ import annotations
@@ -15,6 +21,7 @@ import numpy as np
 from fetch_tasks.oracle import OracleEstimator, OracleNoise
 from fetch_tasks.pickup import Pickup, PickupResult
 from perception.estimate import TubeEstimate
+from sim.physics import check_physics
 from sim.scenario import Scenario
 from sim.scene import World, build_scene
 from sim.transforms import axis_angle_deg
@@ -132,6 +139,7 @@ def run_episode(scenario: Scenario, seed: int, config: EstimatorConfig = Estimat
         world.reset("stow")
     timings["pickup_s"] = time.perf_counter() - t2
     assert result is not None
+    check_physics(world.data, "the pickup")  # the executor checks as it steps; this is the end
 
     T = world.tubes[result.target].T_world_tube_rest
     pos_err = float(np.linalg.norm(used.centre_world - T[:3, 3]) * 1000)

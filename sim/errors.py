@@ -21,3 +21,7 @@ class SceneBuildError(FetchbenchError):
 
 class RenderError(FetchbenchError):
     """The off-screen renderer could not start or was asked for something impossible."""
+
+
+class PhysicsError(FetchbenchError):
+    """The simulation went wrong: NaN/inf state, or a MuJoCo buffer overflowed."""

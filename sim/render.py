@@ -28,11 +28,27 @@ from sim.camera import CameraModel
 from sim.errors import RenderError
 from sim.scene import LABEL_SKY, TUBE_VISUAL_GROUP, World
 
-_FIX_EGL = (
-    "fetchbench renders off-screen with EGL. Check that MUJOCO_GL=egl (the default) is set "
-    "before mujoco is imported and that Mesa's EGL is installed (Debian/Ubuntu: "
-    "`sudo apt-get install libegl1 libgl1-mesa-dri`); on a machine without EGL, "
-    "`apt-get install libosmesa6` and set MUJOCO_GL=osmesa.")
+_INSTALL_EGL = ("install Mesa's EGL (Debian/Ubuntu: `sudo apt-get install libegl1 "
+                "libgl1-mesa-dri`; setup.sh does this)")
+
+
+def _backend() -> str:
+    return os.environ.get("MUJOCO_GL", "egl").strip().lower() or "egl"
+
+
+def how_to_fix(backend: str) -> str:
+    """What to do when the off-screen renderer of ``MUJOCO_GL=backend`` cannot start."""
+    if backend == "egl":
+        return (f"To fix it, {_INSTALL_EGL}; on a machine without EGL, install OSMesa "
+                "(`sudo apt-get install libosmesa6`) and set MUJOCO_GL=osmesa.")
+    if backend == "osmesa":
+        return ("To fix it, install OSMesa (`sudo apt-get install libosmesa6`), or unset "
+                f"MUJOCO_GL to use EGL (the default) and {_INSTALL_EGL}.")
+    if backend == "glfw":
+        return ("GLFW needs a display; to render off-screen, unset MUJOCO_GL (EGL is the "
+                f"default) and {_INSTALL_EGL}.")
+    return ("To fix it, unset MUJOCO_GL (EGL is the default) or set it to egl, osmesa or "
+            f"glfw; EGL needs Mesa: {_INSTALL_EGL}.")
 
 
 @dataclass(frozen=True)
@@ -58,18 +74,19 @@ def _make_gl_context(width: int, height: int):
     The backend module is imported directly, so this works even when ``mujoco``
     was imported before ``MUJOCO_GL`` was set (it would then pick GLFW).
     """
-    backend = os.environ.get("MUJOCO_GL", "egl").lower()
+    backend = _backend()
     modules = {"egl": "mujoco.egl", "osmesa": "mujoco.osmesa", "glfw": "mujoco.glfw"}
     if backend not in modules:
-        raise RenderError(f"MUJOCO_GL={backend!r} is not supported; use egl (default), "
-                          f"osmesa or glfw. {_FIX_EGL}")
+        raise RenderError(f"the off-screen renderer cannot start: MUJOCO_GL={backend!r} is "
+                          f"not a backend fetchbench can use. {how_to_fix(backend)}")
     try:
         cls = importlib.import_module(modules[backend]).GLContext
         ctx = cls(width, height)
         ctx.make_current()
     except Exception as exc:  # EGL/OSMesa raise many types
-        raise RenderError(f"the off-screen renderer ({backend}) could not start ({exc}). "
-                          f"{_FIX_EGL}") from None
+        reason = f"{type(exc).__name__}: {str(exc).rstrip('. ')}"
+        raise RenderError(f"the off-screen renderer (MUJOCO_GL={backend}) could not start: "
+                          f"{reason}. {how_to_fix(backend)}") from None
     return ctx
 
 
@@ -117,7 +134,7 @@ class Renderer:
             self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100.value)
         except Exception as exc:  # any failure here means no usable GL
             raise RenderError(f"MuJoCo could not create a render context ({exc}). "
-                              f"{_FIX_EGL}") from None
+                              f"{how_to_fix(_backend())}") from None
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)
         self._ctx.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
         self._scene = mujoco.MjvScene(model, maxgeom=max(2000, 2 * model.ngeom + 100))

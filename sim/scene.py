@@ -22,6 +22,7 @@ from scipy.spatial import ConvexHull
 from sim import rover as rover_mod
 from sim.camera import CameraModel, T_world_cam_from_mujoco, intrinsics_from_fovy
 from sim.errors import SceneBuildError
+from sim.physics import check_physics
 from sim.scenario import Scenario
 from sim.terrain import (
     Rock,
@@ -420,6 +421,8 @@ def _settle_tubes(scenario: Scenario, params: SceneParams, terrain: Terrain,
         raise SceneBuildError(
             f"scenario {scenario.name!r}, seed {params.seed}: the tubes did not come to rest "
             f"within {_SETTLE_MAX_S} s (max speed {speed:.3f} m/s); try another seed")
+    # A reset on instability would leave the tubes at their drop poses: refuse that scene.
+    check_physics(data, f"scenario {scenario.name!r}, seed {params.seed}: settling the tubes")
     poses = []
     for i in range(len(params.tubes)):
         b = model.body(f"tube_{i}").id
