@@ -12,8 +12,12 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+if TYPE_CHECKING:
+    from fetch_tasks.runner import RunPlan
 
 
 def _add_render(sub: argparse._SubParsersAction) -> None:
@@ -43,12 +47,14 @@ def _cmd_render(args: argparse.Namespace) -> int:
     if out.is_dir() and any(out.iterdir()) and not args.force:
         raise sim.FetchbenchError(f"{out} is not empty; choose another --out or pass --force "
                                   "to overwrite it")
-    t0 = time.perf_counter()
-    world = sim.build_scene(scenario, args.seed)
-    t1 = time.perf_counter()
-    nav = world.camera_sizes["navcam_left"]
-    with sim.Renderer(world, max_width=max(nav[0], world.camera_sizes["wrist"][0]),
-                      max_height=max(nav[1], world.camera_sizes["wrist"][1])) as renderer:
+    # The renderer first: without one (no EGL) the command stops before building anything.
+    nav, wrist = scenario.navcam, scenario.wrist_camera
+    with sim.Renderer(max_width=max(nav.width, wrist.width),
+                      max_height=max(nav.height, wrist.height)) as renderer:
+        t0 = time.perf_counter()
+        world = sim.build_scene(scenario, args.seed)
+        t1 = time.perf_counter()
+        renderer.bind(world)
         files = write_snapshot(world, renderer, out, force=args.force)
     t2 = time.perf_counter()
     print(f"scenario {scenario.name!r} seed {args.seed}: {len(world.tubes)} tube(s), "
@@ -118,33 +124,41 @@ def _seed(text: str) -> int:
     return value
 
 
+_RUN_DEFAULTS = {"episodes": 10, "seed": 1000, "estimator": "oracle", "oracle_noise": (0.0, 0.0)}
+
+
 def _add_run(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "run", help="run pickup episodes over scenarios and report success rates",
         description="Runs episodes (reset a scenario with a seed, estimate, plan, execute the "
-        "contact-driven pickup, judge) and writes DIR/results.jsonl (one line per episode, "
-        "streamed), DIR/summary.json and DIR/summary.md, and prints the success table. "
-        "Episode i of each scenario uses seed S+i.")
+        "contact-driven pickup, judge) and writes DIR/config.json (the options), "
+        "DIR/results.jsonl (one line per episode, streamed), DIR/summary.json and "
+        "DIR/summary.md, and prints the success table. Episode i of each scenario uses seed "
+        "S+i. A killed or interrupted run is finished with --resume DIR; Ctrl-C stops with "
+        "the summary of what finished.")
     which = p.add_mutually_exclusive_group()
     which.add_argument("--scenario", action="append", metavar="NAME_OR_PATH",
                        help="scenario to run (repeatable)")
     which.add_argument("--suite", help="suite to run (default: default)")
-    p.add_argument("--episodes", type=_positive_int, default=10,
+    p.add_argument("--episodes", type=_positive_int, default=None,
                    help="episodes per scenario (default: 10)")
-    p.add_argument("--seed", type=_seed, default=1000,
+    p.add_argument("--seed", type=_seed, default=None,
                    help="first seed (default: 1000, held out from training seeds)")
-    p.add_argument("--estimator", choices=["oracle"], default="oracle",
+    p.add_argument("--estimator", choices=["oracle"], default=None,
                    help="pose estimator (default: oracle; the learned one comes with perception)")
-    p.add_argument("--oracle-noise", type=_parse_noise, default=(0.0, 0.0),
+    p.add_argument("--oracle-noise", type=_parse_noise, default=None,
                    metavar="POS_MM,AXIS_DEG",
                    help="oracle errors: centre moved POS_MM in a random horizontal direction, "
                    "axis turned AXIS_DEG (default: 0,0)")
     p.add_argument("--out", type=Path, default=None,
                    help="output folder (default: a new out/run-YYYYmmdd-HHMMSS)")
     p.add_argument("--force", action="store_true", help="replace results already in --out")
-    p.add_argument("--workers", type=_positive_int, default=_default_workers(),
+    p.add_argument("--resume", type=Path, metavar="DIR",
+                   help="finish the run in DIR (killed or interrupted): keeps its finished "
+                   "episodes, runs the missing ones with the options in DIR/config.json")
+    p.add_argument("--workers", type=_positive_int, default=None,
                    help=f"worker processes (default: {_default_workers()}, the CPU count up "
-                   "to 4)")
+                   "to 4; with --resume, the run's own)")
     p.set_defaults(func=_cmd_run)
 
 
@@ -153,36 +167,71 @@ def _default_workers() -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    import json
-
     import sim
     from fetch_tasks.episode import EstimatorConfig
-    from fetch_tasks.runner import (
-        EpisodeSpec,
-        prepare_out_dir,
-        run_episodes,
-        summary_table,
-        write_summary,
-    )
+    from fetch_tasks.runner import RunPlan, match_finished, prepare_out_dir, read_results
 
+    if args.resume is not None:
+        given = [flag for flag, value in (
+            ("--scenario", args.scenario), ("--suite", args.suite),
+            ("--episodes", args.episodes), ("--seed", args.seed),
+            ("--estimator", args.estimator), ("--oracle-noise", args.oracle_noise),
+            ("--out", args.out), ("--force", args.force)) if value not in (None, False)]
+        if given:
+            raise sim.FetchbenchError(
+                f"--resume DIR finishes the run in DIR with the options stored in "
+                f"DIR/config.json; drop {', '.join(given)} (only --workers may change)")
+        plan = RunPlan.load(args.resume)
+        specs = plan.specs()
+        records, unreadable = read_results(args.resume / "results.jsonl")
+        finished = match_finished(specs, records)
+        note = (f" (dropped {unreadable} unreadable line{'s' if unreadable > 1 else ''} of "
+                "results.jsonl: a kill tore it)") if unreadable else ""
+        print(f"resuming {args.resume}: {len(finished)} of {len(specs)} episodes finished, "
+              f"running the other {len(specs) - len(finished)}{note}")
+        return _execute_run(args.resume, plan, args.workers or plan.workers, finished)
+
+    for key, value in _RUN_DEFAULTS.items():
+        if getattr(args, key) is None:
+            setattr(args, key, value)
     if args.scenario:
         scenarios = [sim.load_scenario(s) for s in args.scenario]
     else:
         scenarios = sim.load_suite(args.suite or "default")
     if args.out is None:
         args.out = Path("out") / time.strftime("run-%Y%m%d-%H%M%S")
-    prepare_out_dir(args.out, args.force)
-    cfg = EstimatorConfig(args.estimator, args.oracle_noise[0], args.oracle_noise[1])
-    specs = [EpisodeSpec(sc, args.seed + i, cfg) for sc in scenarios for i in range(args.episodes)]
-    meta = {"scenarios": [sc.name for sc in scenarios], "episodes": args.episodes,
-            "first_seed": args.seed, "estimator": cfg.label(), "workers": args.workers,
-            "description": f"{len(specs)} episodes, estimator {cfg.label()}, seeds "
-                           f"{args.seed}..{args.seed + args.episodes - 1} per scenario."}
-    (args.out / "config.json").write_text(json.dumps(meta, indent=1) + "\n")
-    records = run_episodes(specs, args.out, workers=args.workers)
-    summary = write_summary(args.out, records, meta)
+    prepare_out_dir(args.out, args.force, resumable=True)
+    plan = RunPlan(tuple(scenarios), EstimatorConfig(args.estimator, *args.oracle_noise),
+                   args.episodes, args.seed, args.workers or _default_workers())
+    plan.save(args.out)
+    return _execute_run(args.out, plan, plan.workers, {})
+
+
+def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dict]) -> int:
+    """Runs (the rest of) ``plan`` in ``out`` and writes its summary; 130 after Ctrl-C."""
+    import sim
+    from fetch_tasks.runner import RunInterrupted, run_episodes, summary_table, write_summary
+
+    specs, meta = plan.specs(), plan.meta()
+    try:
+        records = run_episodes(specs, out, workers=workers, finished=finished)
+    except RunInterrupted as stop:
+        kept = [stop.records[i] for i in sorted(stop.records)]
+        summary = write_summary(out, kept, {**meta, "interrupted": True,
+                                            "finished": len(kept), "planned": len(specs)})
+        print(summary_table(summary))
+        print(f"fetchbench run: interrupted: {len(kept)} of {len(specs)} episodes finished, "
+              f"kept in {out}/results.jsonl (summary: {out}/summary.json); "
+              f"`fetchbench run --resume {out}` runs the other {len(specs) - len(kept)}",
+              file=sys.stderr)
+        return 130
+    except sim.RenderError as exc:
+        raise sim.RenderError(f"{exc} The episodes that finished are kept in "
+                              f"{out}/results.jsonl; once fixed, `fetchbench run --resume "
+                              f"{out}` runs the rest.") from None
+    summary = write_summary(out, records, meta)
     print(summary_table(summary))
-    print(f"results: {args.out}/results.jsonl, summary: {args.out}/summary.json")
+    print(f"results: {out}/results.jsonl, summary: {out}/summary.json")
     return 0
 
 

@@ -85,3 +85,27 @@ def test_scenarios_lists_and_shows():
     assert result.returncode == 0 and "high_mast" in result.stdout and "default" in result.stdout
     shown = _fetchbench("scenarios", "--show", "dusty")
     assert shown.returncode == 0 and "burial:" in shown.stdout
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["run", "--workers", "0"], "--workers: expected a positive integer (got '0')"),
+    (["run", "--episodes", "many"], "--episodes: expected a positive integer (got 'many')"),
+    (["run", "--seed", "-1"], "--seed: expected a non-negative integer (got '-1')"),
+    (["run", "--oracle-noise", "5,-2"], "errors must be >= 0"),
+    (["run", "--estimator", "magic"], "invalid choice: 'magic'"),
+    (["run", "--scenario", "nominal", "--suite", "default"], "not allowed with argument"),
+    (["render", "--seed", "1.5"], "expected a non-negative integer (got '1.5')"),
+    (["tolerance", "--position-mm", "0,x"], "--position-mm: expected comma-separated numbers"),
+    (["tolerance", "--axis-deg", "5,5"], "--axis-deg: values must be distinct and >= 0"),
+    (["launch"], "invalid choice: 'launch'"),
+])
+def test_bad_options_are_one_sentence_and_status_2(argv, message, capsys, tmp_path):
+    argv = [*argv, "--out", str(tmp_path / "o")] if argv[0] != "launch" else argv
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse: usage line, then the error
+        code = exc.code
+    assert code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists()
