@@ -321,7 +321,8 @@ def _cmd_eval_detector(args: argparse.Namespace) -> int:
     seeds = range(args.seed, args.seed + args.n)
     _warn_overlap(detector.train_data, seeds)
     fs = detector.config.frame_scale
-    data = args.data or Path(f"out/eval-detector-{args.seed}-{args.n}" + (f"-x{fs:g}" if fs else ""))
+    suffix = f"-x{fs:g}" if fs else ""
+    data = args.data or Path(f"out/eval-detector-{args.seed}-{args.n}{suffix}")
     if fs:  # NavCam frames at the detector's scale, wrist frames (416 px) beside them
         folders = [(data / "wrist", {"cameras": "wrist"}),
                    (data / f"navcam-x{fs:g}", {"cameras": "navcam", "store_scale": fs})]

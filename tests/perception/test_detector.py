@@ -8,8 +8,8 @@ import torch
 
 from perception.detector import (
     CHECKPOINT_FORMAT,
-    DetectorConfig,
     Detection,
+    DetectorConfig,
     TinyYolo,
     TubeDetector,
     decode_outputs,
