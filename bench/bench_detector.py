@@ -34,13 +34,13 @@ def _rss_mb(field: str = "VmRSS") -> float:
     return float("nan")
 
 
-def onnx_latency(net, size: int, reps: int) -> dict:
+def onnx_latency(net, canvas_hw: tuple[int, int], reps: int) -> dict:
     try:
         import onnxruntime as ort
     except ImportError as exc:
         return {"note": f"ONNX Runtime not installed ({exc}); pip install onnx onnxruntime "
                         "onnxscript"}
-    x = torch.rand(1, 3, size, size)
+    x = torch.rand(1, 3, *canvas_hw)
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "detector.onnx"
         try:
@@ -64,7 +64,7 @@ def onnx_latency(net, size: int, reps: int) -> dict:
 
 
 def main() -> None:
-    from perception.detector import DEFAULT_WEIGHTS, TubeDetector, letterbox
+    from perception.detector import DEFAULT_WEIGHTS, TubeDetector
     from perception.detector_train import yolo_loss
     from perception.unet import n_parameters
 
@@ -78,23 +78,28 @@ def main() -> None:
     det = TubeDetector.load(args.weights)
     S = det.config.input_size
     rng = np.random.default_rng(0)
-    frame = rng.integers(0, 255, (960, 1280, 3), dtype=np.uint8)
+    frames = {"navcam": rng.integers(0, 255, (960, 1280, 3), dtype=np.uint8),
+              "wrist": rng.integers(0, 255, (480, 640, 3), dtype=np.uint8)}
     res: dict = {"weights": str(args.weights), "config": det.config.to_json(),
                  "n_parameters": n_parameters(det.net),
                  "weights_mb": round(args.weights.stat().st_size / 2**20, 2)}
-    x = torch.from_numpy(letterbox(frame, S)[0]).permute(2, 0, 1)[None].float() / 255
-    for threads in (1, 2):
-        torch.set_num_threads(threads)
-        res[f"frame_ms_{threads}_threads"] = round(1000 * _median_s(
-            lambda: det.detect(frame), args.reps), 2)
-        with torch.inference_mode():
-            res[f"network_ms_{threads}_threads"] = round(1000 * _median_s(
-                lambda: det.net(x), args.reps), 2)
-    res["letterbox_ms"] = round(1000 * _median_s(lambda: letterbox(frame, S), args.reps), 2)
+    for cam, frame in frames.items():
+        canvas = det.network_input(frame)[0]
+        res[f"{cam}_network_input"] = list(canvas.shape[:2])
+        x = torch.from_numpy(canvas).permute(2, 0, 1)[None].float() / 255
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            res[f"{cam}_frame_ms_{threads}_threads"] = round(1000 * _median_s(
+                lambda f=frame: det.detect(f), args.reps), 2)
+            with torch.inference_mode():
+                res[f"{cam}_network_ms_{threads}_threads"] = round(1000 * _median_s(
+                    lambda x=x: det.net(x), args.reps), 2)
+        res[f"{cam}_resize_pad_ms"] = round(1000 * _median_s(
+            lambda f=frame: det.network_input(f), args.reps), 2)
+        torch.set_num_threads(2)
+        res[f"{cam}_onnxruntime"] = onnx_latency(det.net, canvas.shape[:2], args.reps)
     res["rss_before_model_mb"] = round(rss0, 1)
     res["peak_rss_after_inference_mb"] = round(_rss_mb("VmHWM"), 1)
-    torch.set_num_threads(2)
-    res["onnxruntime"] = onnx_latency(det.net, S, args.reps)
 
     # Training throughput on synthetic letterboxed frames with a few boxes each.
     net = type(det.net)(det.config)
