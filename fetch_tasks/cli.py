@@ -124,7 +124,8 @@ def _seed(text: str) -> int:
     return value
 
 
-_RUN_DEFAULTS = {"episodes": 10, "seed": 1000, "estimator": "oracle", "oracle_noise": (0.0, 0.0)}
+_RUN_DEFAULTS = {"episodes": 10, "seed": 1000, "estimator": "learned",
+                 "oracle_noise": (0.0, 0.0)}
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
@@ -144,8 +145,16 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    help="episodes per scenario (default: 10)")
     p.add_argument("--seed", type=_seed, default=None,
                    help="first seed (default: 1000, held out from training seeds)")
-    p.add_argument("--estimator", choices=["oracle"], default=None,
-                   help="pose estimator (default: oracle; the learned one comes with perception)")
+    p.add_argument("--estimator", choices=["learned", "oracle"], default=None,
+                   help="pose estimator (default: learned, the two-stage detector + keypoint "
+                   "estimator on the rendered cameras; oracle: the true poses plus "
+                   "--oracle-noise)")
+    p.add_argument("--detector-weights", type=Path, default=None,
+                   help="learned: detector checkpoint (default: the shipped one)")
+    p.add_argument("--keypoint-weights", type=Path, default=None,
+                   help="learned: keypoint U-Net checkpoint (default: the shipped one)")
+    p.add_argument("--detector-threshold", type=float, default=None,
+                   help="learned: minimum detection score (default 0.25)")
     p.add_argument("--oracle-noise", type=_parse_noise, default=None,
                    metavar="POS_MM,AXIS_DEG",
                    help="oracle errors: centre moved POS_MM in a random horizontal direction, "
@@ -153,6 +162,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=None,
                    help="output folder (default: a new out/run-YYYYmmdd-HHMMSS)")
     p.add_argument("--force", action="store_true", help="replace results already in --out")
+    p.add_argument("--compare", type=Path, metavar="DIR", default=None,
+                   help="also draw this run's success per scenario next to the run in DIR "
+                   "(e.g. --estimator oracle on the same seeds): DIR_OUT/success_compare.png")
     p.add_argument("--resume", type=Path, metavar="DIR",
                    help="finish the run in DIR (killed or interrupted): keeps its finished "
                    "episodes, runs the missing ones with the options in DIR/config.json")
@@ -168,7 +180,6 @@ def _default_workers() -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     import sim
-    from fetch_tasks.episode import EstimatorConfig
     from fetch_tasks.runner import RunPlan, match_finished, prepare_out_dir, read_results
 
     if args.resume is not None:
@@ -176,6 +187,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
             ("--scenario", args.scenario), ("--suite", args.suite),
             ("--episodes", args.episodes), ("--seed", args.seed),
             ("--estimator", args.estimator), ("--oracle-noise", args.oracle_noise),
+            ("--detector-weights", args.detector_weights),
+            ("--keypoint-weights", args.keypoint_weights),
+            ("--detector-threshold", args.detector_threshold),
             ("--out", args.out), ("--force", args.force)) if value not in (None, False)]
         if given:
             raise sim.FetchbenchError(
@@ -189,7 +203,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 "results.jsonl: a kill tore it)") if unreadable else ""
         print(f"resuming {args.resume}: {len(finished)} of {len(specs)} episodes finished, "
               f"running the other {len(specs) - len(finished)}{note}")
-        return _execute_run(args.resume, plan, args.workers or plan.workers, finished)
+        return _execute_run(args.resume, plan, args.workers or plan.workers, finished,
+                            args.compare)
 
     for key, value in _RUN_DEFAULTS.items():
         if getattr(args, key) is None:
@@ -201,13 +216,42 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.out is None:
         args.out = Path("out") / time.strftime("run-%Y%m%d-%H%M%S")
     prepare_out_dir(args.out, args.force, resumable=True)
-    plan = RunPlan(tuple(scenarios), EstimatorConfig(args.estimator, *args.oracle_noise),
-                   args.episodes, args.seed, args.workers or _default_workers())
+    plan = RunPlan(tuple(scenarios), _estimator_config(args), args.episodes, args.seed,
+                   args.workers or _default_workers())
     plan.save(args.out)
-    return _execute_run(args.out, plan, plan.workers, {})
+    return _execute_run(args.out, plan, plan.workers, {}, args.compare)
 
 
-def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dict]) -> int:
+def _estimator_config(args: argparse.Namespace):
+    """The episode's estimator from the options; weights are checked before any episode."""
+    import sim
+    from fetch_tasks.episode import EstimatorConfig
+
+    learned = {"detector_weights": args.detector_weights, "keypoint_weights":
+               args.keypoint_weights, "detector_threshold": args.detector_threshold}
+    given = [k for k, v in learned.items() if v is not None]
+    if args.estimator != "learned":
+        if given:
+            raise sim.FetchbenchError(f"--{given[0].replace('_', '-')} applies to --estimator "
+                                      "learned only")
+        return EstimatorConfig(args.estimator, *args.oracle_noise)
+    if args.oracle_noise != (0.0, 0.0):
+        raise sim.FetchbenchError("--oracle-noise applies to --estimator oracle only")
+    try:
+        cfg = EstimatorConfig("learned", detector_weights=str(args.detector_weights or ""),
+                              keypoint_weights=str(args.keypoint_weights or ""),
+                              detector_threshold=(0.25 if args.detector_threshold is None
+                                                  else args.detector_threshold))
+    except ValueError as exc:
+        raise sim.FetchbenchError(f"--detector-threshold: {exc}") from None
+    from perception.two_stage import TwoStageEstimator
+
+    TwoStageEstimator.from_config(cfg.two_stage)  # a missing or bad weights file stops here
+    return cfg
+
+
+def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dict],
+                 compare: Path | None = None) -> int:
     """Runs (the rest of) ``plan`` in ``out`` and writes its summary; 130 after Ctrl-C."""
     import sim
     from fetch_tasks.runner import RunInterrupted, run_episodes, summary_table, write_summary
@@ -231,7 +275,20 @@ def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dic
                               f"{out}` runs the rest.") from None
     summary = write_summary(out, records, meta)
     print(summary_table(summary))
-    print(f"results: {out}/results.jsonl, summary: {out}/summary.json")
+    print(f"results: {out}/results.jsonl, summary: {out}/summary.json; plots: "
+          f"{out}/success.png, failures.png" + (", errors.png" if
+                                                 (out / "errors.png").exists() else ""))
+    if compare is not None:
+        from fetch_tasks.plots import compare_success
+        from fetch_tasks.runner import read_results
+
+        other, _ = read_results(compare / "results.jsonl")
+        if not other:
+            raise sim.FetchbenchError(f"--compare {compare}: no results.jsonl with episodes")
+        runs = {records[0]["estimator"]: records, f"{other[0]['estimator']} ({compare.name})":
+                other}
+        compare_success(runs, out / "success_compare.png")
+        print(f"comparison with {compare}: {out}/success_compare.png")
     return 0
 
 

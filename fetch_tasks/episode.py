@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -29,25 +30,47 @@ from sim.transforms import axis_angle_deg
 WORKSPACE_CENTRE_XY = np.array([1.35, 0.0])
 
 
+ESTIMATORS = ("learned", "oracle")
+
+
 @dataclass(frozen=True)
 class EstimatorConfig:
-    """Which estimator an episode uses (plain data, so it crosses process boundaries)."""
+    """Which estimator an episode uses (plain data, so it crosses process boundaries).
+
+    ``learned``: the two-stage estimator (:mod:`perception.two_stage`) on the rendered
+    NavCam pair and wrist camera, with the weights named here ('' = the shipped ones).
+    ``oracle``: the true poses plus the oracle errors.
+    """
 
     kind: str = "oracle"
     oracle_position_mm: float = 0.0
     oracle_axis_deg: float = 0.0
     oracle_direction: str = "random"
+    detector_weights: str = ""
+    keypoint_weights: str = ""
+    detector_threshold: float = 0.25
 
     def __post_init__(self) -> None:
-        if self.kind not in ("oracle",):
-            raise ValueError(f"unknown estimator {self.kind!r}; allowed: oracle")
+        if self.kind not in ESTIMATORS:
+            raise ValueError(f"unknown estimator {self.kind!r}; allowed: {', '.join(ESTIMATORS)}")
         OracleNoise(self.oracle_position_mm, self.oracle_axis_deg, self.oracle_direction)
+        self.two_stage  # noqa: B018 (validates the thresholds)
+
+    @property
+    def two_stage(self):
+        from perception.two_stage import TwoStageConfig
+
+        return TwoStageConfig(self.detector_weights, self.keypoint_weights,
+                              self.detector_threshold)
 
     @property
     def oracle_noise(self) -> OracleNoise:
         return OracleNoise(self.oracle_position_mm, self.oracle_axis_deg, self.oracle_direction)
 
     def label(self) -> str:
+        if self.kind == "learned":
+            custom = [Path(w).stem for w in (self.detector_weights, self.keypoint_weights) if w]
+            return "learned" + (f"({'+'.join(custom)})" if custom else "")
         if self.oracle_position_mm or self.oracle_axis_deg:
             return (f"oracle+{self.oracle_position_mm:g}mm/{self.oracle_axis_deg:g}deg"
                     f"({self.oracle_direction})")
@@ -78,6 +101,16 @@ class Outcome:
     sim_time_s: float = 0.0
     timings: dict[str, float] = field(default_factory=dict)
     traceback: str | None = None  # only when the episode crashed (failure 'error')
+    # Learned estimator only: what each stage saw and how far off it was.
+    navcam_detected: bool | None = None
+    navcam_position_error_mm: float | None = None
+    navcam_axis_error_deg: float | None = None
+    wrist_looks: int = 0
+    wrist_detected: bool | None = None
+    wrist_position_error_mm: float | None = None
+    wrist_axis_error_deg: float | None = None
+    estimate_source: str | None = None
+    perception: dict | None = None
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -114,14 +147,25 @@ def run_episode(scenario: Scenario, seed: int, config: EstimatorConfig = Estimat
     timings["build_s"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
-    estimator = OracleEstimator(config.oracle_noise)
-    estimator.bind(world, np.random.default_rng(np.random.SeedSequence([seed, 101])))
-    estimates = rank_estimates(estimator.estimate())
+    perception = look = None
+    if config.kind == "learned":
+        from fetch_tasks.closed_loop import LearnedPerception, wrist_look
+
+        perception = LearnedPerception(world, config.two_stage)
+        estimates = perception.navcam()  # stereo first, then by confidence
+        look = wrist_look(perception)
+    else:
+        estimator = OracleEstimator(config.oracle_noise)
+        estimator.bind(world, np.random.default_rng(np.random.SeedSequence([seed, 101])))
+        estimates = rank_estimates(estimator.estimate())
     timings["estimate_s"] = time.perf_counter() - t1
 
     base = Outcome(scenario.name, seed, config.label(), False, None, "", n_tubes=len(world.tubes))
     if not estimates:
         base.failure, base.detail = "not_detected", "the estimator reported no tube"
+        if perception is not None:
+            base.navcam_detected = False
+            base.perception = perception.log.to_json()
         timings["total_s"] = time.perf_counter() - t0
         base.timings = _rounded(timings)
         return base
@@ -132,7 +176,7 @@ def run_episode(scenario: Scenario, seed: int, config: EstimatorConfig = Estimat
     used = estimates[0]
     for est in estimates:
         # Skip estimates the arm cannot take; the first feasible one is attempted.
-        result = pickup.attempt(est)
+        result = pickup.attempt(est, look=look)
         used = est
         if result.failure not in ("unreachable", "ik_failed") or result.sim_time_s > 0:
             break
@@ -140,6 +184,9 @@ def run_episode(scenario: Scenario, seed: int, config: EstimatorConfig = Estimat
     timings["pickup_s"] = time.perf_counter() - t2
     assert result is not None
     check_physics(world.data, "the pickup")  # the executor checks as it steps; this is the end
+    navcam_est = used
+    if result.plan is not None:
+        used = result.plan.estimate  # the wrist camera's, when the look replaced it
 
     T = world.tubes[result.target].T_world_tube_rest
     pos_err = float(np.linalg.norm(used.centre_world - T[:3, 3]) * 1000)
@@ -158,6 +205,10 @@ def run_episode(scenario: Scenario, seed: int, config: EstimatorConfig = Estimat
     base.held_at_close = result.held_at_close
     base.pad_contacts = result.pad_contacts
     base.sim_time_s = round(result.sim_time_s, 3)
+    if perception is not None:
+        for key, value in perception.record(result.target, navcam_est, used).items():
+            setattr(base, key, value)
+        timings.update(perception.log.timings)
     timings["total_s"] = time.perf_counter() - t0
     base.timings = _rounded(timings)
     return base

@@ -10,6 +10,7 @@ Every failure gets exactly one reason from :data:`FAILURES`.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import mujoco
@@ -64,6 +65,10 @@ class PickupResult:
     events: list[str] = field(default_factory=list)
 
 
+LookHook = Callable[[TubeEstimate, Callable[[TubeEstimate], bool]], "TubeEstimate | None"]
+"""``look(estimate, move_to_look) -> estimate to grasp or None`` (see :meth:`Pickup.attempt`)."""
+
+
 def nearest_tube(world: World, centre_world: np.ndarray) -> int:
     """Index of the true tube closest to a point (the one an estimate aims at)."""
     d = [np.linalg.norm(world.tube_pose(t.index)[:3, 3] - centre_world) for t in world.tubes]
@@ -93,11 +98,19 @@ class Pickup:
         self.max_sim_time_s = max_sim_time_s
         self.executor: Executor | None = None
 
-    def attempt(self, estimate: TubeEstimate, *, step_hook=None) -> PickupResult:
+    def attempt(self, estimate: TubeEstimate, *, step_hook=None,
+                look: LookHook | None = None) -> PickupResult:
         """Plans and executes a pickup of the tube ``estimate`` describes.
 
         The world must be in its start state (arm stowed); it is left wherever
         the attempt ended.
+
+        Args:
+            look: called at the look pose with the estimate the arm looks at and
+                a ``move_to_look(estimate) -> bool`` that moves the arm (physically)
+                to another estimate's look pose; returns the estimate to grasp (e.g. the
+                wrist camera's), or None to keep ``estimate``. The grasp is re-planned
+                from where the arm is for the estimate it returns.
         """
         world, arm = self.world, self.arm
         target = nearest_tube(world, estimate.centre_world)
@@ -134,7 +147,25 @@ class Pickup:
             ex.run(leg)
         if (r := stopped()) is not None:
             return r
-        # (A wrist-camera estimate would be taken here, at the look pose.)
+        if look is not None:
+            def move_to_look(est: TubeEstimate) -> bool:
+                p = plan_grasp(arm, est, world.terrain, finger_open_m=self.finger_open_m,
+                               q_start=arm.q())
+                legs_ = route(arm, arm.q(), p.q_look, open_f) if p.feasible else None
+                for leg in legs_ or []:
+                    ex.run(leg)
+                return legs_ is not None and stopped() is None
+
+            final = look(estimate, move_to_look)
+            if (r := stopped()) is not None:
+                return r
+            if final is not None:
+                replan = plan_grasp(arm, final, world.terrain, finger_open_m=self.finger_open_m,
+                                    q_start=arm.q())
+                if not replan.feasible:
+                    return self._result(False, replan.failure, f"after the wrist look: "
+                                        f"{replan.detail}", target, rest, replan)
+                plan = replan
         for leg in route(arm, arm.q(), plan.q_pregrasp, open_f) or []:
             ex.run(leg)
         if (r := stopped()) is not None:

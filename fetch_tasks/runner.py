@@ -38,6 +38,7 @@ from dataclasses import asdict, dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from fetch_tasks.episode import EstimatorConfig, Outcome, run_episode
@@ -339,8 +340,56 @@ def summarise(records: list[dict]) -> dict:
             "failures": dict(Counter(r["failure"] for r in rs if not r["success"])),
             "position_error_mm_median": round(pos[len(pos) // 2], 2) if pos else None,
             "axis_error_deg_median": round(ax[len(ax) // 2], 2) if ax else None,
+            **_stage_summary(rs),
         }
     return out
+
+
+STAGE_KEYS = ("navcam_position_error_mm", "navcam_axis_error_deg", "wrist_position_error_mm",
+              "wrist_axis_error_deg")
+
+
+def _stage_summary(rs: list[dict]) -> dict:
+    """The learned estimator's per-stage figures (absent for oracle runs)."""
+    learned = [r for r in rs if r.get("navcam_detected") is not None]
+    if not learned:
+        return {}
+    out: dict = {"navcam_detection_rate": round(float(np.mean(
+        [bool(r["navcam_detected"]) for r in learned])), 4)}
+    wr = [r for r in learned if r.get("wrist_detected") is not None]
+    out["wrist_detection_rate"] = round(float(np.mean([bool(r["wrist_detected"]) for r in wr])),
+                                        4) if wr else None
+    for key in STAGE_KEYS:
+        v = [r[key] for r in learned if r.get(key) is not None]
+        out[f"{key}_median"] = round(float(np.median(v)), 2) if v else None
+    out["wrist_looks_mean"] = round(float(np.mean([r.get("wrist_looks", 0) for r in learned])),
+                                    2)
+    return out
+
+
+def stage_table(summary: dict) -> str:
+    """Markdown table of the per-stage figures, or '' for an oracle run."""
+    if not any("navcam_detection_rate" in s for s in summary.values()):
+        return ""
+    rows = ["| scenario | NavCam detected | NavCam error (mm / deg) | wrist detected | "
+            "wrist error (mm / deg) | looks |", "|---|---:|---:|---:|---:|---:|"]
+
+    def f(v) -> str:
+        return "-" if v is None else v if isinstance(v, str) else f"{v:g}"
+
+    for name, s in summary.items():
+        if "navcam_detection_rate" not in s:
+            continue
+        rows.append(
+            f"| {'**all**' if name == 'all' else name} | {f(_pct(s['navcam_detection_rate']))} | "
+            f"{f(s['navcam_position_error_mm_median'])} / {f(s['navcam_axis_error_deg_median'])} "
+            f"| {f(_pct(s['wrist_detection_rate']))} | {f(s['wrist_position_error_mm_median'])} / "
+            f"{f(s['wrist_axis_error_deg_median'])} | {s['wrist_looks_mean']:g} |")
+    return "\n".join(rows)
+
+
+def _pct(v: float | None) -> str | None:
+    return None if v is None else f"{100 * v:.0f} %"
 
 
 def summary_table(summary: dict) -> str:
@@ -381,6 +430,14 @@ def write_summary(out_dir: Path, records: list[dict], meta: dict) -> dict:
     summary = summarise(records)
     (out_dir / "summary.json").write_text(json.dumps({"meta": meta, "scenarios": summary},
                                                      indent=1) + "\n")
+    stages = stage_table(summary)
+    if stages:
+        stages = f"\nPer stage (medians over the episodes that reached it):\n\n{stages}\n"
     (out_dir / "summary.md").write_text(
-        f"# fetchbench run\n\n{meta.get('description', '')}\n\n{summary_table(summary)}\n")
+        f"# fetchbench run\n\n{meta.get('description', '')}\n\n{summary_table(summary)}\n"
+        f"{stages}")
+    if records:
+        from fetch_tasks.plots import write_plots
+
+        write_plots(out_dir, records)
     return summary

@@ -127,7 +127,8 @@ def test_a_renderer_that_cannot_start_stops_the_run_at_once(monkeypatch, tmp_pat
 
     monkeypatch.setattr(runner_mod, "run_episode", run_episode)
     out = tmp_path / "run"
-    code = main(["run", "--scenario", "nominal", "--episodes", "3", "--workers", "1",
+    code = main(["run", "--estimator", "oracle", "--scenario", "nominal", "--episodes", "3",
+                 "--workers", "1",
                  "--out", str(out)])
     assert code == 2
     assert calls == [1000]  # not once per episode

@@ -16,7 +16,7 @@ import pytest
 from fetch_tasks.cli import main
 from fetch_tasks.runner import read_results
 
-RUN = ["run", "--scenario", "nominal", "--seed", "1100"]
+RUN = ["run", "--estimator", "oracle", "--scenario", "nominal", "--seed", "1100"]
 
 
 def _fetchbench(*args: str, cwd: Path) -> subprocess.Popen:

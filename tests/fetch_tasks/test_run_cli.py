@@ -29,7 +29,8 @@ def test_wilson_interval_matches_scipy(k, n):
 
 
 def test_run_writes_results_and_summary_and_is_deterministic(tmp_path, capsys):
-    args = ["run", "--scenario", "nominal", "--scenario", "multi_tube", "--episodes", "2",
+    args = ["run", "--estimator", "oracle", "--scenario", "nominal", "--scenario", "multi_tube",
+            "--episodes", "2",
             "--seed", "700"]
     assert main([*args, "--out", str(tmp_path / "a")]) == 0
     assert main([*args, "--out", str(tmp_path / "b"), "--workers", "2"]) == 0
@@ -52,8 +53,10 @@ def test_run_writes_results_and_summary_and_is_deterministic(tmp_path, capsys):
 
 def test_run_refuses_to_overwrite_and_checks_options(tmp_path, capsys):
     out = tmp_path / "r"
-    assert main(["run", "--scenario", "nominal", "--episodes", "1", "--out", str(out)]) == 0
-    assert main(["run", "--scenario", "nominal", "--episodes", "1", "--out", str(out)]) == 2
+    once = ["run", "--estimator", "oracle", "--scenario", "nominal", "--episodes", "1",
+            "--out", str(out)]
+    assert main(once) == 0
+    assert main(once) == 2
     assert "already holds results" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["run", "--oracle-noise", "five", "--out", str(tmp_path / "x")])

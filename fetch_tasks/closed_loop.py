@@ -1,0 +1,193 @@
+"""The learned estimator in the loop: cameras rendered from the world, perception on the
+frames, and the per-stage record of what it saw (scored against the truth here, in
+``fetch_tasks``, never inside ``perception``).
+
+The flow of a learned episode (see :func:`fetch_tasks.episode.run_episode`):
+
+1. NavCam stereo at the stow pose -> estimates of every tube in view;
+2. the target: the most confident estimate the arm can reach;
+3. the arm moves (physically) to the look pose over it; the wrist camera's
+   estimate nearest the NavCam one replaces it;
+4. a second look from over the wrist estimate when its confidence is low or it
+   disagrees with the NavCam estimate; the more confident wrist estimate wins;
+5. the grasp is planned from the final estimate and executed.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from perception.detector_eval import match
+from perception.estimate import Observation, TubeEstimate
+from perception.two_stage import TwoStageConfig, TwoStageEstimator
+from sim.scene import World
+from sim.transforms import axis_angle_deg
+
+NAVCAMS = ("navcam_left", "navcam_right")
+WRIST_MATCH_RADIUS_M = 0.12
+RELOOK_CONFIDENCE = 0.35
+RELOOK_DISAGREE_MM = 25.0
+
+_CACHE: dict = {}
+
+
+def _renderer(world: World):
+    """One renderer per process, reused across episodes (contexts are never leaked)."""
+    from sim.render import Renderer
+
+    r = _CACHE.get("renderer")
+    if r is None:
+        r = _CACHE["renderer"] = Renderer(max_width=1280, max_height=960)
+    r.bind(world)
+    return r
+
+
+def _estimator(config: TwoStageConfig) -> TwoStageEstimator:
+    """One loaded estimator per process and configuration (weights load once)."""
+    if _CACHE.get("config") != config:
+        _CACHE["estimator"] = TwoStageEstimator.from_config(config)
+        _CACHE["config"] = config
+    return _CACHE["estimator"]
+
+
+def errors_to_truth(est: TubeEstimate | None, T_true: np.ndarray) -> dict:
+    """Position (mm) and axis (deg, signed: a flipped axis counts 180) errors of an estimate."""
+    if est is None:
+        return {"position_error_mm": None, "axis_error_deg": None}
+    return {"position_error_mm": round(float(np.linalg.norm(est.centre_world - T_true[:3, 3])
+                                             * 1000), 3),
+            "axis_error_deg": round(axis_angle_deg(est.axis_world, T_true[:3, 2]), 3)}
+
+
+@dataclass
+class StageLog:
+    """What perception did in one episode (merged into ``results.jsonl``)."""
+
+    navcam: dict = field(default_factory=dict)
+    wrist: list[dict] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        return {"navcam": self.navcam, "wrist": self.wrist}
+
+
+class LearnedPerception:
+    """Renders the cameras of a world and runs the two-stage estimator on them."""
+
+    def __init__(self, world: World, config: TwoStageConfig | None = None) -> None:
+        self.world = world
+        self.estimator = _estimator(config or TwoStageConfig())
+        self.log = StageLog()
+        self.wrist_estimates: list[TubeEstimate | None] = []  # one per look
+
+    def observe(self, cameras: tuple[str, ...]) -> Observation:
+        r = _renderer(self.world)
+        return Observation({c: r.frame(c) for c in cameras})
+
+    def navcam(self) -> list[TubeEstimate]:
+        """Estimates of every tube the NavCam pair sees (most confident first)."""
+        t0 = time.perf_counter()
+        obs = self.observe(NAVCAMS)
+        ests = self.estimator.estimate(obs)
+        self.log.timings["navcam_perception_s"] = time.perf_counter() - t0
+        self.log.navcam = {"estimates": [e.to_json() for e in ests],
+                           "detections": self._detection_record(obs, ests)}
+        return ests
+
+    def wrist(self, near: TubeEstimate) -> TubeEstimate | None:
+        """The wrist camera's estimate nearest ``near`` (within 0.12 m), from where the arm is."""
+        t0 = time.perf_counter()
+        obs = self.observe(("wrist",))
+        ests = [e for e in self.estimator.estimate_near(obs, near)
+                if np.linalg.norm(e.centre_world - near.centre_world) <= WRIST_MATCH_RADIUS_M]
+        # A PnP estimate if there is one (nearest the NavCam's), else the mask-based one.
+        best = min(ests, key=lambda e: (e.source.endswith("_mask"),
+                                        np.linalg.norm(e.centre_world - near.centre_world)),
+                   default=None)
+        self.wrist_estimates.append(best)
+        dt = time.perf_counter() - t0
+        self.log.timings["wrist_perception_s"] = self.log.timings.get("wrist_perception_s",
+                                                                      0.0) + dt
+        self.log.wrist.append({"estimate": best.to_json() if best else None,
+                               "n_estimates": len(ests), "detections": self._detection_record(
+                                   obs, [best] if best else [])})
+        return best
+
+    def record(self, target: int, navcam_estimate: TubeEstimate | None,
+               used: TubeEstimate | None) -> dict:
+        """Per-stage fields of ``results.jsonl`` for the target tube (index ``target``)."""
+        name = self.world.tubes[target].name
+        T = self.world.tubes[target].T_world_tube_rest
+        nav = errors_to_truth(navcam_estimate, T)
+        found = [e for e in self.wrist_estimates if e is not None]
+        wr = errors_to_truth(found[-1] if found else None, T)
+        navdet = self.log.navcam.get("detections", {})
+        return {
+            "navcam_detected": any(name in d["tubes_found"] for d in navdet.values()),
+            "navcam_position_error_mm": nav["position_error_mm"],
+            "navcam_axis_error_deg": nav["axis_error_deg"],
+            "wrist_looks": len(self.log.wrist),
+            "wrist_detected": any(name in w["detections"].get("wrist", {}).get("tubes_found", [])
+                                  for w in self.log.wrist) if self.log.wrist else None,
+            "wrist_position_error_mm": wr["position_error_mm"],
+            "wrist_axis_error_deg": wr["axis_error_deg"],
+            "estimate_source": used.source if used is not None else None,
+            "perception": self.log.to_json(),
+        }
+
+    def _detection_record(self, obs: Observation, ests: list[TubeEstimate]) -> dict:
+        """Per camera: detections, and which true tubes they found (IoU >= 0.5)."""
+        from sim.truth import tube_views
+
+        r = _renderer(self.world)
+        out = {}
+        views = {v.camera: v for e in ests[:1] for v in e.extras.get("views", [])}
+        for cam in obs.frames:
+            dets = [v.detection for v in self.estimator.last_views.get(cam, [])]
+            tvs = tube_views(self.world, r, cam)
+            boxes = np.array([tv.bbox_xyxy for tv in tvs if tv.bbox_xyxy is not None], float)
+            names = [self.world.tubes[i].name for i, tv in enumerate(tvs)
+                     if tv.bbox_xyxy is not None]
+            found = match(boxes.reshape(-1, 4), dets) if len(boxes) else np.zeros(0, bool)
+            out[cam] = {"n_detections": len(dets),
+                        "tubes_in_view": names,
+                        "tubes_found": [n for n, f in zip(names, found, strict=True) if f],
+                        "used": views[cam].to_json() if cam in views else None}
+        return out
+
+
+def _distance_mm(a: TubeEstimate, b: TubeEstimate) -> float:
+    return float(np.linalg.norm(a.centre_world - b.centre_world) * 1000)
+
+
+def shifted(est: TubeEstimate, dx_m: float) -> TubeEstimate:
+    """The same estimate with its centre moved ``dx_m`` along world x (a second viewpoint)."""
+    c = est.centre_world.copy()
+    c[0] += dx_m
+    return TubeEstimate(c, est.axis_world, est.confidence, est.source, est.extras)
+
+
+def wrist_look(perception: LearnedPerception):
+    """The pickup's look hook: the wrist estimate, with a re-look when it is unsure.
+
+    A second look (from over the wrist estimate, or 4 cm nearer the rover when the
+    first look found nothing) is taken when the first wrist estimate is missing,
+    under :data:`RELOOK_CONFIDENCE`, or more than :data:`RELOOK_DISAGREE_MM` from the
+    NavCam estimate. The more confident wrist estimate is used; with none, the
+    NavCam estimate stands.
+    """
+    def look(navcam_est: TubeEstimate, move_to_look) -> TubeEstimate | None:
+        first = perception.wrist(navcam_est)
+        sure = first is not None and first.confidence >= RELOOK_CONFIDENCE and \
+            _distance_mm(first, navcam_est) <= RELOOK_DISAGREE_MM
+        if sure:
+            return first
+        anchor = first if first is not None else shifted(navcam_est, -0.04)
+        second = perception.wrist(navcam_est) if move_to_look(anchor) else None
+        found = [e for e in (first, second) if e is not None]
+        return max(found, key=lambda e: e.confidence) if found else None
+
+    return look
