@@ -19,12 +19,19 @@ from fetch_tasks.runner import read_results
 RUN = ["run", "--estimator", "oracle", "--scenario", "nominal", "--seed", "1100"]
 
 
+def _default_sigint() -> None:
+    # A terminal's foreground job gets Ctrl-C; a test run launched as a background job
+    # (`cmd &` in a script) inherits SIGINT ignored, and Python then never raises
+    # KeyboardInterrupt. Give the child a terminal's disposition.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _fetchbench(*args: str, cwd: Path) -> subprocess.Popen:
     # A session of its own: a signal to its process group reaches the workers too, as
     # Ctrl-C in a terminal does.
     return subprocess.Popen([sys.executable, "-m", "fetch_tasks.cli", *args], cwd=cwd,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=_default_sigint)
 
 
 def _wait_for_lines(path: Path, n: int, proc: subprocess.Popen, timeout_s: float = 120) -> int:
