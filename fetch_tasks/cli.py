@@ -244,9 +244,10 @@ def _estimator_config(args: argparse.Namespace):
                                                   else args.detector_threshold))
     except ValueError as exc:
         raise sim.FetchbenchError(f"--detector-threshold: {exc}") from None
-    from perception.two_stage import TwoStageEstimator
+    from fetch_tasks.closed_loop import estimator_for
 
-    TwoStageEstimator.from_config(cfg.two_stage)  # a missing or bad weights file stops here
+    # A missing or bad weights file stops here; with --workers 1 the episodes reuse it.
+    estimator_for(cfg.two_stage)
     return cfg
 
 

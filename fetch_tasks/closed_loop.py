@@ -45,7 +45,7 @@ def _renderer(world: World):
     return r
 
 
-def _estimator(config: TwoStageConfig) -> TwoStageEstimator:
+def estimator_for(config: TwoStageConfig) -> TwoStageEstimator:
     """One loaded estimator per process and configuration (weights load once)."""
     if _CACHE.get("config") != config:
         _CACHE["estimator"] = TwoStageEstimator.from_config(config)
@@ -79,7 +79,7 @@ class LearnedPerception:
 
     def __init__(self, world: World, config: TwoStageConfig | None = None) -> None:
         self.world = world
-        self.estimator = _estimator(config or TwoStageConfig())
+        self.estimator = estimator_for(config or TwoStageConfig())
         self.log = StageLog()
         self.wrist_estimates: list[TubeEstimate | None] = []  # one per look
 

@@ -7,28 +7,12 @@ side by side.
 
 from __future__ import annotations
 
-import os
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.tight_layout()
-    fig.savefig(tmp, dpi=110)
-    _plt().close(fig)
-    os.replace(tmp, path)
+from perception.figures import pyplot, save_figure
 
 
 def _by_scenario(records: list[dict]) -> dict[str, list[dict]]:
@@ -42,7 +26,7 @@ def compare_success(runs: dict[str, list[dict]], path: Path) -> None:
     """Success rate per scenario, one bar per run (e.g. learned and oracle), with 95 % CIs."""
     from fetch_tasks.runner import wilson_interval
 
-    plt = _plt()
+    plt = pyplot()
     names = list(dict.fromkeys(r["scenario"] for rs in runs.values() for r in rs))
     fig, ax = plt.subplots(figsize=(1.3 * len(names) + 2.5, 3.6))
     width = 0.8 / max(1, len(runs))
@@ -64,12 +48,12 @@ def compare_success(runs: dict[str, list[dict]], path: Path) -> None:
     ax.set_ylim(0, 105)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(loc="lower left", fontsize=8)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def failure_reasons(records: list[dict], path: Path) -> None:
     """Stacked bars: failures per scenario by reason."""
-    plt = _plt()
+    plt = pyplot()
     by = _by_scenario(records)
     reasons = sorted({r["failure"] for r in records if not r["success"]})
     fig, ax = plt.subplots(figsize=(1.3 * len(by) + 2.5, 3.4))
@@ -83,12 +67,12 @@ def failure_reasons(records: list[dict], path: Path) -> None:
     if reasons:
         ax.legend(fontsize=8)
     ax.tick_params(axis="x", rotation=20)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def stage_errors(records: list[dict], path: Path) -> None:
     """Histograms of position and axis error: NavCam stereo, wrist, and the estimate used."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.4))
     for stage, key_p, key_a in (("NavCam", "navcam_position_error_mm", "navcam_axis_error_deg"),
                                 ("wrist", "wrist_position_error_mm", "wrist_axis_error_deg"),
@@ -107,7 +91,7 @@ def stage_errors(records: list[dict], path: Path) -> None:
         a.set_ylabel("episodes")
         a.legend(fontsize=7)
     fig.suptitle("pose error of the target per stage")
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def write_plots(out_dir: Path, records: list[dict]) -> list[Path]:

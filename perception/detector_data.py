@@ -195,6 +195,11 @@ class FrameSet:
         n = int(self.arrays["n_boxes"][i])
         return self.arrays["boxes"][i, :n], self.arrays["ignore"][i, :n]
 
+    def network_scales(self, frame_scale: float, ids: list[int]) -> list[float] | None:
+        """Per stored frame, the resize that brings it to a detector's ``frame_scale``
+        (None when the detector letterboxes every frame to its input size)."""
+        return [frame_scale / float(self.arrays["scale"][i]) for i in ids] if frame_scale else None
+
 
 def load(data_dirs, *, scenarios=None) -> FrameSet:
     """Loads every complete shard of one dataset folder or a list of them; corrupt shards

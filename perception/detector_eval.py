@@ -23,7 +23,6 @@ import numpy as np
 from perception.dataset import INV_CAMERA_CODES
 from perception.detector import Detection, TubeDetector, box_iou
 from perception.detector_data import FrameSet
-from perception.detector_train import stored_scales
 
 VISIBLE_BINS = ((0.3, 0.5), (0.5, 0.8), (0.8, 1.01))
 DISTANCE_BINS_M = ((0.0, 0.6), (0.6, 1.7), (1.7, 2.2), (2.2, 9.9))
@@ -107,7 +106,7 @@ def evaluate(detector: TubeDetector, frames: FrameSet, *, batch: int = 8,
         ids = list(range(k, min(n, k + batch)))
         all_dets += detector.detect([frames.arrays["image"][i] for i in ids],
                                     score_threshold=low,
-                                    scales=stored_scales(detector, frames, ids))
+                                    scales=frames.network_scales(detector.config.frame_scale, ids))
     op = detector.score_threshold
     op_dets = [[d for d in ds if d.score >= op] for ds in all_dets]
     a = frames.arrays
@@ -199,12 +198,9 @@ def format_table(report: dict) -> str:
 
 def plot_pr(report: dict, path: Path) -> None:
     """Precision-recall curve at IoU 0.5 (the paper's figure), one line per scenario set."""
-    import os
+    from perception.figures import pyplot, save_figure
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     rec, prec = report["pr50"]
     fig, ax = plt.subplots(figsize=(5, 4))
@@ -218,11 +214,7 @@ def plot_pr(report: dict, path: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower left")
     ax.set_title("tube detector, held-out seeds, IoU 0.5")
-    fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path, dpi=120)
 
 
 def write_json(report: dict, path: Path) -> None:
@@ -249,12 +241,9 @@ def pick_examples(frames: FrameSet, n: int = 6, seed: int = 0) -> list[int]:
 def plot_examples(detector: TubeDetector, frames: FrameSet, idx: Sequence[int],
                   path: Path) -> None:
     """Frames with the true boxes (green; ignored: grey) and the detections (red, score)."""
-    import os
+    from perception.figures import pyplot, save_figure
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from matplotlib.patches import Rectangle
 
     cols = 3
@@ -269,7 +258,8 @@ def plot_examples(detector: TubeDetector, frames: FrameSet, idx: Sequence[int],
         for b, ign in zip(boxes, ignore, strict=True):
             ax.add_patch(Rectangle(b[:2], *(b[2:] - b[:2]), fill=False, lw=1.2,
                                    ec="0.6" if ign else "lime"))
-        for d in detector.detect(a["image"][i], scales=stored_scales(detector, frames, [i])):
+        for d in detector.detect(a["image"][i], scales=frames.network_scales(
+                detector.config.frame_scale, [i])):
             b = d.box_xyxy
             ax.add_patch(Rectangle(b[:2], *(b[2:] - b[:2]), fill=False, lw=1.0, ec="red",
                                    ls="--"))
@@ -278,8 +268,4 @@ def plot_examples(detector: TubeDetector, frames: FrameSet, idx: Sequence[int],
                      f"{INV_CAMERA_CODES[int(a['camera'][i])]}", fontsize=8)
     fig.suptitle("held-out frames: truth (green; grey = ignored) and detections (red)",
                  fontsize=9)
-    fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path)

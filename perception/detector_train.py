@@ -43,7 +43,7 @@ from perception.detector import (
     letterbox,
 )
 from perception.detector_data import FrameSet, load
-from perception.train import _atomic_save
+from perception.train import _atomic_save, start_run
 from perception.unet import n_parameters
 
 ASSIGN_IOU = 0.3
@@ -286,11 +286,7 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
     import torch
     from tqdm import tqdm
 
-    if options.threads:
-        torch.set_num_threads(options.threads)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    resume_path = out.with_name(out.stem + ".resume.pt")
+    out, resume_path = start_run(out, options.threads)
     frames = load(data_dir)
     if options.frame_scale:
         # Frames stored at another scale than the network's would teach the wrong sizes.
@@ -413,27 +409,17 @@ def validate(net: TinyYolo, frames: FrameSet, idx: np.ndarray, batch: int = 16) 
     for k in range(0, len(idx), batch):
         ids = [int(i) for i in idx[k:k + batch]]
         preds += det.detect([frames.arrays["image"][i] for i in ids],
-                            scales=stored_scales(det, frames, ids))
+                            scales=frames.network_scales(det.config.frame_scale, ids))
     net.train()
     gts = [frames.boxes(int(i)) for i in idx]
     return coco_ap(gts, preds)
 
 
-def stored_scales(det, frames: FrameSet, ids: list[int]) -> list[float | None] | None:
-    """Per stored frame, the resize that brings it to the detector's frame scale (None:
-    the detector letterboxes every frame to its input size)."""
-    fs = det.config.frame_scale
-    return [fs / float(frames.arrays["scale"][i]) for i in ids] if fs else None
-
-
 def plot_history(history: list[dict], path: Path) -> None:
     """Loss curves and validation AP per epoch."""
-    import os
+    from perception.figures import pyplot, save_figure
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     ep = [h["epoch"] for h in history]
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.4))
@@ -451,8 +437,4 @@ def plot_history(history: list[dict], path: Path) -> None:
     ax[1].set_ylim(0, 1)
     ax[1].legend()
     fig.suptitle("tube detector")
-    fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path)

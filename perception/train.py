@@ -49,6 +49,17 @@ class TrainOptions:
     schedule: str = "constant"  # or "cosine": lr decays to 1 % over the run
 
 
+def start_run(out: str | Path, threads: int) -> tuple[Path, Path]:
+    """Torch threads, the checkpoint's folder; returns (CKPT, CKPT.resume.pt)."""
+    import torch
+
+    if threads:
+        torch.set_num_threads(threads)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return out, out.with_name(out.stem + ".resume.pt")
+
+
 def _atomic_save(obj, path: Path) -> None:
     import torch
 
@@ -134,11 +145,7 @@ def train(data_dir: str | Path, out: str | Path, options: TrainOptions, *,
     import torch
     from tqdm import tqdm
 
-    if options.threads:
-        torch.set_num_threads(options.threads)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    resume_path = out.with_name(out.stem + ".resume.pt")
+    out, resume_path = start_run(out, options.threads)
     crops = load(data_dir)
     train_idx, val_idx = split_by_scene(crops, options.val_fraction, seed=options.seed)
     if options.max_train_crops:
@@ -233,10 +240,9 @@ def _val_loss(net: KeypointUNet, crops: CropSet, val_idx: np.ndarray,
 
 def plot_history(history: list[dict], path: Path, title: str = "") -> None:
     """Loss curves (train, validation) and the validation keypoint error (the paper's Fig. 8)."""
-    import matplotlib
+    from perception.figures import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     ep = [h["epoch"] for h in history]
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.4))
@@ -251,11 +257,7 @@ def plot_history(history: list[dict], path: Path, title: str = "") -> None:
     ax[1].set_ylabel("validation median keypoint error (px)")
     ax[1].set_ylim(bottom=0)
     fig.suptitle(title)
-    fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path)
 
 
 __all__ = ["TrainOptions", "train", "augment", "plot_history"]

@@ -182,7 +182,8 @@ class TwoStageEstimator:
         views = self.last_views = self.views(observation)
         out: list[TubeEstimate] = []
         used: set[tuple[str, int]] = set()
-        if self.config.stereo and all(c in views for c in NAVCAMS):
+        stereo = self.config.stereo and all(c in views for c in NAVCAMS)
+        if stereo:
             left, right = views["navcam_left"], views["navcam_right"]
             cam_l, cam_r = observation.camera("navcam_left"), observation.camera("navcam_right")
             for i, j in self.match_stereo(left, right):
@@ -203,7 +204,7 @@ class TwoStageEstimator:
                 if (name, k) in used or v.T_world_tube is None:
                     continue
                 out.append(self._estimate(v.T_world_tube, v.pose_confidence, name, [v], {}))
-        if self.config.stereo and all(c in views for c in NAVCAMS):
+        if stereo:
             out = _drop_duplicates(out)
         out = [e for e in out if e.confidence >= self.config.min_pose_confidence]
         return sorted(out, key=lambda e: (source_rank(e.source), -e.confidence))
