@@ -171,6 +171,16 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=_positive_int, default=None,
                    help=f"worker processes (default: {_default_workers()}, the CPU count up "
                    "to 4; with --resume, the run's own)")
+    p.add_argument("--rerun", type=Path, metavar="PATH.rrd", default=None,
+                   help="record the episodes to this rerun file: the 3D world and arm, each "
+                   "camera with its frames, detections and keypoints, the estimates, the "
+                   "grasp plan and metrics, one recording per episode (`rerun PATH.rrd` "
+                   "opens it; about 7 MB and 5 s per episode); with --resume, appends")
+    p.add_argument("--rerun-only", choices=["all", "failures"], default="all",
+                   help="with --rerun: keep every episode (default) or only the failed ones")
+    p.add_argument("--rerun-spawn", action="store_true",
+                   help="open the recording in the rerun viewer when the run ends (with no "
+                   "--rerun, it is written to DIR/recording.rrd)")
     p.set_defaults(func=_cmd_run)
 
 
@@ -204,7 +214,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"resuming {args.resume}: {len(finished)} of {len(specs)} episodes finished, "
               f"running the other {len(specs) - len(finished)}{note}")
         return _execute_run(args.resume, plan, args.workers or plan.workers, finished,
-                            args.compare)
+                            args.compare, _recording_options(args, args.resume, append=True))
 
     for key, value in _RUN_DEFAULTS.items():
         if getattr(args, key) is None:
@@ -215,11 +225,31 @@ def _cmd_run(args: argparse.Namespace) -> int:
         scenarios = sim.load_suite(args.suite or "default")
     if args.out is None:
         args.out = Path("out") / time.strftime("run-%Y%m%d-%H%M%S")
+    recording = _recording_options(args, args.out)
     prepare_out_dir(args.out, args.force, resumable=True)
     plan = RunPlan(tuple(scenarios), _estimator_config(args), args.episodes, args.seed,
                    args.workers or _default_workers())
     plan.save(args.out)
-    return _execute_run(args.out, plan, plan.workers, {}, args.compare)
+    return _execute_run(args.out, plan, plan.workers, {}, args.compare, recording)
+
+
+def _recording_options(args: argparse.Namespace, out: Path, *, append: bool = False):
+    """(file, only, append, spawn) of --rerun / --rerun-only / --rerun-spawn, or None."""
+    import sim
+
+    path = args.rerun
+    if path is None and args.rerun_spawn:
+        path = out / "recording.rrd"
+    if path is None:
+        if args.rerun_only != "all":
+            raise sim.FetchbenchError("--rerun-only needs --rerun PATH.rrd (or --rerun-spawn)")
+        return None
+    if path.suffix != ".rrd":
+        raise sim.FetchbenchError(f"--rerun {path}: the file name must end in .rrd")
+    if path.is_dir():
+        raise sim.FetchbenchError(f"--rerun {path}: is a folder; give a file name ending "
+                                  "in .rrd")
+    return (path, args.rerun_only, append, args.rerun_spawn)
 
 
 def _estimator_config(args: argparse.Namespace):
@@ -252,16 +282,21 @@ def _estimator_config(args: argparse.Namespace):
 
 
 def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dict],
-                 compare: Path | None = None) -> int:
-    """Runs (the rest of) ``plan`` in ``out`` and writes its summary; 130 after Ctrl-C."""
+                 compare: Path | None = None, recording=None) -> int:
+    """Runs (the rest of) ``plan`` in ``out`` and writes its summary; 130 after Ctrl-C.
+
+    ``recording``: (file, only, append, spawn) from :func:`_recording_options`, or None."""
     import sim
     from fetch_tasks.runner import RunInterrupted, run_episodes, summary_table, write_summary
 
     specs, meta = plan.specs(), plan.meta()
+    parts = out / "rerun-parts" if recording else None
     try:
-        records = run_episodes(specs, out, workers=workers, finished=finished)
+        records = run_episodes(specs, out, workers=workers, finished=finished,
+                               record_dir=parts)
     except RunInterrupted as stop:
         kept = [stop.records[i] for i in sorted(stop.records)]
+        _finish_recording(parts, kept, recording)
         summary = write_summary(out, kept, {**meta, "interrupted": True,
                                             "finished": len(kept), "planned": len(specs)})
         print(summary_table(summary))
@@ -279,6 +314,7 @@ def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dic
     print(f"results: {out}/results.jsonl, summary: {out}/summary.json; plots: "
           f"{out}/success.png, failures.png" + (", errors.png" if
                                                  (out / "errors.png").exists() else ""))
+    _finish_recording(parts, records, recording)
     if compare is not None:
         from fetch_tasks.plots import compare_success
         from fetch_tasks.runner import read_results
@@ -291,6 +327,21 @@ def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dic
         compare_success(runs, out / "success_compare.png")
         print(f"comparison with {compare}: {out}/success_compare.png")
     return 0
+
+
+def _finish_recording(parts: Path | None, records: list[dict], recording) -> None:
+    """Merges the per-episode recordings into the --rerun file (and opens the viewer)."""
+    if recording is None or parts is None:
+        return
+    from fetch_tasks.recording import finish_recording, spawn_viewer
+
+    path, only, append, spawn = recording
+    n, size = finish_recording(parts, records, path, only=only, append=append)
+    what = "failed episode" if only == "failures" else "episode"
+    print(f"rerun recording: {path} ({n} {what}{'s' if n != 1 else ''}"
+          f"{' added' if append else ''}, {size / 1e6:.1f} MB); view it with `rerun {path}`")
+    if spawn:
+        spawn_viewer(path)
 
 
 def _add_tolerance(sub: argparse._SubParsersAction) -> None:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -25,6 +26,9 @@ from perception.estimate import Observation, TubeEstimate
 from perception.two_stage import TwoStageConfig, TwoStageEstimator
 from sim.scene import World
 from sim.transforms import axis_angle_deg
+
+if TYPE_CHECKING:
+    from fetch_tasks.recording import EpisodeRecorder
 
 NAVCAMS = ("navcam_left", "navcam_right")
 WRIST_MATCH_RADIUS_M = 0.12
@@ -43,6 +47,12 @@ def _renderer(world: World):
         r = _CACHE["renderer"] = Renderer(max_width=1280, max_height=960)
     r.bind(world)
     return r
+
+
+def observe(world: World, cameras: tuple[str, ...]) -> Observation:
+    """The cameras' frames (RGB + camera model) in the world's current state."""
+    r = _renderer(world)
+    return Observation({c: r.frame(c) for c in cameras})
 
 
 def estimator_for(config: TwoStageConfig) -> TwoStageEstimator:
@@ -77,15 +87,16 @@ class StageLog:
 class LearnedPerception:
     """Renders the cameras of a world and runs the two-stage estimator on them."""
 
-    def __init__(self, world: World, config: TwoStageConfig | None = None) -> None:
+    def __init__(self, world: World, config: TwoStageConfig | None = None, *,
+                 recorder: EpisodeRecorder | None = None) -> None:
         self.world = world
         self.estimator = estimator_for(config or TwoStageConfig())
         self.log = StageLog()
         self.wrist_estimates: list[TubeEstimate | None] = []  # one per look
+        self.recorder = recorder
 
     def observe(self, cameras: tuple[str, ...]) -> Observation:
-        r = _renderer(self.world)
-        return Observation({c: r.frame(c) for c in cameras})
+        return observe(self.world, cameras)
 
     def navcam(self) -> list[TubeEstimate]:
         """Estimates of every tube the NavCam pair sees (most confident first)."""
@@ -95,6 +106,8 @@ class LearnedPerception:
         self.log.timings["navcam_perception_s"] = time.perf_counter() - t0
         self.log.navcam = {"estimates": [e.to_json() for e in ests],
                            "detections": self._detection_record(obs, ests)}
+        if self.recorder is not None:
+            self.recorder.perception("navcam", obs, self.estimator.last_views, ests)
         return ests
 
     def wrist(self, near: TubeEstimate) -> TubeEstimate | None:
@@ -114,6 +127,9 @@ class LearnedPerception:
         self.log.wrist.append({"estimate": best.to_json() if best else None,
                                "n_estimates": len(ests), "detections": self._detection_record(
                                    obs, [best] if best else [])})
+        if self.recorder is not None:
+            self.recorder.perception(f"wrist_{len(self.log.wrist)}", obs,
+                                     self.estimator.last_views, [best] if best else [])
         return best
 
     def record(self, target: int, navcam_estimate: TubeEstimate | None,

@@ -128,7 +128,8 @@ def _round(v: np.ndarray) -> list[float]:
 
 
 def run_episode(scenario: Scenario, seed: int, config: EstimatorConfig = EstimatorConfig(),
-                *, world: World | None = None) -> Outcome:
+                *, world: World | None = None, record_to: Path | None = None,
+                recording_id: str | None = None) -> Outcome:
     """Runs one episode.
 
     Args:
@@ -137,21 +138,42 @@ def run_episode(scenario: Scenario, seed: int, config: EstimatorConfig = Estimat
         config: the estimator.
         world: an already built world of this scenario and seed, in its start state
             (saves the build; used by sweeps). It is reset first.
+        record_to: write a rerun recording of the episode to this ``.rrd``
+            (:mod:`fetch_tasks.recording`); it does not change the outcome.
+        recording_id: the rerun recording the episode belongs to (a run's episodes
+            share one, each on its own timeline); default: the episode's own.
     """
-    timings: dict[str, float] = {}
     t0 = time.perf_counter()
     if world is None:
         world = build_scene(scenario, seed)
     else:
         world.reset("stow")
-    timings["build_s"] = time.perf_counter() - t0
+    build_s = time.perf_counter() - t0
+    recorder = None
+    if record_to is not None:
+        from fetch_tasks.recording import EpisodeRecorder
+
+        recorder = EpisodeRecorder.to_file(Path(record_to), world, recording_id=recording_id)
+    try:
+        outcome = _run(world, config, recorder)
+    finally:
+        if recorder is not None:
+            recorder.close()
+    outcome.timings = _rounded({"build_s": build_s, **outcome.timings,
+                                "total_s": time.perf_counter() - t0})
+    return outcome
+
+
+def _run(world: World, config: EstimatorConfig, recorder) -> Outcome:
+    timings: dict[str, float] = {}
+    scenario, seed = world.scenario, world.seed
 
     t1 = time.perf_counter()
     perception = look = None
     if config.kind == "learned":
         from fetch_tasks.closed_loop import LearnedPerception, wrist_look
 
-        perception = LearnedPerception(world, config.two_stage)
+        perception = LearnedPerception(world, config.two_stage, recorder=recorder)
         estimates = perception.navcam()  # stereo first, then by confidence
         look = wrist_look(perception)
     else:
@@ -159,6 +181,11 @@ def run_episode(scenario: Scenario, seed: int, config: EstimatorConfig = Estimat
         estimator.bind(world, np.random.default_rng(np.random.SeedSequence([seed, 101])))
         estimates = rank_estimates(estimator.estimate())
     timings["estimate_s"] = time.perf_counter() - t1
+    if recorder is not None and perception is None:
+        from fetch_tasks.closed_loop import NAVCAMS, observe
+
+        recorder.observation(observe(world, NAVCAMS))
+        recorder.estimates("oracle", estimates)
 
     base = Outcome(scenario.name, seed, config.label(), False, None, "", n_tubes=len(world.tubes))
     if not estimates:
@@ -166,8 +193,9 @@ def run_episode(scenario: Scenario, seed: int, config: EstimatorConfig = Estimat
         if perception is not None:
             base.navcam_detected = False
             base.perception = perception.log.to_json()
-        timings["total_s"] = time.perf_counter() - t0
-        base.timings = _rounded(timings)
+        base.timings = timings
+        if recorder is not None:
+            recorder.outcome(base)
         return base
 
     t2 = time.perf_counter()
@@ -176,7 +204,9 @@ def run_episode(scenario: Scenario, seed: int, config: EstimatorConfig = Estimat
     used = estimates[0]
     for est in estimates:
         # Skip estimates the arm cannot take; the first feasible one is attempted.
-        result = pickup.attempt(est, look=look)
+        result = pickup.attempt(est, look=look,
+                                step_hook=recorder.step_hook if recorder else None,
+                                on_plan=recorder.plan if recorder else None)
         used = est
         if result.failure not in ("unreachable", "ik_failed") or result.sim_time_s > 0:
             break
@@ -209,8 +239,12 @@ def run_episode(scenario: Scenario, seed: int, config: EstimatorConfig = Estimat
         for key, value in perception.record(result.target, navcam_est, used).items():
             setattr(base, key, value)
         timings.update(perception.log.timings)
-    timings["total_s"] = time.perf_counter() - t0
-    base.timings = _rounded(timings)
+    base.timings = timings
+    if recorder is not None:
+        recorder.estimates("used", [used])
+        for text in result.events:
+            recorder.event(text)
+        recorder.outcome(base)
     return base
 
 

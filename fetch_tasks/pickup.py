@@ -99,7 +99,8 @@ class Pickup:
         self.executor: Executor | None = None
 
     def attempt(self, estimate: TubeEstimate, *, step_hook=None,
-                look: LookHook | None = None) -> PickupResult:
+                look: LookHook | None = None,
+                on_plan: Callable[[GraspPlan], None] | None = None) -> PickupResult:
         """Plans and executes a pickup of the tube ``estimate`` describes.
 
         The world must be in its start state (arm stowed); it is left wherever
@@ -111,6 +112,9 @@ class Pickup:
                 to another estimate's look pose; returns the estimate to grasp (e.g. the
                 wrist camera's), or None to keep ``estimate``. The grasp is re-planned
                 from where the arm is for the estimate it returns.
+            step_hook: ``step_hook(world)`` after every control tick (recording).
+            on_plan: called with every grasp plan made (the first, and a re-plan after
+                the look), feasible or not.
         """
         world, arm = self.world, self.arm
         target = nearest_tube(world, estimate.centre_world)
@@ -118,6 +122,8 @@ class Pickup:
         q0 = arm.q()
         plan = plan_grasp(arm, estimate, world.terrain, finger_open_m=self.finger_open_m,
                           q_start=arm.home)
+        if on_plan is not None:
+            on_plan(plan)
         if not plan.feasible:
             return PickupResult(False, plan.failure, plan.detail, target, plan=plan)
         open_f = np.array([self.finger_open_m] * 2)
@@ -162,6 +168,8 @@ class Pickup:
             if final is not None:
                 replan = plan_grasp(arm, final, world.terrain, finger_open_m=self.finger_open_m,
                                     q_start=arm.q())
+                if on_plan is not None:
+                    on_plan(replan)
                 if not replan.feasible:
                     return self._result(False, replan.failure, f"after the wrist look: "
                                         f"{replan.detail}", target, rest, replan)

@@ -165,9 +165,17 @@ def release_freed_memory() -> None:
 _LIBC: ctypes.CDLL | bool | None = None
 
 
-def _run_one(spec: EpisodeSpec) -> dict:
+def _run_one(spec: EpisodeSpec, record_dir: Path | None = None) -> dict:
     try:
-        return run_episode(spec.scenario, spec.seed, spec.estimator).to_json()
+        record_to = None
+        if record_dir is not None:
+            from fetch_tasks.recording import part_path
+
+            record_to = part_path(record_dir, spec.scenario.name, spec.seed)
+        return run_episode(spec.scenario, spec.seed, spec.estimator, record_to=record_to,
+                           # one recording per run (named after its folder), a timeline per episode
+                           recording_id=record_dir.parent.name if record_dir else None
+                           ).to_json()
     except RenderError:
         raise  # no renderer: every later episode would fail alike, so stop the run
     except Exception as exc:  # one broken episode must not end the run
@@ -246,7 +254,8 @@ def _stop_pool(pool: ProcessPoolExecutor) -> None:
 
 def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
                  progress: bool = True, finished: dict[int, dict] | None = None,
-                 on_record: Callable[[int, dict], None] | None = None) -> list[dict]:
+                 on_record: Callable[[int, dict], None] | None = None,
+                 record_dir: Path | None = None) -> list[dict]:
     """Runs ``specs``, streaming ``out_dir/results.jsonl``; returns the records in spec order.
 
     Args:
@@ -257,6 +266,8 @@ def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
         finished: spec index -> record of episodes already done (a resumed run); they
             are written first and not run again.
         on_record: called with (spec index, record) after each new record is on disk.
+        record_dir: write each new episode's rerun recording here
+            (:func:`fetch_tasks.recording.part_path`; merged by the caller).
 
     Raises:
         RunInterrupted: Ctrl-C; carries the finished records.
@@ -285,9 +296,9 @@ def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
 
             if workers <= 1 or len(todo) <= 1:
                 for i in todo:
-                    done(i, _run_one(specs[i]))
+                    done(i, _run_one(specs[i], record_dir))
             else:
-                _run_pool(specs, todo, workers, done, out_dir)
+                _run_pool(specs, todo, workers, done, out_dir, record_dir)
     except KeyboardInterrupt:
         raise RunInterrupted(records) from None
     finally:
@@ -298,13 +309,14 @@ def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
 
 
 def _run_pool(specs: list[EpisodeSpec], todo: list[int], workers: int,
-              done: Callable[[int, dict], None], out_dir: Path) -> None:
+              done: Callable[[int, dict], None], out_dir: Path,
+              record_dir: Path | None = None) -> None:
     ctx = get_context("spawn")  # EGL contexts and MuJoCo state do not survive fork
     pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
                                initializer=_init_worker)
     n_done = 0
     try:
-        futures = {pool.submit(_run_one, specs[i]): i for i in todo}
+        futures = {pool.submit(_run_one, specs[i], record_dir): i for i in todo}
         for fut in as_completed(futures):
             done(futures[fut], fut.result())
             n_done += 1
