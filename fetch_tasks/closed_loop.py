@@ -114,12 +114,7 @@ class LearnedPerception:
         """The wrist camera's estimate nearest ``near`` (within 0.12 m), from where the arm is."""
         t0 = time.perf_counter()
         obs = self.observe(("wrist",))
-        ests = [e for e in self.estimator.estimate_near(obs, near)
-                if np.linalg.norm(e.centre_world - near.centre_world) <= WRIST_MATCH_RADIUS_M]
-        # A PnP estimate if there is one (nearest the NavCam's), else the mask-based one.
-        best = min(ests, key=lambda e: (e.source.endswith("_mask"),
-                                        np.linalg.norm(e.centre_world - near.centre_world)),
-                   default=None)
+        best, ests = wrist_estimate(self.estimator, obs, near)
         self.wrist_estimates.append(best)
         dt = time.perf_counter() - t0
         self.log.timings["wrist_perception_s"] = self.log.timings.get("wrist_perception_s",
@@ -175,6 +170,37 @@ class LearnedPerception:
         return out
 
 
+def wrist_estimate(estimator: TwoStageEstimator, obs: Observation, near: TubeEstimate
+                   ) -> tuple[TubeEstimate | None, list[TubeEstimate]]:
+    """The wrist frame's estimate of the tube ``near`` points at (within
+    :data:`WRIST_MATCH_RADIUS_M`): a PnP one if any (nearest), else the mask-based one;
+    and all the candidates."""
+    ests = [e for e in estimator.estimate_near(obs, near)
+            if np.linalg.norm(e.centre_world - near.centre_world) <= WRIST_MATCH_RADIUS_M]
+    best = min(ests, key=lambda e: (e.source.endswith("_mask"),
+                                    np.linalg.norm(e.centre_world - near.centre_world)),
+               default=None)
+    return best, ests
+
+
+def relook_anchor(first: TubeEstimate | None, navcam_est: TubeEstimate) -> TubeEstimate | None:
+    """Where to look again from, or None when the first wrist estimate is sure enough.
+
+    A second look is taken when the first wrist estimate is missing, under
+    :data:`RELOOK_CONFIDENCE`, or more than :data:`RELOOK_DISAGREE_MM` from the NavCam
+    estimate: over the wrist estimate, or 4 cm nearer the rover when there is none.
+    """
+    if first is not None and first.confidence >= RELOOK_CONFIDENCE and \
+            _distance_mm(first, navcam_est) <= RELOOK_DISAGREE_MM:
+        return None
+    return first if first is not None else shifted(navcam_est, -0.04)
+
+
+def most_confident(estimates: list[TubeEstimate | None]) -> TubeEstimate | None:
+    found = [e for e in estimates if e is not None]
+    return max(found, key=lambda e: e.confidence) if found else None
+
+
 def _distance_mm(a: TubeEstimate, b: TubeEstimate) -> float:
     return float(np.linalg.norm(a.centre_world - b.centre_world) * 1000)
 
@@ -187,23 +213,80 @@ def shifted(est: TubeEstimate, dx_m: float) -> TubeEstimate:
 
 
 def wrist_look(perception: LearnedPerception):
-    """The pickup's look hook: the wrist estimate, with a re-look when it is unsure.
-
-    A second look (from over the wrist estimate, or 4 cm nearer the rover when the
-    first look found nothing) is taken when the first wrist estimate is missing,
-    under :data:`RELOOK_CONFIDENCE`, or more than :data:`RELOOK_DISAGREE_MM` from the
-    NavCam estimate. The more confident wrist estimate is used; with none, the
-    NavCam estimate stands.
-    """
+    """The pickup's look hook: the wrist estimate, with a re-look when it is unsure
+    (:func:`relook_anchor`). The more confident wrist estimate is used; with none, the
+    NavCam estimate stands."""
     def look(navcam_est: TubeEstimate, move_to_look) -> TubeEstimate | None:
         first = perception.wrist(navcam_est)
-        sure = first is not None and first.confidence >= RELOOK_CONFIDENCE and \
-            _distance_mm(first, navcam_est) <= RELOOK_DISAGREE_MM
-        if sure:
+        anchor = relook_anchor(first, navcam_est)
+        if anchor is None:
             return first
-        anchor = first if first is not None else shifted(navcam_est, -0.04)
         second = perception.wrist(navcam_est) if move_to_look(anchor) else None
-        found = [e for e in (first, second) if e is not None]
-        return max(found, key=lambda e: e.confidence) if found else None
+        return most_confident([first, second])
 
     return look
+
+
+class LearnedAgent:
+    """The learned estimator as the agent of ``fetchbench/TubeFetch-v0`` with
+    ``wrist_looks=2``: the same decisions as ``fetchbench run`` (NavCam estimates in
+    rank order, a wrist look, a re-look when unsure, the grasp), made from the
+    observation's images and the camera models in ``info`` alone.
+
+    ``run(env, seed)`` plays one episode and returns the last step's info; when the
+    agent gives up (no tube seen, or the planner refused every estimate) an info with
+    ``success`` False and ``failure`` ``not_detected`` or the refusal's reason.
+    """
+
+    def __init__(self, config: TwoStageConfig | None = None) -> None:
+        self.estimator = estimator_for(config or TwoStageConfig())
+
+    def run(self, env, seed: int) -> dict:
+        obs, info = env.reset(seed=seed)
+        policy = self.policy(obs, info)
+        refused = None
+        try:
+            action = next(policy)
+            while True:
+                obs, _, terminated, truncated, info = env.step(action)
+                if terminated or truncated:
+                    return info
+                refused = info.get("failure") or refused
+                action = policy.send((obs, info))
+        except StopIteration:
+            return {"success": False, "failure": refused or "not_detected",
+                    "detail": "the agent gave up"}
+
+    def policy(self, obs: dict, info: dict):
+        """A generator: yields actions, is sent ``(obs, info)`` after each step."""
+        cams = info["cameras"]
+        targets = self.estimator.estimate(_observation(obs, cams, NAVCAMS))
+        for target in targets:  # none: the agent gives up at once
+            obs, info = yield _action(target, look=True)
+            if not info.get("looked"):
+                continue  # the planner refused this one before the arm moved: the next one
+            first = self._wrist(obs, info, target)
+            anchor = relook_anchor(first, target)
+            final = first
+            if anchor is not None:
+                obs, info = yield _action(anchor, look=True)
+                second = self._wrist(obs, info, target) if info.get("looked") else None
+                final = most_confident([first, second])
+            yield _action(final or target, look=False)
+            return
+
+    def _wrist(self, obs: dict, info: dict, near: TubeEstimate) -> TubeEstimate | None:
+        best, _ = wrist_estimate(self.estimator, _observation(obs, info["cameras"], ("wrist",)),
+                                 near)
+        return best
+
+
+def _observation(obs: dict, cameras: dict, names: tuple[str, ...]) -> Observation:
+    from sim.camera import CameraModel
+    from sim.render import Frame
+
+    return Observation({n: Frame(CameraModel.from_json(n, cameras[n]), obs[n]) for n in names})
+
+
+def _action(est: TubeEstimate, *, look: bool) -> np.ndarray:
+    return np.r_[est.centre_world, est.axis_world, 1.0 if look else 0.0]

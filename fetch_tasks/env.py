@@ -1,4 +1,4 @@
-"""``fetchbench/TubeFetch-v0``: pick a sample tube off the Martian ground, in one step.
+"""``fetchbench/TubeFetch-v0``: pick a sample tube off the Martian ground.
 
 Task:
     A parked rover looks at sample tubes lying in its arm's workspace. The agent
@@ -6,8 +6,15 @@ Task:
     command: where the target tube is (centre and axis in the world frame). The
     environment plans a top-down grasp across that axis, drives the arm (joint
     position control), closes the parallel jaws against their force limit,
-    lifts 0.15 m and holds for 1 s, all in MuJoCo contact physics. The episode
-    ends after that one step.
+    lifts 0.15 m and holds for 1 s, all in MuJoCo contact physics. By default
+    the episode ends after that one step.
+
+    With ``wrist_looks=N`` (N >= 1) the agent may first look: a look command
+    moves the arm (physically) to the look pose above a pose and returns the wrist
+    camera's frame from there; up to N looks (a refused pose does not count), then
+    the grasp command. This is the
+    loop ``fetchbench run`` drives with the learned estimator
+    (:class:`fetch_tasks.closed_loop.LearnedAgent` plays it here, seed for seed).
 
 Randomisations (per world seed, from the scenario file):
     terrain relief, texture, rocks, tube count, placement, dust, burial and
@@ -26,22 +33,36 @@ Observations (``gymnasium.spaces.Dict``, keys sorted):
                       over the workspace (default 480x640); the arm itself stays stowed.
     After ``step`` the images show the scene as the attempt left it.
 
-Action (``Box`` float32 (6,)):
+Action (``Box`` float32 (6,), or (7,) with ``wrist_looks``):
     ``[x, y, z, ax, ay, az]``: tube centre (m, world frame; x in [0.5, 2.5],
     y in [-1, 1], z in [-0.3, 0.5]) and axis direction (normalised here; any
-    sign: the grasp is symmetric about the jaws).
+    sign: the grasp is symmetric about the jaws). With ``wrist_looks`` a 7th
+    value: >= 0.5 looks at that pose (a look beyond the N-th grasps), < 0.5 grasps
+    it. The grasp is planned from
+    where the arm is; grasping the very pose of the first look keeps the plan made
+    for it. Poses are used in float64 as given (pass float64 to avoid rounding).
 
 Reward:
-    1.0 on success, else 0.0. ``terminated`` is True after the step.
+    1.0 on success, else 0.0. ``terminated`` is True after the grasp (or a look
+    that ends in a collision). With ``wrist_looks``, a pose the planner refuses
+    before the arm has moved (``unreachable``, ``ik_failed``) does not end the
+    episode: the arm stays stowed and another pose may be tried; ``truncated``
+    after ``4 * (wrist_looks + 1)`` steps.
 
-Info (deterministic for a given seed and action):
-    reset: ``world_seed``, ``n_tubes``.
-    step: ``success``, ``failure`` (None or one of ``fetch_tasks.pickup.FAILURES``),
-    ``detail``, ``target``, ``position_error_mm``, ``axis_error_deg``, ``lift_m``.
+Info (deterministic for a given seed and actions):
+    reset: ``world_seed``, ``n_tubes``, ``cameras`` (camera name -> ``K``,
+    ``T_world_cam`` (OpenCV frame), ``width``, ``height``; the wrist camera's at
+    the home pose its frame was taken from).
+    grasp step: ``success``, ``failure`` (None or one of
+    ``fetch_tasks.pickup.FAILURES``), ``detail``, ``target``, ``position_error_mm``,
+    ``axis_error_deg``, ``lift_m``.
+    look step: ``looked`` (the arm reached the look pose), ``cameras`` (the wrist
+    camera where the frame was taken), and ``failure`` / ``detail`` when not.
 
 Arguments (``gymnasium.make("fetchbench/TubeFetch-v0", **kwargs)``):
     ``scenario`` (str, default "nominal"): shipped name or path to a YAML file.
     ``render_mode`` (None | "rgb_array"): ``render()`` returns the three views side by side.
+    ``wrist_looks`` (int, default 0): looks allowed before the grasp.
 
 Seeding:
     ``reset(seed=S)`` builds world seed ``S`` (the same scene ``fetchbench run``
@@ -49,7 +70,8 @@ Seeding:
     environment's generator.
 
 Version history:
-    v0: initial version.
+    v0: initial version; ``wrist_looks`` and the ``cameras`` info added later (the
+    default one-step task is unchanged).
 """
 
 from __future__ import annotations
@@ -71,13 +93,17 @@ class TubeFetchEnv(gym.Env):
     __doc__ = __doc__
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1}
 
-    def __init__(self, scenario: str = "nominal", render_mode: str | None = None) -> None:
+    def __init__(self, scenario: str = "nominal", render_mode: str | None = None,
+                 wrist_looks: int = 0) -> None:
         import mujoco
 
         import sim
 
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode {render_mode!r}; allowed: None, 'rgb_array'")
+        if not isinstance(wrist_looks, int) or wrist_looks < 0:
+            raise ValueError(f"wrist_looks {wrist_looks!r}; allowed: an integer >= 0")
+        self.wrist_looks = wrist_looks
         self.scenario = sim.load_scenario(scenario)
         self.render_mode = render_mode
         nav = self.scenario.navcam
@@ -93,10 +119,18 @@ class TubeFetchEnv(gym.Env):
             "navcam_right": spaces.Box(0, 255, (nav.height, nav.width, 3), np.uint8),
             "wrist": spaces.Box(0, 255, (wr.height, wr.width, 3), np.uint8),
         })
-        self.action_space = spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float32)
+        if wrist_looks:
+            self.action_space = spaces.Box(np.r_[ACTION_LOW, 0.0].astype(np.float32),
+                                           np.r_[ACTION_HIGH, 1.0].astype(np.float32),
+                                           dtype=np.float32)
+        else:
+            self.action_space = spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float32)
         self._renderer = None  # created lazily: safe under fork-based vector envs
         self._world = None
         self._last_obs: dict[str, np.ndarray] | None = None
+        self._pickup = None  # the attempt under way (looks)
+        self._first_look = None
+        self._looks = self._steps = 0
 
     # -- helpers -------------------------------------------------------------------------
     def _render_obs(self, wrist_at_home: bool) -> dict[str, np.ndarray]:
@@ -136,22 +170,85 @@ class TubeFetchEnv(gym.Env):
 
         world_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
         self._world = sim.build_scene(self.scenario, world_seed)
+        self._pickup, self._first_look, self._looks, self._steps = None, None, 0, 0
         obs = self._render_obs(wrist_at_home=True)
         self._last_obs = obs
-        return obs, {"world_seed": world_seed, "n_tubes": len(self._world.tubes)}
+        w = self._world
+        w.set_arm_pose("home")
+        cameras = {c: w.camera_model(c).to_json() for c in ("navcam_left", "navcam_right",
+                                                            "wrist")}
+        w.reset("stow")
+        return obs, {"world_seed": world_seed, "n_tubes": len(w.tubes), "cameras": cameras}
 
     def step(self, action):
         if self._world is None:
             raise RuntimeError("call reset() before step()")
         from fetch_tasks.pickup import Pickup
         from perception.estimate import TubeEstimate
+
+        n = 7 if self.wrist_looks else 6
+        a = np.asarray(action, dtype=np.float64).reshape(n)
+        a[:6] = np.clip(a[:6], ACTION_LOW, ACTION_HIGH)
+        axis = a[3:6] if np.linalg.norm(a[3:6]) > 1e-6 else np.array([1.0, 0.0, 0.0])
+        est = TubeEstimate(a[:3], axis, 1.0, "agent")
+        if not self.wrist_looks:
+            return self._grasp_result(est, Pickup(self._world).attempt(est))
+        self._steps += 1
+        truncated = self._steps >= 4 * (self.wrist_looks + 1)
+        if a[6] >= 0.5 and self._looks < self.wrist_looks:
+            return self._look(est, truncated)
+        if self._pickup is None:  # a grasp with no look: go to the look pose first
+            ended = self._begin(est)
+            if ended is not None:
+                return ended[0], ended[1], ended[2], ended[3] or truncated, ended[4]
+            self._first_look = est
+        keep = self._first_look is not None and np.array_equal(est.centre_world,
+                                                               self._first_look.centre_world) \
+            and np.array_equal(est.axis_world, self._first_look.axis_world)
+        return self._grasp_result(est, self._pickup.finish(None if keep else est))
+
+    # -- looks ---------------------------------------------------------------------------
+    def _obs_copy(self) -> dict[str, np.ndarray]:
+        """The last observation again (new arrays: callers keep what they are given)."""
+        return {k: v.copy() for k, v in self._last_obs.items()}
+
+    def _begin(self, est):
+        """Starts the attempt at ``est``; a step's return value if it ended, else None."""
+        from fetch_tasks.pickup import Pickup
+
+        pickup = Pickup(self._world)
+        ended = pickup.begin(est)
+        if ended is None:
+            self._pickup = pickup
+            return None
+        if ended.failure in ("unreachable", "ik_failed") and ended.sim_time_s == 0:
+            self._world.reset("stow")  # refused before moving: the agent may try another
+            info = {"looked": False, "failure": ended.failure, "detail": ended.detail}
+            return self._obs_copy(), 0.0, False, False, info
+        return self._grasp_result(est, ended)
+
+    def _look(self, est, truncated: bool):
+        if self._pickup is None:
+            ended = self._begin(est)
+            if ended is not None:
+                return ended[0], ended[1], ended[2], ended[3] or truncated, ended[4]
+            self._first_look = est
+        elif not self._pickup.look_from(est):
+            stopped = self._pickup.stopped_result()
+            if stopped is not None:
+                return self._grasp_result(est, stopped)
+            return self._obs_copy(), 0.0, False, truncated, {
+                "looked": False, "failure": "unreachable",
+                "detail": "no feasible look pose or route; the arm stayed"}
+        self._looks += 1  # a refused pose is not a look
+        obs = self._render_obs(wrist_at_home=False)
+        self._last_obs = obs
+        info = {"looked": True, "cameras": {"wrist": self._world.camera_model("wrist").to_json()}}
+        return obs, 0.0, False, truncated, info
+
+    def _grasp_result(self, est, result):
         from sim.transforms import axis_angle_deg
 
-        a = np.asarray(action, dtype=np.float64).reshape(6)
-        a = np.clip(a, ACTION_LOW, ACTION_HIGH)
-        axis = a[3:] if np.linalg.norm(a[3:]) > 1e-6 else np.array([1.0, 0.0, 0.0])
-        est = TubeEstimate(a[:3], axis, 1.0, "agent")
-        result = Pickup(self._world).attempt(est)
         rest = self._world.tubes[result.target].T_world_tube_rest
         info = {
             "success": bool(result.success),
@@ -164,6 +261,7 @@ class TubeFetchEnv(gym.Env):
         }
         obs = self._render_obs(wrist_at_home=False)
         self._last_obs = obs
+        self._pickup = None
         return obs, (1.0 if result.success else 0.0), True, False, info
 
     def render(self):

@@ -96,7 +96,9 @@ class Pickup:
         self.arm = Arm(world)
         self.finger_open_m = finger_open_m
         self.max_sim_time_s = max_sim_time_s
-        self.executor: Executor | None = None
+        self.executor: Executor | None = None  # of the attempt under way
+        self._on_plan: Callable[[GraspPlan], None] | None = None
+        self._target, self._rest, self._plan = -1, np.eye(4), None
 
     def attempt(self, estimate: TubeEstimate, *, step_hook=None,
                 look: LookHook | None = None,
@@ -104,7 +106,9 @@ class Pickup:
         """Plans and executes a pickup of the tube ``estimate`` describes.
 
         The world must be in its start state (arm stowed); it is left wherever
-        the attempt ended.
+        the attempt ended. The same attempt can be driven phase by phase with
+        :meth:`begin`, :meth:`look_from` and :meth:`finish` (the gymnasium
+        environment's looks do).
 
         Args:
             look: called at the look pose with the estimate the arm looks at and
@@ -116,12 +120,28 @@ class Pickup:
             on_plan: called with every grasp plan made (the first, and a re-plan after
                 the look), feasible or not.
         """
+        ended = self.begin(estimate, step_hook=step_hook, on_plan=on_plan)
+        if ended is not None:
+            return ended
+        final = look(estimate, self.look_from) if look is not None else None
+        return self.finish(final)
+
+    def begin(self, estimate: TubeEstimate, *, step_hook=None,
+              on_plan: Callable[[GraspPlan], None] | None = None) -> PickupResult | None:
+        """Plans the grasp of ``estimate`` and moves the arm to its look pose.
+
+        Returns the result when the attempt already ended (the plan is infeasible,
+        ``sim_time_s`` 0; a collision or timeout on the way), else None: the arm is at
+        the look pose and :meth:`finish` (after any :meth:`look_from`) completes it.
+        """
         world, arm = self.world, self.arm
+        self.executor = None
         target = nearest_tube(world, estimate.centre_world)
         rest = world.tubes[target].T_world_tube_rest
         q0 = arm.q()
         plan = plan_grasp(arm, estimate, world.terrain, finger_open_m=self.finger_open_m,
                           q_start=arm.home)
+        self._on_plan = on_plan
         if on_plan is not None:
             on_plan(plan)
         if not plan.feasible:
@@ -138,48 +158,52 @@ class Pickup:
         ex = Executor(arm, max_sim_time_s=self.max_sim_time_s)
         ex.step_hook = step_hook
         self.executor = ex
-
-        def stopped() -> PickupResult | None:
-            if ex.log.collision:
-                return self._result(False, "collision", ex.log.collision, target, rest, plan)
-            if ex.log.timeout:
-                return self._result(False, "timeout", ex.log.events[-1], target, rest, plan)
-            return None
-
+        self._target, self._rest, self._plan = target, rest, plan
         for leg in unstow:
             ex.run(leg)
         ex.gripper(self.finger_open_m, 0.3)
         for leg in legs:
             ex.run(leg)
-        if (r := stopped()) is not None:
-            return r
-        if look is not None:
-            def move_to_look(est: TubeEstimate) -> bool:
-                p = plan_grasp(arm, est, world.terrain, finger_open_m=self.finger_open_m,
-                               q_start=arm.q())
-                legs_ = route(arm, arm.q(), p.q_look, open_f) if p.feasible else None
-                for leg in legs_ or []:
-                    ex.run(leg)
-                return legs_ is not None and stopped() is None
+        return self.stopped_result()
 
-            final = look(estimate, move_to_look)
-            if (r := stopped()) is not None:
-                return r
-            if final is not None:
-                replan = plan_grasp(arm, final, world.terrain, finger_open_m=self.finger_open_m,
-                                    q_start=arm.q())
-                if on_plan is not None:
-                    on_plan(replan)
-                if not replan.feasible:
-                    return self._result(False, replan.failure, f"after the wrist look: "
-                                        f"{replan.detail}", target, rest, replan)
-                plan = replan
-        for leg in route(arm, arm.q(), plan.q_pregrasp, open_f) or []:
+    def look_from(self, estimate: TubeEstimate) -> bool:
+        """Moves the arm (physically) to the look pose over another estimate; False when
+        there is no feasible plan or route (the arm stays) or the motion stopped."""
+        arm, ex = self.arm, self.executor
+        if ex is None or ex.stopped:
+            return False
+        p = plan_grasp(arm, estimate, self.world.terrain, finger_open_m=self.finger_open_m,
+                       q_start=arm.q())
+        legs = route(arm, arm.q(), p.q_look, self._open()) if p.feasible else None
+        for leg in legs or []:
             ex.run(leg)
-        if (r := stopped()) is not None:
+        return legs is not None and self.stopped_result() is None
+
+    def finish(self, final: TubeEstimate | None = None) -> PickupResult:
+        """Grasps from where :meth:`begin` (and any :meth:`look_from`) left the arm:
+        re-planned for ``final`` when given, else the plan of the estimate begun with;
+        then down, close, lift, hold and judge."""
+        world, arm, ex = self.world, self.arm, self.executor
+        if ex is None:
+            raise RuntimeError("finish() before a begin() that reached the look pose")
+        target, rest, plan = self._target, self._rest, self._plan
+        if (r := self.stopped_result()) is not None:
+            return r
+        if final is not None:
+            replan = plan_grasp(arm, final, world.terrain, finger_open_m=self.finger_open_m,
+                                q_start=arm.q())
+            if self._on_plan is not None:
+                self._on_plan(replan)
+            if not replan.feasible:
+                return self._result(False, replan.failure, f"after the wrist look: "
+                                    f"{replan.detail}", target, rest, replan)
+            plan = replan
+        for leg in route(arm, arm.q(), plan.q_pregrasp, self._open()) or []:
+            ex.run(leg)
+        if (r := self.stopped_result(plan)) is not None:
             return r
         ex.run(plan.descend, settle_tol=0.005)
-        if (r := stopped()) is not None:
+        if (r := self.stopped_result(plan)) is not None:
             return r
         # Close against the fingers' force limit; the tube is squeezed, not attached.
         ex.gripper(0.0, 0.4, wait_s=0.4)
@@ -189,13 +213,29 @@ class Pickup:
         ex.hold(0.05)
         ex.check_collisions = True
         ex.run(plan.lift)
-        if (r := stopped()) is not None:
+        if (r := self.stopped_result(plan)) is not None:
             r.held_at_close = held_at_close
             return r
         ex.hold(HOLD_S)
         result = self._judge(target, rest, plan, held_at_close)
         result.events = ex.log.events
         return result
+
+    def _open(self) -> np.ndarray:
+        return np.array([self.finger_open_m] * 2)
+
+    def stopped_result(self, plan: GraspPlan | None = None) -> PickupResult | None:
+        """The result of the attempt when its motion hit something or ran out of time,
+        else None."""
+        ex = self.executor
+        plan = plan or self._plan
+        if ex.log.collision:
+            return self._result(False, "collision", ex.log.collision, self._target, self._rest,
+                                plan)
+        if ex.log.timeout:
+            return self._result(False, "timeout", ex.log.events[-1], self._target, self._rest,
+                                plan)
+        return None
 
     def _result(self, success: bool, failure: str | None, detail: str, target: int,
                 rest: np.ndarray, plan: GraspPlan) -> PickupResult:

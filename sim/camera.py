@@ -58,6 +58,12 @@ class CameraModel:
         return {"K": self.K.tolist(), "T_world_cam": self.T_world_cam.tolist(),
                 "width": self.width, "height": self.height}
 
+    @classmethod
+    def from_json(cls, name: str, d: dict) -> CameraModel:
+        """The inverse of :meth:`to_json` (exact: the floats round-trip)."""
+        return cls(name, np.array(d["K"], float), np.array(d["T_world_cam"], float),
+                   int(d["width"]), int(d["height"]))
+
 
 def project_cam(K: np.ndarray, p_cam: np.ndarray) -> np.ndarray:
     """(N, 3) camera-frame points -> (N, 2) pixels; points at z <= 0 give nan."""

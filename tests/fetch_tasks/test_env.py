@@ -107,3 +107,56 @@ def test_async_vector_env_with_two_workers(small_scenario):
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     assert result.stdout.strip().endswith("ok")
+
+
+@pytest.mark.filterwarnings("ignore:.*symmetric and normalized space")
+def test_check_env_with_looks(small_scenario):
+    env = gym.make("fetchbench/TubeFetch-v0", scenario=small_scenario, wrist_looks=2)
+    assert env.action_space.shape == (7,)
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+def test_looks_move_the_wrist_camera_and_a_refused_pose_does_not_end_the_episode(
+        small_scenario):
+    env = gym.make("fetchbench/TubeFetch-v0", scenario=small_scenario, wrist_looks=1)
+    obs0, info0 = env.reset(seed=3)
+    assert set(info0["cameras"]) == {"navcam_left", "navcam_right", "wrist"}
+    truth = _truth_action(env).astype(np.float64)
+    # Out of the arm's reach: refused before the arm moves; the episode goes on.
+    obs, reward, terminated, truncated, info = env.step(np.r_[2.5, 1.0, 0.0, 1, 0, 0, 1.0])
+    assert not terminated and not truncated and reward == 0
+    assert info["looked"] is False and info["failure"] == "unreachable"
+    # A real look: the arm moved, so the wrist camera's pose and frame changed.
+    obs, reward, terminated, truncated, info = env.step(np.r_[truth, 1.0])
+    assert info["looked"] and not terminated
+    moved = np.array(info["cameras"]["wrist"]["T_world_cam"])
+    assert np.linalg.norm(moved[:3, 3] - np.array(info0["cameras"]["wrist"]["T_world_cam"])[:3, 3]
+                          ) > 0.05
+    assert not np.array_equal(obs["wrist"], obs0["wrist"])
+    obs, reward, terminated, truncated, info = env.step(np.r_[truth, 0.0])  # grasp
+    assert terminated and reward == 1.0 and info["success"]
+    env.close()
+
+
+# Learned episodes of `fetchbench run` (held-out seeds) covering one look, two looks, a
+# mask-based wrist estimate, a refused target, nothing detected and failed grasps.
+AGENT_EPISODES = [("nominal", 1000), ("occluded", 1000), ("occluded", 1001),
+                  ("occluded", 1005), ("occluded", 1006), ("dusty", 1001)]
+
+
+@pytest.mark.parametrize(("scenario", "seed"), AGENT_EPISODES)
+def test_learned_agent_in_the_env_matches_fetchbench_run(scenario, seed):
+    import sim
+    from fetch_tasks.closed_loop import LearnedAgent
+    from fetch_tasks.episode import EstimatorConfig, run_episode
+
+    env = gym.make("fetchbench/TubeFetch-v0", scenario=scenario, wrist_looks=2)
+    info = LearnedAgent().run(env, seed)
+    env.close()
+    ref = run_episode(sim.load_scenario(scenario), seed, EstimatorConfig("learned"))
+    assert info["success"] == ref.success
+    assert info["failure"] == ref.failure
+    if ref.position_error_mm is not None and "position_error_mm" in info:
+        # the same estimate was grasped, to the micrometre
+        assert info["position_error_mm"] == pytest.approx(ref.position_error_mm, abs=1e-3)
