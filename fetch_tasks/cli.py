@@ -155,6 +155,12 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    help="learned: keypoint U-Net checkpoint (default: the shipped one)")
     p.add_argument("--detector-threshold", type=float, default=None,
                    help="learned: minimum detection score (default 0.25)")
+    p.add_argument("--min-pose-confidence", type=float, default=None,
+                   help="learned: drop pose estimates less confident than this (0-1; "
+                   "default 0: keep all, ranked by confidence)")
+    p.add_argument("--no-stereo", action="store_true", default=None,
+                   help="learned: a pose per NavCam view by PnP alone, no stereo fusion "
+                   "(an ablation)")
     p.add_argument("--oracle-noise", type=_parse_noise, default=None,
                    metavar="POS_MM,AXIS_DEG",
                    help="oracle errors: centre moved POS_MM in a random horizontal direction, "
@@ -200,6 +206,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             ("--detector-weights", args.detector_weights),
             ("--keypoint-weights", args.keypoint_weights),
             ("--detector-threshold", args.detector_threshold),
+            ("--min-pose-confidence", args.min_pose_confidence),
+            ("--no-stereo", args.no_stereo),
             ("--out", args.out), ("--force", args.force)) if value not in (None, False)]
         if given:
             raise sim.FetchbenchError(
@@ -226,8 +234,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.out is None:
         args.out = Path("out") / time.strftime("run-%Y%m%d-%H%M%S")
     recording = _recording_options(args, args.out)
+    estimator = _estimator_config(args)  # bad options stop before the folder is made
     prepare_out_dir(args.out, args.force, resumable=True)
-    plan = RunPlan(tuple(scenarios), _estimator_config(args), args.episodes, args.seed,
+    plan = RunPlan(tuple(scenarios), estimator, args.episodes, args.seed,
                    args.workers or _default_workers())
     plan.save(args.out)
     return _execute_run(args.out, plan, plan.workers, {}, args.compare, recording)
@@ -258,7 +267,8 @@ def _estimator_config(args: argparse.Namespace):
     from fetch_tasks.episode import EstimatorConfig
 
     learned = {"detector_weights": args.detector_weights, "keypoint_weights":
-               args.keypoint_weights, "detector_threshold": args.detector_threshold}
+               args.keypoint_weights, "detector_threshold": args.detector_threshold,
+               "min_pose_confidence": args.min_pose_confidence, "no_stereo": args.no_stereo}
     given = [k for k, v in learned.items() if v is not None]
     if args.estimator != "learned":
         if given:
@@ -271,9 +281,12 @@ def _estimator_config(args: argparse.Namespace):
         cfg = EstimatorConfig("learned", detector_weights=str(args.detector_weights or ""),
                               keypoint_weights=str(args.keypoint_weights or ""),
                               detector_threshold=(0.25 if args.detector_threshold is None
-                                                  else args.detector_threshold))
+                                                  else args.detector_threshold),
+                              stereo=not args.no_stereo,
+                              min_pose_confidence=args.min_pose_confidence or 0.0)
     except ValueError as exc:
-        raise sim.FetchbenchError(f"--detector-threshold: {exc}") from None
+        flag = "--min-pose-confidence" if "min_pose" in str(exc) else "--detector-threshold"
+        raise sim.FetchbenchError(f"{flag}: {exc}") from None
     from fetch_tasks.closed_loop import estimator_for
 
     # A missing or bad weights file stops here; with --workers 1 the episodes reuse it.

@@ -49,6 +49,8 @@ class EstimatorConfig:
     detector_weights: str = ""
     keypoint_weights: str = ""
     detector_threshold: float = 0.25
+    stereo: bool = True
+    min_pose_confidence: float = 0.0
 
     def __post_init__(self) -> None:
         if self.kind not in ESTIMATORS:
@@ -61,7 +63,7 @@ class EstimatorConfig:
         from perception.two_stage import TwoStageConfig
 
         return TwoStageConfig(self.detector_weights, self.keypoint_weights,
-                              self.detector_threshold)
+                              self.detector_threshold, self.stereo, self.min_pose_confidence)
 
     @property
     def oracle_noise(self) -> OracleNoise:
@@ -70,6 +72,12 @@ class EstimatorConfig:
     def label(self) -> str:
         if self.kind == "learned":
             custom = [Path(w).stem for w in (self.detector_weights, self.keypoint_weights) if w]
+            if not self.stereo:
+                custom.append("no-stereo")
+            if self.detector_threshold != 0.25:
+                custom.append(f"det>={self.detector_threshold:g}")
+            if self.min_pose_confidence:
+                custom.append(f"pose>={self.min_pose_confidence:g}")
             return "learned" + (f"({'+'.join(custom)})" if custom else "")
         if self.oracle_position_mm or self.oracle_axis_deg:
             return (f"oracle+{self.oracle_position_mm:g}mm/{self.oracle_axis_deg:g}deg"

@@ -51,7 +51,7 @@ WRIST_VIDEO_HZ = 2.0  # wrist frames between the looks (rendered only when recor
 TEXTURE_PX = 1024
 TERRAIN_STRIDE = 2
 JPEG_QUALITY = 85
-EYE_POSITION = (0.1, -1.7, 1.3)  # the 3D view's start: left of and above the rover
+EYE_POSITION = (0.7, -1.3, 0.9)  # the 3D view's start: beside the arm, above the ground
 EYE_TARGET = (1.3, 0.0, 0.0)  # the arm's workspace
 STAGE_COLOURS = {"navcam": (40, 170, 255), "wrist_1": (255, 60, 200), "wrist_2": (255, 140, 0),
                  "used": (60, 230, 60), "oracle": (60, 230, 60)}
@@ -185,7 +185,13 @@ class EpisodeRecorder:
             from fetch_tasks.closed_loop import observe
 
             self._now()
-            self._log_image("wrist", observe(world, ("wrist",)).frames["wrist"].rgb)
+            frame = observe(world, ("wrist",)).frames["wrist"]
+            self._log_image("wrist", frame.rgb)
+            # Detections belong to the look frames only; the truth follows the video.
+            base = "world/cameras/wrist/image"
+            self.rec.log(f"{base}/detections", rr.Clear(recursive=False))
+            self.rec.log(f"{base}/keypoints/predicted", rr.Clear(recursive=False))
+            self._log_true_keypoints("wrist", frame.camera)
 
     def observation(self, obs: Observation) -> None:
         """Camera frames alone (the oracle's episodes: what the cameras saw)."""

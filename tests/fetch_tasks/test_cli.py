@@ -93,6 +93,11 @@ def test_scenarios_lists_and_shows():
     (["run", "--seed", "-1"], "--seed: expected a non-negative integer (got '-1')"),
     (["run", "--oracle-noise", "5,-2"], "errors must be >= 0"),
     (["run", "--estimator", "magic"], "invalid choice: 'magic'"),
+    (["run", "--min-pose-confidence", "2"], "--min-pose-confidence: min_pose_confidence must "
+                                            "be in [0, 1]"),
+    (["run", "--estimator", "oracle", "--no-stereo"], "--no-stereo applies to --estimator "
+                                                      "learned only"),
+    (["run", "--rerun", "out.txt"], "the file name must end in .rrd"),
     (["run", "--scenario", "nominal", "--suite", "default"], "not allowed with argument"),
     (["render", "--seed", "1.5"], "expected a non-negative integer (got '1.5')"),
     (["tolerance", "--position-mm", "0,x"], "--position-mm: expected comma-separated numbers"),

@@ -51,6 +51,16 @@ def test_run_writes_results_and_summary_and_is_deterministic(tmp_path, capsys):
     assert (tmp_path / "a" / "summary.md").read_text().startswith("# fetchbench run")
 
 
+def test_learned_run_is_the_same_with_one_or_two_workers(tmp_path):
+    # The default estimator: each worker loads its own weights and renderer.
+    args = ["run", "--scenario", "occluded", "--episodes", "2", "--seed", "1005"]
+    assert main([*args, "--out", str(tmp_path / "a"), "--workers", "1"]) == 0
+    assert main([*args, "--out", str(tmp_path / "b"), "--workers", "2"]) == 0
+    a, b = _records(tmp_path / "a" / "results.jsonl"), _records(tmp_path / "b" / "results.jsonl")
+    assert a == b
+    assert all(r["estimator"] == "learned" and r["perception"] for r in a)
+
+
 def test_run_refuses_to_overwrite_and_checks_options(tmp_path, capsys):
     out = tmp_path / "r"
     once = ["run", "--estimator", "oracle", "--scenario", "nominal", "--episodes", "1",
