@@ -8,6 +8,14 @@ With both NavCams in the observation, detections are matched between the
 rectified views (same rows, positive disparity, similar size) and each matched
 pair is solved jointly by stereo; an unmatched detection keeps its PnP pose.
 
+Keypoints of a partly hidden tube are often poor, so every NavCam detection also gets
+a depth that needs no keypoints (an *anchor*, :meth:`TwoStageEstimator.anchors`): its
+mask is searched for along the same rows of the other rectified image (masked
+normalised cross-correlation), or, when the place it matches holds no detection of the
+other camera (the tube is hidden there), the depth that the tube's known diameter gives
+the mask's width. A NavCam estimate whose centre is far from its detections' anchor is
+moved onto it, and a detection without any pose becomes an estimate at its anchor.
+
 Every tube becomes one :class:`TubeEstimate` in the world frame with the
 detections, keypoints and poses behind it in ``extras``.
 """
@@ -17,19 +25,31 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from perception.crops import make_crop
-from perception.detector import SCORE_THRESHOLD, Detection, TubeDetector
+from perception.detector import SCORE_THRESHOLD, Detection, TubeDetector, box_iou
 from perception.estimate import Observation, TubeEstimate
 from perception.keypoints import KeypointModel
 from perception.pose import solve_pnp, solve_stereo
+from sim.camera import CameraModel
 
 NAVCAMS = ("navcam_left", "navcam_right")
 STEREO_MAX_DY_PX = 16.0
 STEREO_MAX_SIZE_RATIO = 1.6
 CONFIDENCE_REPROJ_PX = 4.0
+ANCHOR_DEPTH_RANGE_M = (0.4, 8.0)
+"""Depths the row search for a detection's mask covers (NavCam tubes lie at 1-3 m)."""
+ANCHOR_CONFIRM_IOU = 0.1
+"""The searched box, moved by the disparity found, must overlap a detection of the other
+camera this much for the match to count (else the tube is taken as hidden there)."""
+ANCHOR_SIZE_AGREEMENT = 0.15
+"""An unconfirmed match is kept when its depth is within this fraction of the size depth."""
+RECENTRE_M = 0.06
+"""A NavCam estimate farther than this from its anchor is moved onto the anchor."""
+MIN_MASK_POINTS = 20
 
 
 def estimate_confidence(detection_score: float, n_inliers: int, n_total: int,
@@ -48,8 +68,34 @@ def estimate_confidence(detection_score: float, n_inliers: int, n_total: int,
 
 def source_rank(source: str) -> int:
     """Stereo and wrist estimates before a single NavCam's (whose depth is poorly
-    constrained at 1.5-2.5 m)."""
-    return 1 if source in NAVCAMS else 0
+    constrained at 1.5-2.5 m) and a detection's anchor alone (``*_anchor``)."""
+    return 1 if source in NAVCAMS or source.endswith("_anchor") else 0
+
+
+@dataclass(frozen=True)
+class Anchor:
+    """A NavCam detection's tube centre from its depth alone (no keypoints).
+
+    Attributes:
+        centre_world: (3,) the ray through the mask's centroid at the depth found, pushed
+            back by the tube's radius (the depth is the visible surface's).
+        depth_m: along the detection camera's optical axis (of the visible surface).
+        method: 'disparity' (row search in the other NavCam) or 'size' (mask width).
+        ncc: the row search's peak correlation (also kept for 'size').
+        axis_world: (3,) the mask's direction on the horizontal plane through the centre
+            (:func:`mask_estimate`), or None when the mask is not elongated.
+    """
+
+    centre_world: np.ndarray
+    depth_m: float
+    method: str
+    ncc: float
+    axis_world: np.ndarray | None
+
+    def to_json(self) -> dict:
+        return {"centre_world": np.round(self.centre_world, 4).tolist(),
+                "depth_m": round(self.depth_m, 4), "method": self.method,
+                "ncc": round(self.ncc, 3)}
 
 
 @dataclass(frozen=True)
@@ -178,11 +224,59 @@ class TwoStageEstimator:
         rows, cols = linear_sum_assignment(cost)
         return [(int(i), int(j)) for i, j in zip(rows, cols, strict=True) if cost[i, j] < 1e6]
 
+    def anchors(self, observation: Observation,
+                views: dict[str, list[ViewResult]]) -> dict[tuple[str, int], Anchor]:
+        """An :class:`Anchor` for every NavCam detection with a mask, keyed (camera, index).
+
+        The mask (dilated 1 px) is searched for along the same rows of the other NavCam
+        (:func:`match_along_rows`). The disparity found is used when the box moved by it
+        overlaps a detection of the other camera (:data:`ANCHOR_CONFIRM_IOU`), or agrees
+        with the mask width's depth (:func:`size_depth`, :data:`ANCHOR_SIZE_AGREEMENT`);
+        otherwise the tube is taken as hidden in the other view and the size depth is used.
+        """
+        out: dict[tuple[str, int], Anchor] = {}
+        cams = {c: observation.camera(c) for c in NAVCAMS}
+        baseline = float(np.linalg.norm(cams[NAVCAMS[0]].centre_world
+                                        - cams[NAVCAMS[1]].centre_world))
+        geometry = self.keypoints.geometry
+        for name, other, sign in ((NAVCAMS[0], NAVCAMS[1], 1), (NAVCAMS[1], NAVCAMS[0], -1)):
+            cam = cams[name]
+            fb = float(cam.K[0, 0]) * baseline
+            d_range = (fb / ANCHOR_DEPTH_RANGE_M[1], fb / ANCHOR_DEPTH_RANGE_M[0])
+            for k, v in enumerate(views.get(name, [])):
+                if v.mask_uv is None or len(v.mask_uv) < MIN_MASK_POINTS:
+                    continue
+                found = match_along_rows(observation.frames[name].rgb,
+                                         observation.frames[other].rgb, v.detection.box_xyxy,
+                                         v.mask_uv, sign, d_range)
+                z_size = size_depth(v.mask_uv, float(cam.K[0, 0]), geometry.outer_diameter_m)
+                if found is None and z_size is None:
+                    continue
+                method, ncc, depth = "size", -1.0, z_size
+                if found is not None:
+                    disparity, ncc = found
+                    z = fb / disparity
+                    moved = np.asarray(v.detection.box_xyxy, float) - sign * disparity * \
+                        np.array([1.0, 0.0, 1.0, 0.0])
+                    others = [w.detection.box_xyxy for w in views.get(other, [])]
+                    confirmed = bool(others) and \
+                        float(box_iou(moved, np.array(others)).max()) >= ANCHOR_CONFIRM_IOU
+                    if confirmed or z_size is None or \
+                            abs(z / z_size - 1.0) <= ANCHOR_SIZE_AGREEMENT:
+                        method, depth = "disparity", z
+                uv = v.mask_uv.mean(axis=0)
+                centre = ray_point(cam, uv, depth, push_m=geometry.outer_diameter_m / 2)
+                est = mask_estimate(v.mask_uv, cam.K, cam.T_world_cam, float(centre[2]))
+                out[(name, k)] = Anchor(centre, float(depth), method, float(ncc),
+                                        None if est is None else est[1])
+        return out
+
     def estimate(self, observation: Observation) -> list[TubeEstimate]:
         views = self.last_views = self.views(observation)
         out: list[TubeEstimate] = []
         used: set[tuple[str, int]] = set()
         stereo = self.config.stereo and all(c in views for c in NAVCAMS)
+        anchors = self.anchors(observation, views) if stereo else {}
         if stereo:
             left, right = views["navcam_left"], views["navcam_right"]
             cam_l, cam_r = observation.camera("navcam_left"), observation.camera("navcam_right")
@@ -197,13 +291,20 @@ class TwoStageEstimator:
                 conf = estimate_confidence(min(a.detection.score, b.detection.score),
                                            info["n_inliers"], 2 * len(self.keypoints.p_tube),
                                            info["reprojection_px"])
-                out.append(self._estimate(T, conf, "navcam_stereo", [a, b], info))
-                used |= {("navcam_left", i), ("navcam_right", j)}
+                keys = [("navcam_left", i), ("navcam_right", j)]
+                out.append(_recentred(self._estimate(T, conf, "navcam_stereo", [a, b], info),
+                                      _best_anchor(anchors, keys)))
+                used |= set(keys)
         for name, results in views.items():
             for k, v in enumerate(results):
-                if (name, k) in used or v.T_world_tube is None:
+                if (name, k) in used:
                     continue
-                out.append(self._estimate(v.T_world_tube, v.pose_confidence, name, [v], {}))
+                anchor = anchors.get((name, k))
+                if v.T_world_tube is not None:
+                    out.append(_recentred(self._estimate(v.T_world_tube, v.pose_confidence, name,
+                                                         [v], {}), anchor))
+                elif anchor is not None:
+                    out.append(_anchor_estimate(anchor, name, observation.camera(name), v))
         if stereo:
             out = _drop_duplicates(out)
         out = [e for e in out if e.confidence >= self.config.min_pose_confidence]
@@ -269,3 +370,126 @@ def _drop_duplicates(estimates: list[TubeEstimate], radius_m: float = 0.05) -> l
         if all(np.linalg.norm(e.centre_world - k.centre_world) > radius_m for k in kept):
             kept.append(e)
     return kept
+
+
+# -- anchors: a detection's depth without keypoints ------------------------------------
+def match_along_rows(src_rgb: np.ndarray, dst_rgb: np.ndarray, box_xyxy, mask_uv: np.ndarray,
+                     sign: int, disparity_range: tuple[float, float], *,
+                     dilate_px: int = 1) -> tuple[float, float] | None:
+    """Disparity of a detection in a rectified pair: its mask searched along the same rows.
+
+    The source image's pixels under the mask (dilated ``dilate_px`` to take in the
+    outline) are the template of a masked normalised cross-correlation along the very
+    same rows of ``dst_rgb`` (a row offset would trade against the disparity for an
+    oblique tube), over ``disparity_range``; the peak is refined to sub-pixel by a
+    parabola.
+
+    Args:
+        src_rgb / dst_rgb: (H, W, 3) images of the rectified pair.
+        box_xyxy: the detection's box in ``src_rgb`` (frame pixels).
+        mask_uv: (M, 2) the tube's mask pixels in ``src_rgb``.
+        sign: +1 when ``src`` is the left camera (the match lies at u - d), -1 for the right.
+        disparity_range: (min, max) pixels.
+
+    Returns:
+        (disparity px, peak correlation in [-1, 1]), or None when the search strip does not
+        fit in the image or the mask is empty.
+    """
+    H, W = src_rgb.shape[:2]
+    x0, y0, x1, y1 = (float(v) for v in box_xyxy)
+    tx0, ty0 = max(int(np.floor(x0)), 0), max(int(np.floor(y0)), 0)
+    tx1, ty1 = min(int(np.ceil(x1)) + 1, W), min(int(np.ceil(y1)) + 1, H)
+    if tx1 - tx0 < 2 or ty1 - ty0 < 2:
+        return None
+    uv = np.rint(np.asarray(mask_uv, float)).astype(int)
+    ok = (uv[:, 0] >= tx0) & (uv[:, 0] < tx1) & (uv[:, 1] >= ty0) & (uv[:, 1] < ty1)
+    if ok.sum() < 4:
+        return None
+    mask = np.zeros((ty1 - ty0, tx1 - tx0), np.uint8)
+    mask[uv[ok, 1] - ty0, uv[ok, 0] - tx0] = 1
+    if dilate_px > 0:
+        mask = cv2.dilate(mask, np.ones((2 * dilate_px + 1,) * 2, np.uint8))
+    d_lo, d_hi = int(np.floor(disparity_range[0])), int(np.ceil(disparity_range[1]))
+    if sign > 0:
+        sx0, sx1 = max(tx0 - d_hi, 0), min(tx1 - d_lo, W)
+    else:
+        sx0, sx1 = max(tx0 + d_lo, 0), min(tx1 + d_hi, W)
+    if sx1 - sx0 < tx1 - tx0 + 2:
+        return None
+    templ = src_rgb[ty0:ty1, tx0:tx1].astype(np.float32)
+    strip = dst_rgb[ty0:ty1, sx0:sx1].astype(np.float32)
+    m = np.repeat(mask[:, :, None], templ.shape[2], axis=2).astype(np.float32)
+    r = cv2.matchTemplate(strip, templ, cv2.TM_CCOEFF_NORMED, mask=m)[0]
+    r = np.nan_to_num(r, nan=-1.0, posinf=-1.0, neginf=-1.0)
+    i = int(np.argmax(r))
+    dx = 0.0
+    if 0 < i < len(r) - 1:
+        den = r[i - 1] - 2 * r[i] + r[i + 1]
+        if den < 0:
+            dx = float(np.clip(0.5 * (r[i - 1] - r[i + 1]) / den, -0.5, 0.5))
+    disparity = sign * (tx0 - (sx0 + i + dx))
+    if disparity <= 0:
+        return None
+    return float(disparity), float(r[i])
+
+
+def size_depth(mask_uv: np.ndarray, fx: float, diameter_m: float) -> float | None:
+    """Depth at which a tube of ``diameter_m`` is as wide as its mask.
+
+    The width is read across the mask's principal direction: the 90th percentile of
+    the distances to the principal line is 0.45 of the width of a uniform strip. Holds
+    for any tube orientation (a cylinder's outline is its diameter wide), not for a
+    mask that is not elongated.
+    """
+    uv = np.asarray(mask_uv, float)
+    if len(uv) < MIN_MASK_POINTS:
+        return None
+    c = uv.mean(axis=0)
+    w, vecs = np.linalg.eigh(np.cov((uv - c).T))
+    if w[-1] < 4 * max(w[0], 1e-9):
+        return None
+    width = float(np.percentile(np.abs((uv - c) @ vecs[:, 0]), 90)) / 0.45
+    return fx * diameter_m / width if width > 0.5 else None
+
+
+def ray_point(camera: CameraModel, uv: np.ndarray, depth_m: float,
+              push_m: float = 0.0) -> np.ndarray:
+    """World point on the ray through pixel ``uv`` at ``depth_m`` along the optical
+    axis, moved ``push_m`` further along the ray."""
+    ray = np.linalg.solve(camera.K, np.array([uv[0], uv[1], 1.0]))
+    p_cam = ray * depth_m + push_m * ray / np.linalg.norm(ray)
+    return camera.T_world_cam[:3, :3] @ p_cam + camera.T_world_cam[:3, 3]
+
+
+def _best_anchor(anchors: dict[tuple[str, int], Anchor],
+                 keys: list[tuple[str, int]]) -> Anchor | None:
+    """Of a tube's views' anchors: a disparity one before a size one, best correlation first."""
+    found = [anchors[k] for k in keys if k in anchors]
+    return max(found, key=lambda a: (a.method == "disparity", a.ncc), default=None)
+
+
+def _recentred(est: TubeEstimate, anchor: Anchor | None) -> TubeEstimate:
+    """``est`` moved onto ``anchor`` (with the anchor's mask axis where it has one) when
+    they are more than :data:`RECENTRE_M` apart; the move is noted in ``extras``."""
+    if anchor is None or np.linalg.norm(est.centre_world - anchor.centre_world) <= RECENTRE_M:
+        return est
+    axis = est.axis_world if anchor.axis_world is None else anchor.axis_world
+    extras = {**est.extras, "anchor": anchor.to_json(),
+              "centre_before_anchor": np.round(est.centre_world, 4).tolist()}
+    return TubeEstimate(anchor.centre_world, axis, est.confidence, est.source, extras)
+
+
+def _anchor_estimate(anchor: Anchor, name: str, camera: CameraModel,
+                     view: ViewResult) -> TubeEstimate:
+    """An estimate from an anchor alone (no pose), named ``<camera>_anchor``; its low
+    confidence (lower still for a size depth, the coarser) ranks it after the PnP-based
+    ones."""
+    axis = anchor.axis_world
+    if axis is None:  # not elongated: seen end-on, along the horizontal viewing direction
+        axis = anchor.centre_world - camera.centre_world
+        axis[2] = 0.0
+        if np.linalg.norm(axis) < 1e-9:
+            axis = np.array([1.0, 0.0, 0.0])
+    scale = 0.05 if anchor.method == "disparity" else 0.02
+    return TubeEstimate(anchor.centre_world, axis, scale * view.detection.score,
+                        f"{name}_anchor", {"views": [view], "anchor": anchor.to_json()})

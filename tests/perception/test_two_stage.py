@@ -90,3 +90,82 @@ def test_mask_estimate_back_projects_a_lying_tube():
     # A round blob has no axis to read.
     blob = np.random.default_rng(0).normal(size=(200, 2)) * 5 + 320
     assert mask_estimate(blob, K, T_world_cam, 0.02) is None
+
+
+def _strip_mask(centre, angle, length_px, width_px, step=0.5):
+    """Dense (M, 2) points of a straight strip (a tube's mask) in pixels."""
+    d = np.array([np.cos(angle), np.sin(angle)])
+    n = np.array([-d[1], d[0]])
+    s, t = np.meshgrid(np.arange(-length_px / 2, length_px / 2, step),
+                       np.arange(-width_px / 2, width_px / 2 + 1e-9, step))
+    return np.asarray(centre, float) + s.reshape(-1, 1) * d + t.reshape(-1, 1) * n
+
+
+def test_match_along_rows_finds_the_disparity_of_a_masked_patch():
+    from perception.two_stage import match_along_rows
+
+    rng = np.random.default_rng(1)
+    left = rng.integers(0, 256, (240, 400, 3), dtype=np.uint8)
+    right = rng.integers(0, 256, (240, 400, 3), dtype=np.uint8)
+    # An object on other backgrounds: at u in the left image, u - 37 in the right one.
+    obj = rng.integers(0, 256, (20, 50, 3), dtype=np.uint8)
+    left[100:120, 250:300] = obj
+    right[100:120, 213:263] = obj
+    mask = _strip_mask((274.5, 109.5), 0.0, 46, 16)
+    box = (250, 100, 299, 119)
+    d, ncc = match_along_rows(left, right, box, mask, +1, (5.0, 120.0))
+    assert abs(d - 37) < 0.5 and ncc > 0.9
+    # From the right image into the left one.
+    d, ncc = match_along_rows(right, left, (213, 100, 262, 119), mask - [37, 0], -1, (5.0, 120.0))
+    assert abs(d - 37) < 0.5 and ncc > 0.9
+    # The range excludes it: whatever is found is a poor match.
+    found = match_along_rows(left, right, box, mask, +1, (60.0, 120.0))
+    assert found is None or found[1] < 0.5
+    # An empty mask has nothing to search for.
+    assert match_along_rows(left, right, box, np.zeros((0, 2)), +1, (5.0, 120.0)) is None
+
+
+def test_size_depth_reads_the_tube_width():
+    from perception.two_stage import size_depth
+
+    fx, D = 1000.0, 0.016
+    for angle in (0.0, 0.7, 1.9):
+        mask = _strip_mask((300, 200), angle, 80, 10)  # 10 px wide: 1.6 m
+        assert abs(size_depth(mask, fx, D) - 1.6) < 0.08
+    blob = np.random.default_rng(0).normal(size=(300, 2)) * 6 + 200
+    assert size_depth(blob, fx, D) is None
+
+
+def test_ray_point():
+    from perception.two_stage import ray_point
+    from sim.camera import CameraModel, intrinsics_from_fovy
+    from sim.transforms import make_T
+
+    K = intrinsics_from_fovy(45, 640, 480)
+    cam = CameraModel("c", K, make_T(np.eye(3), np.array([1.0, 2.0, 3.0])), 640, 480)
+    p = ray_point(cam, K[:2, 2], 2.0, push_m=0.01)
+    assert np.allclose(p, [1.0, 2.0, 5.01])
+    uv, depth = cam.project(ray_point(cam, np.array([100.0, 50.0]), 1.5)[None])
+    assert np.allclose(uv, [[100.0, 50.0]]) and np.isclose(depth[0], 1.5)
+
+
+def test_estimates_far_from_their_anchor_are_moved_onto_it():
+    from perception.estimate import TubeEstimate
+    from perception.two_stage import Anchor, _anchor_estimate, _recentred, source_rank
+    from sim.camera import CameraModel, intrinsics_from_fovy
+
+    anchor = Anchor(np.array([1.3, 0.1, 0.01]), 1.7, "disparity", 0.8, np.array([0, 1.0, 0]))
+    near = TubeEstimate(np.array([1.33, 0.1, 0.01]), np.array([1.0, 0, 0]), 0.6, "navcam_stereo")
+    assert _recentred(near, anchor) is near
+    assert _recentred(near, None) is near
+    far = TubeEstimate(np.array([2.2, 0.2, -0.6]), np.array([1.0, 0, 0]), 0.6, "navcam_left")
+    moved = _recentred(far, anchor)
+    assert np.allclose(moved.centre_world, anchor.centre_world)
+    assert np.allclose(moved.axis_world, [0, 1, 0])
+    assert moved.source == "navcam_left" and moved.confidence == 0.6
+    assert moved.extras["centre_before_anchor"] == [2.2, 0.2, -0.6]
+    # A detection with no pose: an estimate at its anchor, ranked with the single NavCams.
+    cam = CameraModel("navcam_left", intrinsics_from_fovy(45, 640, 480), np.eye(4), 640, 480)
+    est = _anchor_estimate(anchor, "navcam_left", cam, _view("navcam_left", (0, 0, 9, 9)))
+    assert est.source == "navcam_left_anchor" and est.confidence == pytest.approx(0.045)
+    assert source_rank(est.source) == source_rank("navcam_left") > source_rank("navcam_stereo")
