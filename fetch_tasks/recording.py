@@ -62,8 +62,8 @@ _VISUAL_GROUPS = (0, 1, 2)  # group 3 holds the hidden colliders
 
 
 def blueprint() -> rrb.Blueprint:
-    """3D world beside the wrist camera; the NavCam pair and the metrics below. The
-    left panel lists the episodes (one recording each)."""
+    """3D world beside the wrist camera; the NavCam pair and the gripper / tube plot
+    below. Episodes are timelines: the menu at the bottom picks one."""
     world = rrb.Spatial3DView(
         origin="world", name="world", line_grid=False,
         eye_controls=rrb.EyeControls3D(position=EYE_POSITION, look_target=EYE_TARGET,
@@ -99,6 +99,9 @@ class EpisodeRecorder:
         self.world = world
         self.timeline = timeline_name(world.scenario.name, world.seed)
         stream.set_log_time_enabled(False)  # wall-clock time would mix the episodes
+        # The SDK keeps the time per thread and recording id, and a run's episodes share
+        # the id: without this, an episode's rows also carry the previous one's time.
+        stream.reset_time()
         self.wrist_video_hz = wrist_video_hz
         self._last_pose_t = -np.inf
         self._last_video_t = -np.inf
@@ -124,7 +127,7 @@ class EpisodeRecorder:
     def _now(self) -> None:
         self.rec.set_time(self.timeline, duration=float(self.world.data.time))
 
-    # -- the static world ---------------------------------------------------------------
+    # -- the world, at t = 0 of the episode's timeline ----------------------------------
     def _log_world(self) -> None:
         rec, w = self.rec, self.world
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)

@@ -25,6 +25,8 @@ def read_recordings(path) -> dict[str, Counter]:
     for store in stores:
         assert store.application_id == "fetchbench"
         for chunk in reader.stream(store=store):
+            # rows on two episodes' timelines would show one episode inside the other
+            out["__meta__"]["mixed_chunks"] += len(chunk.timeline_names) > 1
             for timeline in chunk.timeline_names:
                 out.setdefault(timeline, Counter())[chunk.entity_path] += chunk.num_rows
     return out
@@ -54,7 +56,7 @@ def test_a_learned_episode_recorded_reads_back_and_changes_nothing(tmp_path):
     assert recorded == plain  # recording only reads the simulation
 
     rec = read_recordings(path)
-    assert rec.pop("__meta__") == Counter(recordings=1, blueprints=1)
+    assert rec.pop("__meta__") == Counter(recordings=1, blueprints=1)  # and no mixed chunk
     assert list(rec) == ["nominal-5003"]  # nothing but the episode's own timeline
     rows = rec["nominal-5003"]
     for entity in ("/world/terrain", "/world/rocks", "/world/robot/rover/mesh",
@@ -78,17 +80,21 @@ def test_a_learned_episode_recorded_reads_back_and_changes_nothing(tmp_path):
 
 def test_run_records_every_episode_or_only_failures(tmp_path, capsys):
     args = ["run", "--estimator", "oracle", "--scenario", "nominal", "--episodes", "2",
-            "--seed", "720", "--workers", "2"]
-    assert main([*args, "--out", str(tmp_path / "a"), "--rerun", str(tmp_path / "all.rrd")]) == 0
+            "--seed", "720"]
+    # One worker: both episodes' streams live in one process, one after the other.
+    assert main([*args, "--workers", "1", "--out", str(tmp_path / "a"),
+                 "--rerun", str(tmp_path / "all.rrd")]) == 0
     assert "rerun recording:" in capsys.readouterr().out
     rec = read_recordings(tmp_path / "all.rrd")
-    assert rec.pop("__meta__")["recordings"] == 1  # one recording, a timeline per episode
+    meta = rec.pop("__meta__")
+    assert meta["recordings"] == 1 and meta["mixed_chunks"] == 0  # a timeline per episode
     assert sorted(rec) == ["nominal-720", "nominal-721"]
     assert rec["nominal-720"]["/world/terrain"] == rec["nominal-721"]["/world/terrain"] == 1
     assert not (tmp_path / "a" / "rerun-parts").exists()
 
     # 60 mm of oracle error misses every tube: only failures are kept (both here).
-    assert main([*args, "--oracle-noise", "60,0", "--out", str(tmp_path / "b"), "--rerun",
+    assert main([*args, "--workers", "2", "--oracle-noise", "60,0", "--out", str(tmp_path / "b"),
+                 "--rerun",
                  str(tmp_path / "fail.rrd"), "--rerun-only", "failures"]) == 0
     results = [json.loads(x) for x in (tmp_path / "b" / "results.jsonl").read_text().split("\n")
                if x]
