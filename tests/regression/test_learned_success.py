@@ -1,48 +1,63 @@
 """Regression: pick success with the learned two-stage estimator on the shipped weights.
 
-Seeds 5000+ (never used for training: detector seeds 0..63, keypoints 0..95). Episodes
-are deterministic for a seed, so the fast thresholds sit one episode under what the
-pipeline reached on exactly these seeds (measured 2026-12-13: nominal 12/12, low_sun 5/6,
-dusty 2/6, occluded 4/6, multi_tube 6/6, high_mast 6/6): any lost episode beyond one
-fails. The ``slow`` versions (seeds 6000+, 100 nominal / 50 per other scenario, enough to
-see a 10-point drop) assert the lower end of the 95 % interval of what 20 episodes per
-scenario reached on seeds 1000-1019 (README: 95, 100, 75, 65, 100, 100 %).
+Seeds 5000+ and 6000+ (never used for training: detector seeds 0..63, keypoints 0..95;
+nor for tuning: development seeds 7000+). An episode is deterministic for its seed, so
+the thresholds sit a little under what the pipeline reached on exactly these seeds
+(measured 2026-12-13, with the NavCam anchors): any regression that loses more episodes
+than the margin fails, and a 10-point drop in the true rate loses about 10 % of them.
+
+- fast (default run): nominal 12/12, low_sun 5/6, dusty 6/6, occluded 6/6,
+  multi_tube 6/6, high_mast 6/6; one episode of margin.
+- ``slow`` (seeds 6000+, 100 nominal and 50 per other scenario): nominal 98/100,
+  low_sun 48/50, dusty 44/50, occluded 42/50, multi_tube 50/50, high_mast 50/50; a
+  margin of 3 episodes (nominal) or 2 (the others), so a 10-point drop (10 or 5
+  episodes) is caught while a change of rendering by a driver's rounding that flips one
+  borderline grasp is not.
 """
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 import sim
-from fetch_tasks.episode import EstimatorConfig, run_episode
+from fetch_tasks.episode import EstimatorConfig
+from fetch_tasks.runner import EpisodeSpec, run_episodes
 
 LEARNED = EstimatorConfig("learned")
 # name: (episodes, minimum successes)
-FAST = {"nominal": (12, 11), "low_sun": (6, 4), "dusty": (6, 1), "occluded": (6, 3),
+FAST = {"nominal": (12, 11), "low_sun": (6, 4), "dusty": (6, 5), "occluded": (6, 5),
         "multi_tube": (6, 5), "high_mast": (6, 5)}
-# name: (episodes, minimum success rate)
-SLOW = {"nominal": (100, 0.76), "low_sun": (50, 0.84), "dusty": (50, 0.53),
-        "occluded": (50, 0.43), "multi_tube": (50, 0.84), "high_mast": (50, 0.84)}
+# name: (episodes, minimum successes)
+SLOW = {"nominal": (100, 95), "low_sun": (50, 46), "dusty": (50, 42), "occluded": (50, 40),
+        "multi_tube": (50, 48), "high_mast": (50, 48)}
 
 
-def _rate(name: str, n: int, first_seed: int) -> tuple[float, list]:
+def _rate(name: str, n: int, first_seed: int, out_dir) -> tuple[float, list]:
+    """Success rate of ``n`` learned episodes through ``fetchbench run``'s runner (as many
+    workers as cores, up to 2; the outcomes do not depend on it) and the failures."""
     scenario = sim.load_scenario(name)
-    outcomes = [run_episode(scenario, first_seed + i, LEARNED) for i in range(n)]
-    failures = [(o.seed, o.failure, o.detail, o.navcam_position_error_mm,
-                 o.wrist_position_error_mm) for o in outcomes if not o.success]
-    return sum(o.success for o in outcomes) / n, failures
+    specs = [EpisodeSpec(scenario, first_seed + i, LEARNED) for i in range(n)]
+    records = run_episodes(specs, out_dir, workers=min(2, os.cpu_count() or 1), progress=False)
+    failures = [(r["seed"], r["failure"], r["detail"], r["navcam_position_error_mm"],
+                 r["wrist_position_error_mm"]) for r in records if not r["success"]]
+    rate = sum(r["success"] for r in records) / n
+    print(f"learned {name} seeds {first_seed}..{first_seed + n - 1}: "
+          f"{round(rate * n)}/{n}; failures {failures}")
+    return rate, failures
 
 
 @pytest.mark.parametrize("name", sorted(FAST))
-def test_learned_pick_success(name):
+def test_learned_pick_success(name, tmp_path):
     n, least = FAST[name]
-    rate, failures = _rate(name, n, 5000)
+    rate, failures = _rate(name, n, 5000, tmp_path)
     assert round(rate * n) >= least, failures
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SLOW))
-def test_learned_pick_success_slow(name):
-    n, threshold = SLOW[name]
-    rate, failures = _rate(name, n, 6000)
-    assert rate >= threshold, failures
+def test_learned_pick_success_slow(name, tmp_path):
+    n, least = SLOW[name]
+    rate, failures = _rate(name, n, 6000, tmp_path)
+    assert round(rate * n) >= least, failures
