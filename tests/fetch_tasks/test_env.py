@@ -139,10 +139,12 @@ def test_looks_move_the_wrist_camera_and_a_refused_pose_does_not_end_the_episode
     env.close()
 
 
-# Learned episodes of `fetchbench run` (held-out seeds) covering one look, two looks, a
-# mask-based wrist estimate, a refused target, nothing detected and failed grasps.
+# Learned episodes of `fetchbench run` (held-out seeds) covering one look (nominal 1000),
+# two looks from a NavCam anchor (occluded 1000), nothing detected (1001), a grasp refused
+# before moving (1003: collision), a slip after a mask-based wrist estimate (1005) and
+# every estimate out of reach (6008: unreachable).
 AGENT_EPISODES = [("nominal", 1000), ("occluded", 1000), ("occluded", 1001),
-                  ("occluded", 1005), ("occluded", 1006), ("dusty", 1001)]
+                  ("occluded", 1003), ("occluded", 1005), ("occluded", 6008)]
 
 
 @pytest.mark.parametrize(("scenario", "seed"), AGENT_EPISODES)
