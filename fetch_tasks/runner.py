@@ -167,15 +167,14 @@ _LIBC: ctypes.CDLL | bool | None = None
 
 def _run_one(spec: EpisodeSpec, record_dir: Path | None = None) -> dict:
     try:
-        record_to = None
+        recording = {}
         if record_dir is not None:
             from fetch_tasks.recording import part_path
 
-            record_to = part_path(record_dir, spec.scenario.name, spec.seed)
-        return run_episode(spec.scenario, spec.seed, spec.estimator, record_to=record_to,
-                           # one recording per run (named after its folder), a timeline per episode
-                           recording_id=record_dir.parent.name if record_dir else None
-                           ).to_json()
+            # one recording per run (named after its folder), a timeline per episode
+            recording = {"record_to": part_path(record_dir, spec.scenario.name, spec.seed),
+                         "recording_id": record_dir.parent.name}
+        return run_episode(spec.scenario, spec.seed, spec.estimator, **recording).to_json()
     except RenderError:
         raise  # no renderer: every later episode would fail alike, so stop the run
     except Exception as exc:  # one broken episode must not end the run
