@@ -134,7 +134,9 @@ class LearnedPerception:
         T = self.world.tubes[target].T_world_tube_rest
         nav = errors_to_truth(navcam_estimate, T)
         found = [e for e in self.wrist_estimates if e is not None]
-        wr = errors_to_truth(found[-1] if found else None, T)
+        # The wrist estimate the looks settled on (the one grasped), else the last one.
+        chosen = next((e for e in found if e is used), found[-1] if found else None)
+        wr = errors_to_truth(chosen, T)
         navdet = self.log.navcam.get("detections", {})
         return {
             "navcam_detected": any(name in d["tubes_found"] for d in navdet.values()),
