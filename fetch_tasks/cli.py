@@ -180,8 +180,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rerun", type=Path, metavar="PATH.rrd", default=None,
                    help="record the episodes to this rerun file: the 3D world and arm, each "
                    "camera with its frames, detections and keypoints, the estimates, the "
-                   "grasp plan and metrics, one recording per episode (`rerun PATH.rrd` "
-                   "opens it; about 7 MB and 5 s per episode); with --resume, appends")
+                   "grasp plan and metrics, one recording with a timeline per episode "
+                   "(`rerun PATH.rrd` opens it; about 7 MB and 5 s per episode); with "
+                   "--resume, appends")
     p.add_argument("--rerun-only", choices=["all", "failures"], default="all",
                    help="with --rerun: keep every episode (default) or only the failed ones")
     p.add_argument("--rerun-spawn", action="store_true",

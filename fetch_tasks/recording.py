@@ -42,7 +42,7 @@ import rerun.blueprint as rrb
 
 from perception.estimate import Observation, TubeEstimate
 from sim.scene import World
-from sim.transforms import axis_angle_deg, rotation_between
+from sim.transforms import mat_to_quat, quat_to_mat, rotation_between
 
 APPLICATION_ID = "fetchbench"
 CAMERAS = ("navcam_left", "navcam_right", "wrist")
@@ -191,9 +191,7 @@ class EpisodeRecorder:
             frame = observe(world, ("wrist",)).frames["wrist"]
             self._log_image("wrist", frame.rgb)
             # Detections belong to the look frames only; the truth follows the video.
-            base = "world/cameras/wrist/image"
-            self.rec.log(f"{base}/detections", rr.Clear(recursive=False))
-            self.rec.log(f"{base}/keypoints/predicted", rr.Clear(recursive=False))
+            self._clear_overlays("wrist")
             self._log_true_keypoints("wrist", frame.camera)
 
     def observation(self, obs: Observation) -> None:
@@ -226,8 +224,7 @@ class EpisodeRecorder:
                     np.concatenate(kps), radii=2.5, colors=PRED_KP_COLOUR,
                     keypoint_ids=np.concatenate([np.arange(len(k)) for k in kps])))
             else:
-                self.rec.log(f"{base}/detections", rr.Clear(recursive=False))
-                self.rec.log(f"{base}/keypoints/predicted", rr.Clear(recursive=False))
+                self._clear_overlays(cam)
             self._log_true_keypoints(cam, frame.camera)
         self.estimates(stage, estimates if chosen is None else [chosen])
 
@@ -253,12 +250,12 @@ class EpisodeRecorder:
         self.rec.log(f"{path}/axis", rr.Arrows3D(
             origins=[e.centre_world for e in estimates],
             vectors=[e.axis_world * 0.12 for e in estimates], colors=[colour] * len(estimates)))
+        from fetch_tasks.closed_loop import errors_to_truth
+
         best = estimates[0]
-        T = self._nearest_truth(best.centre_world)
-        self.rec.log(f"metrics/position_error_mm/{stage}", rr.Scalars(
-            float(np.linalg.norm(best.centre_world - T[:3, 3]) * 1000)))
-        self.rec.log(f"metrics/axis_error_deg/{stage}", rr.Scalars(
-            axis_angle_deg(best.axis_world, T[:3, 2])))
+        err = errors_to_truth(best, self._nearest_truth(best.centre_world))
+        self.rec.log(f"metrics/position_error_mm/{stage}", rr.Scalars(err["position_error_mm"]))
+        self.rec.log(f"metrics/axis_error_deg/{stage}", rr.Scalars(err["axis_error_deg"]))
 
     def plan(self, plan) -> None:
         """The grasp plan (:class:`fetch_tasks.grasp.GraspPlan`): look -> pregrasp -> grasp
@@ -296,6 +293,12 @@ class EpisodeRecorder:
         self.rec.log(f"world/cameras/{cam}/image",
                      rr.Image(np.ascontiguousarray(rgb)).compress(jpeg_quality=JPEG_QUALITY))
 
+    def _clear_overlays(self, cam: str) -> None:
+        """No detections or predicted keypoints on this camera's latest frame."""
+        base = f"world/cameras/{cam}/image"
+        self.rec.log(f"{base}/detections", rr.Clear(recursive=False))
+        self.rec.log(f"{base}/keypoints/predicted", rr.Clear(recursive=False))
+
     def _log_true_keypoints(self, cam: str, camera) -> None:
         from sim.truth import project_keypoints
 
@@ -321,9 +324,7 @@ def _transform(t: np.ndarray, R: np.ndarray) -> rr.Transform3D:
 
 
 def _quat_xyzw(R: np.ndarray) -> np.ndarray:
-    q = np.empty(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, float).ravel())
-    return np.array([q[1], q[2], q[3], q[0]])
+    return mat_to_quat(R)[[1, 2, 3, 0]]  # rerun takes x, y, z, w
 
 
 def _geom_colour(m: mujoco.MjModel, g: int) -> np.ndarray:
@@ -364,9 +365,7 @@ def _merge(m: mujoco.MjModel, geoms: list[int]) -> rr.Mesh3D | None:
         if tri is None:
             continue
         v, f = tri
-        R = np.empty(9)
-        mujoco.mju_quat2Mat(R, m.geom_quat[g])
-        v = v @ R.reshape(3, 3).T + m.geom_pos[g]
+        v = v @ quat_to_mat(m.geom_quat[g]).T + m.geom_pos[g]
         vs.append(v)
         fs.append(f + n)
         cs.append(np.repeat(_geom_colour(m, g)[None], len(v), axis=0))
