@@ -341,10 +341,10 @@ def mask_estimate(mask_uv: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray,
                   plane_z: float) -> tuple[np.ndarray, np.ndarray] | None:
     """Centre and horizontal axis of a tube from its mask: the centroid and the principal
     direction (PCA) of the mask pixels, back-projected onto the plane z = ``plane_z``."""
-    c = mask_uv.mean(axis=0)
-    w, vecs = np.linalg.eigh(np.cov((mask_uv - c).T))
-    if w[-1] < 4 * max(w[0], 1e-9):  # not elongated: no axis to read
+    pca = _elongated_pca(mask_uv)
+    if pca is None:  # not elongated: no axis to read
         return None
+    c, vecs = pca
     d = vecs[:, -1]
     pts = []
     Kinv = np.linalg.inv(K)
@@ -361,6 +361,14 @@ def mask_estimate(mask_uv: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray,
     axis[2] = 0.0
     n = np.linalg.norm(axis)
     return (pts[1], axis / n) if n > 1e-9 else None
+
+
+def _elongated_pca(mask_uv: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Centroid and principal directions (columns, minor first) of mask pixels, or None
+    when the mask is not elongated (major variance under 4x the minor)."""
+    c = mask_uv.mean(axis=0)
+    w, vecs = np.linalg.eigh(np.cov((mask_uv - c).T))
+    return None if w[-1] < 4 * max(w[0], 1e-9) else (c, vecs)
 
 
 def _drop_duplicates(estimates: list[TubeEstimate], radius_m: float = 0.05) -> list[TubeEstimate]:
@@ -444,10 +452,10 @@ def size_depth(mask_uv: np.ndarray, fx: float, diameter_m: float) -> float | Non
     uv = np.asarray(mask_uv, float)
     if len(uv) < MIN_MASK_POINTS:
         return None
-    c = uv.mean(axis=0)
-    w, vecs = np.linalg.eigh(np.cov((uv - c).T))
-    if w[-1] < 4 * max(w[0], 1e-9):
+    pca = _elongated_pca(uv)
+    if pca is None:
         return None
+    c, vecs = pca
     width = float(np.percentile(np.abs((uv - c) @ vecs[:, 0]), 90)) / 0.45
     return fx * diameter_m / width if width > 0.5 else None
 
