@@ -198,10 +198,9 @@ class TubeFetchEnv(gym.Env):
         if a[6] >= 0.5 and self._looks < self.wrist_looks:
             return self._look(est, truncated)
         if self._pickup is None:  # a grasp with no look: go to the look pose first
-            ended = self._begin(est)
+            ended = self._begin(est, truncated)
             if ended is not None:
-                return ended[0], ended[1], ended[2], ended[3] or truncated, ended[4]
-            self._first_look = est
+                return ended
         keep = self._first_look is not None and np.array_equal(est.centre_world,
                                                                self._first_look.centre_world) \
             and np.array_equal(est.axis_world, self._first_look.axis_world)
@@ -212,27 +211,28 @@ class TubeFetchEnv(gym.Env):
         """The last observation again (new arrays: callers keep what they are given)."""
         return {k: v.copy() for k, v in self._last_obs.items()}
 
-    def _begin(self, est):
-        """Starts the attempt at ``est``; a step's return value if it ended, else None."""
+    def _begin(self, est, truncated: bool):
+        """Starts the attempt at ``est`` (the arm goes to its look pose); the step's return
+        value if the attempt ended or was refused, else None."""
         from fetch_tasks.pickup import Pickup
 
         pickup = Pickup(self._world)
         ended = pickup.begin(est)
         if ended is None:
             self._pickup = pickup
+            self._first_look = est
             return None
         if ended.failure in ("unreachable", "ik_failed") and ended.sim_time_s == 0:
             self._world.reset("stow")  # refused before moving: the agent may try another
             info = {"looked": False, "failure": ended.failure, "detail": ended.detail}
-            return self._obs_copy(), 0.0, False, False, info
-        return self._grasp_result(est, ended)
+            return self._obs_copy(), 0.0, False, truncated, info
+        return self._grasp_result(est, ended, truncated)
 
     def _look(self, est, truncated: bool):
         if self._pickup is None:
-            ended = self._begin(est)
+            ended = self._begin(est, truncated)
             if ended is not None:
-                return ended[0], ended[1], ended[2], ended[3] or truncated, ended[4]
-            self._first_look = est
+                return ended
         elif not self._pickup.look_from(est):
             stopped = self._pickup.stopped_result()
             if stopped is not None:
@@ -246,7 +246,7 @@ class TubeFetchEnv(gym.Env):
         info = {"looked": True, "cameras": {"wrist": self._world.camera_model("wrist").to_json()}}
         return obs, 0.0, False, truncated, info
 
-    def _grasp_result(self, est, result):
+    def _grasp_result(self, est, result, truncated: bool = False):
         from sim.transforms import axis_angle_deg
 
         rest = self._world.tubes[result.target].T_world_tube_rest
@@ -262,7 +262,7 @@ class TubeFetchEnv(gym.Env):
         obs = self._render_obs(wrist_at_home=False)
         self._last_obs = obs
         self._pickup = None
-        return obs, (1.0 if result.success else 0.0), True, False, info
+        return obs, (1.0 if result.success else 0.0), True, truncated, info
 
     def render(self):
         if self.render_mode != "rgb_array" or self._last_obs is None:
