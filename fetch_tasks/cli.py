@@ -265,7 +265,7 @@ def _recording_options(args: argparse.Namespace, out: Path, *, append: bool = Fa
 def _estimator_config(args: argparse.Namespace):
     """The episode's estimator from the options; weights are checked before any episode."""
     import sim
-    from fetch_tasks.episode import EstimatorConfig
+    from fetch_tasks.episode import DETECTOR_THRESHOLD, EstimatorConfig
 
     learned = {"detector_weights": args.detector_weights, "keypoint_weights":
                args.keypoint_weights, "detector_threshold": args.detector_threshold,
@@ -281,7 +281,8 @@ def _estimator_config(args: argparse.Namespace):
     try:
         cfg = EstimatorConfig("learned", detector_weights=str(args.detector_weights or ""),
                               keypoint_weights=str(args.keypoint_weights or ""),
-                              detector_threshold=(0.25 if args.detector_threshold is None
+                              detector_threshold=(DETECTOR_THRESHOLD
+                                                  if args.detector_threshold is None
                                                   else args.detector_threshold),
                               stereo=not args.no_stereo,
                               min_pose_confidence=args.min_pose_confidence or 0.0)

@@ -31,6 +31,7 @@ WORKSPACE_CENTRE_XY = np.array([1.35, 0.0])
 
 
 ESTIMATORS = ("learned", "oracle")
+DETECTOR_THRESHOLD = 0.25  # perception.detector.SCORE_THRESHOLD (not imported here: torch)
 
 
 @dataclass(frozen=True)
@@ -48,7 +49,7 @@ class EstimatorConfig:
     oracle_direction: str = "random"
     detector_weights: str = ""
     keypoint_weights: str = ""
-    detector_threshold: float = 0.25
+    detector_threshold: float = DETECTOR_THRESHOLD
     stereo: bool = True
     min_pose_confidence: float = 0.0
 
@@ -74,7 +75,7 @@ class EstimatorConfig:
             custom = [Path(w).stem for w in (self.detector_weights, self.keypoint_weights) if w]
             if not self.stereo:
                 custom.append("no-stereo")
-            if self.detector_threshold != 0.25:
+            if self.detector_threshold != DETECTOR_THRESHOLD:
                 custom.append(f"det>={self.detector_threshold:g}")
             if self.min_pose_confidence:
                 custom.append(f"pose>={self.min_pose_confidence:g}")

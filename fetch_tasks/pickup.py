@@ -146,7 +146,7 @@ class Pickup:
             on_plan(plan)
         if not plan.feasible:
             return PickupResult(False, plan.failure, plan.detail, target, plan=plan)
-        open_f = np.array([self.finger_open_m] * 2)
+        open_f = self._open()
         # Out of the stow on a fixed route (checked in tests), then open the jaws at home.
         unstow = [] if np.abs(q0 - rover.arm_qpos("stow")[:6]).max() > 1e-3 else [
             joint_move(q0, rover.arm_qpos("unstow")[:6]),
