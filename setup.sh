@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # One-step set-up on a fresh machine: Debian EGL libraries for headless rendering,
 # a virtual environment in .venv, PyTorch 2.13.0 (the CPU build) and fetchbench.
-# Safe to run again: it only reinstalls when pyproject.toml changed.
+# The packages come at the exact versions of requirements.lock (what CI tested);
+# `bash scripts/refresh_lock.sh` refreshes that file on purpose.
+# Safe to run again: it only reinstalls when pyproject.toml or the lock changed.
 set -euo pipefail
 cd "$(dirname "$0")"
 
@@ -31,11 +33,14 @@ if [ ! -x .venv/bin/python ]; then
   "$PYTHON" -m venv .venv
 fi
 stamp=".venv/.fetchbench-installed"
-want="$(sha256sum pyproject.toml | cut -d' ' -f1)"
+want="$(cat pyproject.toml requirements.lock | sha256sum | cut -d' ' -f1)"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   .venv/bin/python -m pip install --quiet --upgrade pip
   # torch first: 2.13.0 is the CPU build; a bare "torch" would pull a CUDA build.
   .venv/bin/python -m pip install --quiet "torch==2.13.0"
-  .venv/bin/python -m pip install --quiet -e ".[dev]"
+  .venv/bin/python -m pip install --quiet -r requirements.lock
+  # fetchbench itself, from this tree; its dependencies are the lock's, installed above.
+  .venv/bin/python -m pip install --quiet --no-deps -e ".[dev]"
+  .venv/bin/python -m pip check
   echo "$want" > "$stamp"
 fi

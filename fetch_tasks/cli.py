@@ -215,6 +215,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 f"--resume DIR finishes the run in DIR with the options stored in "
                 f"DIR/config.json; drop {', '.join(given)} (only --workers may change)")
         plan = RunPlan.load(args.resume)
+        compare = _load_compare(args.compare)
+        recording = _recording_options(args, args.resume, append=True)
         specs = plan.specs()
         records, unreadable = read_results(args.resume / "results.jsonl")
         finished = match_finished(specs, records)
@@ -223,7 +225,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"resuming {args.resume}: {len(finished)} of {len(specs)} episodes finished, "
               f"running the other {len(specs) - len(finished)}{note}")
         return _execute_run(args.resume, plan, args.workers or plan.workers, finished,
-                            args.compare, _recording_options(args, args.resume, append=True))
+                            compare, recording)
 
     for key, value in _RUN_DEFAULTS.items():
         if getattr(args, key) is None:
@@ -235,12 +237,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.out is None:
         args.out = Path("out") / time.strftime("run-%Y%m%d-%H%M%S")
     recording = _recording_options(args, args.out)
+    compare = _load_compare(args.compare)
     estimator = _estimator_config(args)  # bad options stop before the folder is made
     prepare_out_dir(args.out, args.force, resumable=True)
     plan = RunPlan(tuple(scenarios), estimator, args.episodes, args.seed,
                    args.workers or _default_workers())
     plan.save(args.out)
-    return _execute_run(args.out, plan, plan.workers, {}, args.compare, recording)
+    return _execute_run(args.out, plan, plan.workers, {}, compare, recording)
 
 
 def _recording_options(args: argparse.Namespace, out: Path, *, append: bool = False):
@@ -259,6 +262,12 @@ def _recording_options(args: argparse.Namespace, out: Path, *, append: bool = Fa
     if path.is_dir():
         raise sim.FetchbenchError(f"--rerun {path}: is a folder; give a file name ending "
                                   "in .rrd")
+    existing = next(p for p in (path.absolute(), *path.absolute().parents) if p.exists())
+    if existing != path.absolute() and not existing.is_dir():
+        raise sim.FetchbenchError(f"--rerun {path}: {existing} is a file, not a folder")
+    if not os.access(existing if existing.is_dir() else existing.parent, os.W_OK):
+        raise sim.FetchbenchError(f"--rerun {path}: {existing} is not writable; choose "
+                                  "another place for the recording")
     return (path, args.rerun_only, append, args.rerun_spawn)
 
 
@@ -296,10 +305,44 @@ def _estimator_config(args: argparse.Namespace):
     return cfg
 
 
+def _load_compare(compare: Path | None) -> tuple[Path, list[dict]] | None:
+    """``--compare DIR`` and its run's records, read before any episode runs."""
+    if compare is None:
+        return None
+    import sim
+    from fetch_tasks.runner import read_results
+
+    if not (compare / "results.jsonl").is_file():
+        raise sim.FetchbenchError(f"--compare {compare}: no {compare}/results.jsonl; give the "
+                                  "folder of a finished `fetchbench run`")
+    other, _ = read_results(compare / "results.jsonl")
+    if not other:
+        raise sim.FetchbenchError(f"--compare {compare}: {compare}/results.jsonl holds no "
+                                  "episodes")
+    return compare, other
+
+
+def _optional(what: str, out: Path, draw) -> bool:
+    """Runs an optional step (plots, a comparison) after the results are safe on disk: a
+    failure prints one warning line and the run still succeeds."""
+    try:
+        draw()
+        return True
+    except Exception as exc:  # whatever breaks a plot must not lose a finished run
+        print(f"fetchbench run: warning: could not draw {what} ({type(exc).__name__}: "
+              f"{exc}); the results and summary are in {out}", file=sys.stderr)
+        return False
+
+
 def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dict],
-                 compare: Path | None = None, recording=None) -> int:
+                 compare: tuple[Path, list[dict]] | None = None, recording=None) -> int:
     """Runs (the rest of) ``plan`` in ``out`` and writes its summary; 130 after Ctrl-C.
 
+    What must not be lost is written first (``results.jsonl``, ``summary.json``,
+    ``summary.md``, the merged recording); then the plots and the ``--compare``
+    picture, each of which may fail with a warning only.
+
+    ``compare``: (DIR, its records) from :func:`_load_compare`;
     ``recording``: (file, only, append, spawn) from :func:`_recording_options`, or None."""
     import sim
     from fetch_tasks.runner import RunInterrupted, run_episodes, summary_table, write_summary
@@ -311,10 +354,11 @@ def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dic
                                record_dir=parts)
     except RunInterrupted as stop:
         kept = [stop.records[i] for i in sorted(stop.records)]
-        _finish_recording(parts, kept, recording)
         summary = write_summary(out, kept, {**meta, "interrupted": True,
                                             "finished": len(kept), "planned": len(specs)})
+        _finish_recording(parts, kept, recording)
         print(summary_table(summary))
+        _draw_plots(out, kept)
         print(f"fetchbench run: interrupted: {len(kept)} of {len(specs)} episodes finished, "
               f"kept in {out}/results.jsonl (summary: {out}/summary.json); "
               f"`fetchbench run --resume {out}` runs the other {len(specs) - len(kept)}",
@@ -326,22 +370,31 @@ def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dic
                               f"{out}` runs the rest.") from None
     summary = write_summary(out, records, meta)
     print(summary_table(summary))
-    print(f"results: {out}/results.jsonl, summary: {out}/summary.json; plots: "
-          f"{out}/success.png, failures.png" + (", errors.png" if
-                                                 (out / "errors.png").exists() else ""))
     _finish_recording(parts, records, recording)
+    plots = _draw_plots(out, records)
+    print(f"results: {out}/results.jsonl, summary: {out}/summary.json"
+          + (f"; plots: {', '.join(p.name for p in plots)}" if plots else ""))
     if compare is not None:
         from fetch_tasks.plots import compare_success
-        from fetch_tasks.runner import read_results
 
-        other, _ = read_results(compare / "results.jsonl")
-        if not other:
-            raise sim.FetchbenchError(f"--compare {compare}: no results.jsonl with episodes")
-        runs = {records[0]["estimator"]: records, f"{other[0]['estimator']} ({compare.name})":
-                other}
-        compare_success(runs, out / "success_compare.png")
-        print(f"comparison with {compare}: {out}/success_compare.png")
+        other_dir, other = compare
+        runs = {records[0]["estimator"]: records,
+                f"{other[0]['estimator']} ({other_dir.name})": other}
+        if _optional("the comparison", out,
+                     lambda: compare_success(runs, out / "success_compare.png")):
+            print(f"comparison with {other_dir}: {out}/success_compare.png")
     return 0
+
+
+def _draw_plots(out: Path, records: list[dict]) -> list[Path]:
+    """The run's plots (none for no records); a failure is a warning, not an error."""
+    if not records:
+        return []
+    from fetch_tasks.plots import write_plots
+
+    drawn: list[Path] = []
+    _optional("the plots", out, lambda: drawn.extend(write_plots(out, records)))
+    return drawn
 
 
 def _finish_recording(parts: Path | None, records: list[dict], recording) -> None:

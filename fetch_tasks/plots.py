@@ -39,8 +39,9 @@ def compare_success(runs: dict[str, list[dict]], path: Path) -> None:
             a, b = wilson_interval(ok, len(s))
             p = ok / len(s) if s else 0.0
             rates.append(100 * p)
-            lo.append(100 * (p - a))
-            hi.append(100 * (b - p))
+            # matplotlib refuses negative error bars; rounding can leave -1e-16 at k = n.
+            lo.append(max(0.0, 100 * (p - a)))
+            hi.append(max(0.0, 100 * (b - p)))
         x = np.arange(len(names)) + (k - (len(runs) - 1) / 2) * width
         ax.bar(x, rates, width, yerr=[lo, hi], capsize=3, label=label)
     ax.set_xticks(np.arange(len(names)), names, rotation=20)

@@ -26,7 +26,6 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import json
-import math
 import os
 import signal
 import traceback
@@ -112,15 +111,20 @@ class RunPlan:
                 f"({reason}); start a new run (--out elsewhere, or --force)") from None
 
 
-def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """95 % Wilson score interval for a success rate."""
+def wilson_interval(successes: int, n: int) -> tuple[float, float]:
+    """95 % Wilson score interval for a success rate (scipy's, exact at k = 0 and k = n).
+
+    A hand-written formula gives 0.9999999999999999 for k = n at some n (4, 10, 19, ...),
+    and an error bar drawn from it comes out a hair below zero; scipy returns 0.0 and 1.0
+    exactly there. ``n == 0`` gives the uninformative (0, 1).
+    """
     if n == 0:
         return (0.0, 1.0)
-    p = successes / n
-    denom = 1 + z**2 / n
-    centre = (p + z**2 / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / denom
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    from scipy.stats import binomtest
+
+    ci = binomtest(int(successes), int(n)).proportion_ci(confidence_level=0.95,
+                                                         method="wilson")
+    return (float(ci.low), float(ci.high))
 
 
 class RunInterrupted(KeyboardInterrupt):  # noqa: N818 (it is a KeyboardInterrupt)
@@ -437,7 +441,11 @@ def prepare_out_dir(out_dir: Path, force: bool, *, resumable: bool = False) -> N
 
 
 def write_summary(out_dir: Path, records: list[dict], meta: dict) -> dict:
-    """Writes ``summary.json`` and ``summary.md`` of ``records``; returns the summary."""
+    """Writes ``summary.json`` and ``summary.md`` of ``records``; returns the summary.
+
+    Plots are not drawn here: they are optional extras that the caller draws after
+    everything that must not be lost (results, summary, recording) is on disk.
+    """
     summary = summarise(records)
     (out_dir / "summary.json").write_text(json.dumps({"meta": meta, "scenarios": summary},
                                                      indent=1) + "\n")
@@ -447,8 +455,4 @@ def write_summary(out_dir: Path, records: list[dict], meta: dict) -> dict:
     (out_dir / "summary.md").write_text(
         f"# fetchbench run\n\n{meta.get('description', '')}\n\n{summary_table(summary)}\n"
         f"{stages}")
-    if records:
-        from fetch_tasks.plots import write_plots
-
-        write_plots(out_dir, records)
     return summary

@@ -20,12 +20,60 @@ def _records(path):
     return out
 
 
-@pytest.mark.parametrize(("k", "n"), [(10, 10), (5, 10), (0, 7), (19, 20), (47, 50)])
-def test_wilson_interval_matches_scipy(k, n):
+@pytest.mark.parametrize("n", range(1, 101))
+def test_wilson_interval_is_scipys_and_exact_at_the_ends(n):
     from scipy.stats import binomtest
 
-    ref = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
-    assert wilson_interval(k, n) == pytest.approx((ref.low, ref.high), abs=1e-7)
+    for k in (0, n // 2, n):
+        ref = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+        lo, hi = wilson_interval(k, n)
+        assert (lo, hi) == pytest.approx((ref.low, ref.high), abs=1e-12)
+        assert 0.0 <= lo <= k / n <= hi <= 1.0
+    assert wilson_interval(0, n)[0] == 0.0
+    assert wilson_interval(n, n)[1] == 1.0  # a hand-written formula gave 0.9999999999999999
+
+
+def test_success_plot_draws_runs_that_never_failed_or_always_failed(tmp_path):
+    from fetch_tasks.plots import compare_success
+
+    runs = {f"run {n}": [{"scenario": s, "success": ok} for s in ("a", "b") for ok in
+                         [s == "a"] * n] for n in (4, 10, 19, 33)}
+    compare_success(runs, tmp_path / "s.png")  # matplotlib refused a -1e-16 error bar here
+    assert (tmp_path / "s.png").stat().st_size > 1000
+
+
+def test_a_plot_that_fails_loses_nothing_and_the_run_succeeds(tmp_path, capsys, monkeypatch):
+    import fetch_tasks.plots
+
+    def broken(*_a, **_k):
+        raise RuntimeError("no plots today")
+
+    monkeypatch.setattr(fetch_tasks.plots, "write_plots", broken)
+    monkeypatch.setattr(fetch_tasks.plots, "compare_success", broken)
+    first = tmp_path / "first"
+    assert main(["run", "--estimator", "oracle", "--scenario", "nominal", "--episodes", "1",
+                 "--out", str(first)]) == 0
+    err = capsys.readouterr().err
+    assert "warning: could not draw the plots (RuntimeError: no plots today)" in err
+    for name in ("config.json", "results.jsonl", "summary.json", "summary.md"):
+        assert (first / name).stat().st_size > 0
+    assert main(["run", "--estimator", "oracle", "--scenario", "nominal", "--episodes", "1",
+                 "--out", str(tmp_path / "second"), "--compare", str(first)]) == 0
+    captured = capsys.readouterr()
+    assert "warning: could not draw the comparison" in captured.err
+    assert "| nominal | 1 |" in captured.out
+
+
+def test_compare_and_rerun_are_checked_before_the_first_episode(tmp_path, capsys):
+    out = tmp_path / "r"
+    base = ["run", "--estimator", "oracle", "--scenario", "nominal", "--episodes", "1",
+            "--out", str(out)]
+    assert main([*base, "--compare", str(tmp_path / "nothing")]) == 2
+    assert "--compare" in capsys.readouterr().err
+    (tmp_path / "file").write_text("x")
+    assert main([*base, "--rerun", str(tmp_path / "file" / "r.rrd")]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+    assert not out.exists()  # refused before the output folder was made
 
 
 def test_run_writes_results_and_summary_and_is_deterministic(tmp_path, capsys):
