@@ -1,7 +1,7 @@
 """Closed-loop benchmark: learned episodes per minute, time per stage, peak memory per worker.
 
 Usage:
-    python bench/bench_closed_loop.py [--episodes 2] [--seed 8000] [--workers 1,2]
+    python bench/bench_closed_loop.py [--episodes 2] [--seed 300000] [--workers 1,2]
                                       [--rerun-episodes 6] [--json out/bench_closed_loop.json]
 
 Runs ``--episodes`` learned episodes (shipped weights) of every scenario of the
@@ -13,7 +13,7 @@ build, NavCam perception, wrist perception, the arm's motion and physics), and t
 peak resident memory of one worker (``ru_maxrss`` of the pool's workers; with one
 worker the episodes run in the runner's own process, whose peak is reported).
 ``--rerun-episodes N`` also times N recorded episodes (``--rerun``) on one worker.
-Seeds 8000+ are held out from training.
+Seeds: the bench range (300,000+, docs/seeds.md).
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+from sim.seeds import BENCH_SEED  # noqa: E402
 
 STAGES = ("build_s", "navcam_perception_s", "wrist_perception_s", "motion_s", "total_s")
 
@@ -86,7 +87,7 @@ def run_config(workers: int, episodes: int, seed: int, record: bool = False) -> 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=2, help="per scenario (default 2)")
-    ap.add_argument("--seed", type=int, default=8000)
+    ap.add_argument("--seed", type=int, default=BENCH_SEED)
     ap.add_argument("--workers", default="1,2", help="worker counts (default 1,2)")
     ap.add_argument("--rerun-episodes", type=int, default=1,
                     help="per scenario, recorded, one worker (0: skip; default 1)")

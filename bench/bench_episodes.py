@@ -35,9 +35,10 @@ from fetch_tasks.episode import EstimatorConfig  # noqa: E402
 from fetch_tasks.oracle import OracleEstimator  # noqa: E402
 from fetch_tasks.pickup import Pickup  # noqa: E402
 from fetch_tasks.runner import EpisodeSpec, run_episodes  # noqa: E402
+from sim.seeds import BENCH_SEED  # noqa: E402
 
 
-def episodes_per_minute(n: int, workers: int, first_seed: int = 3000) -> tuple[float, int]:
+def episodes_per_minute(n: int, workers: int, first_seed: int = BENCH_SEED) -> tuple[float, int]:
     scenario = sim.load_scenario("nominal")
     specs = [EpisodeSpec(scenario, first_seed + i, EstimatorConfig()) for i in range(n)]
     with tempfile.TemporaryDirectory() as tmp:
@@ -47,7 +48,7 @@ def episodes_per_minute(n: int, workers: int, first_seed: int = 3000) -> tuple[f
     return 60.0 * n / wall, sum(r["success"] for r in records)
 
 
-def time_split(n: int, first_seed: int = 3100) -> dict[str, float]:
+def time_split(n: int, first_seed: int = BENCH_SEED + 100) -> dict[str, float]:
     scenario = sim.load_scenario("nominal")
     parts: dict[str, list[float]] = {"build": [], "physics": [], "control": [], "render": []}
     renderer = sim.Renderer()

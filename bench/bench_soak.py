@@ -1,7 +1,7 @@
 """Soak benchmark: hundreds of oracle episodes in one process; memory stays flat, nothing lost.
 
 Usage:
-    python bench/bench_soak.py [--episodes 300] [--scenario nominal] [--seed 5000]
+    python bench/bench_soak.py [--episodes 300] [--scenario nominal] [--seed 300000]
                                [--out out/soak] [--json out/soak.json]
     python bench/bench_soak.py --render 50 [--json out/soak_render.json]
 
@@ -39,6 +39,7 @@ from fetch_tasks.runner import (  # noqa: E402
     release_freed_memory,
     run_episodes,
 )
+from sim.seeds import BENCH_SEED  # noqa: E402
 
 
 def memory_mb() -> tuple[float, float]:
@@ -118,7 +119,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=300)
     parser.add_argument("--scenario", default="nominal")
-    parser.add_argument("--seed", type=int, default=5000)
+    parser.add_argument("--seed", type=int, default=BENCH_SEED)
     parser.add_argument("--out", type=Path, default=Path("out/soak"),
                         help="run folder (replaced)")
     parser.add_argument("--json", type=Path, default=Path("out/soak.json"))

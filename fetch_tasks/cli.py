@@ -16,6 +16,8 @@ from typing import TYPE_CHECKING
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from sim.seeds import REPORT_SEED  # noqa: E402 (after MUJOCO_GL: sim imports mujoco)
+
 if TYPE_CHECKING:
     from fetch_tasks.runner import RunPlan
 
@@ -124,7 +126,7 @@ def _seed(text: str) -> int:
     return value
 
 
-_RUN_DEFAULTS = {"episodes": 10, "seed": 1000, "estimator": "learned",
+_RUN_DEFAULTS = {"episodes": 10, "seed": REPORT_SEED, "estimator": "learned",
                  "oracle_noise": (0.0, 0.0)}
 
 
@@ -144,7 +146,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=_positive_int, default=None,
                    help="episodes per scenario (default: 10)")
     p.add_argument("--seed", type=_seed, default=None,
-                   help="first seed (default: 1000, held out from training seeds)")
+                   help=f"first seed (default: {REPORT_SEED}, the first report seed; tune on "
+                   "the dev seeds instead, see `fetchbench seeds`)")
     p.add_argument("--estimator", choices=["learned", "oracle"], default=None,
                    help="pose estimator (default: learned, the two-stage detector + keypoint "
                    "estimator on the rendered cameras; oracle: the true poses plus "
@@ -421,7 +424,8 @@ def _add_tolerance(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", default="nominal", help="scenario (default: nominal)")
     p.add_argument("--episodes", type=_positive_int, default=20,
                    help="episodes (seeds) per cell (default: 20)")
-    p.add_argument("--seed", type=_seed, default=2000, help="first seed (default: 2000)")
+    p.add_argument("--seed", type=_seed, default=REPORT_SEED,
+                   help=f"first seed (default: {REPORT_SEED}, the report seeds)")
     p.add_argument("--position-mm", default="0,5,10,15,20,25,30,40",
                    help="position errors, comma-separated (default: 0,5,10,15,20,25,30,40)")
     p.add_argument("--axis-deg", default="0,5,10,15,20,30,40",
@@ -467,6 +471,22 @@ def _cmd_tolerance(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_seeds(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("seeds", help="the seed protocol: which seeds are for training, "
+                       "tuning, tests, benchmarks and reported figures",
+                       description="Prints the seed ranges of docs/seeds.md. Report seeds "
+                       "give the README's figures; no tuning or design decision looks at "
+                       "them, and dataset and training commands warn when given any.")
+    p.set_defaults(func=_cmd_seeds)
+
+
+def _cmd_seeds(args: argparse.Namespace) -> int:
+    from sim.seeds import table_markdown
+
+    print(table_markdown())
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fetchbench",
@@ -479,6 +499,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_render(sub)
     _add_tolerance(sub)
     _add_scenarios(sub)
+    _add_seeds(sub)
     from fetch_tasks.cli_perception import add_all
 
     add_all(sub, _default_workers())

@@ -40,11 +40,23 @@ def _kinds(sub: argparse._SubParsersAction, name: str, help: str,
     return kinds
 
 
+def _warn_report_seeds(seed_ranges, what: str) -> None:
+    """A warning on stderr when a dataset or training command touches the report seeds."""
+    from sim.seeds import report_seed_warning
+
+    text = report_seed_warning([(int(a), int(b)) for a, b in seed_ranges], what)
+    if text:
+        print(text, file=sys.stderr)
+
+
 def _add_heldout_args(p: argparse.ArgumentParser, workers_default: int,
-                      kind: str = "keypoints", trained: str = "0..95") -> None:
+                      kind: str = "keypoints") -> None:
     """The held-out set options shared by the ``eval`` commands."""
-    p.add_argument("--seed", type=int, default=900000,
-                   help=f"first held-out seed (default 900000; training used {trained})")
+    from sim.seeds import REPORT_SEED
+
+    p.add_argument("--seed", type=int, default=REPORT_SEED,
+                   help=f"first held-out seed (default {REPORT_SEED}, the report seeds; "
+                   "evaluate on the dev seeds while tuning: `fetchbench seeds`)")
     p.add_argument("--n", type=int, default=10, help="scenes per scenario (default 10)")
     p.add_argument("--scenarios", type=_scenarios, default=list(DEFAULT_TRAIN_SCENARIOS),
                    help="scenarios (default: all shipped)")
@@ -62,7 +74,7 @@ def _heldout_crops(args: argparse.Namespace, models: list) -> object:
 
     seeds = range(args.seed, args.seed + args.n)
     for model in models:
-        _warn_overlap(model.train_data, seeds)
+        _warn_overlap(model.train_seeds, seeds)
     data = args.data or Path(f"out/eval-keypoints-{args.seed}-{args.n}")
     generate(args.scenarios, list(seeds), data, workers=args.workers,
              wrist_poser=wrist_look_qs, command=_command_line())
@@ -117,6 +129,7 @@ def _cmd_dataset_detector(args: argparse.Namespace) -> int:
     from fetch_tasks.views import wrist_look_qs
     from perception.detector_data import generate
 
+    _warn_report_seeds([(args.seeds.start, args.seeds.stop)], "this dataset")
     meta = generate(args.scenarios, list(args.seeds), args.out, workers=args.workers,
                     wrist_poser=wrist_look_qs, n_wrist=args.wrist_views,
                     negatives=args.negatives, cameras=args.cameras,
@@ -129,6 +142,7 @@ def _cmd_dataset_keypoints(args: argparse.Namespace) -> int:
     from fetch_tasks.views import wrist_look_qs
     from perception.dataset import generate
 
+    _warn_report_seeds([(args.seeds.start, args.seeds.stop)], "this dataset")
     meta = generate(args.scenarios, list(args.seeds), args.out, workers=args.workers,
                     wrist_poser=wrist_look_qs, n_wrist=args.wrist_views,
                     jitters=args.jitters, command=_command_line())
@@ -197,6 +211,12 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     d.set_defaults(func=_cmd_train_detector)
 
 
+def _warn_data_seeds(folders: list[Path], what: str) -> None:
+    from perception.dataset import seed_ranges
+
+    _warn_report_seeds([r for f in folders for r in seed_ranges(f)], what)
+
+
 def _refuse_existing(args: argparse.Namespace) -> None:
     from sim.errors import FetchbenchError
 
@@ -219,6 +239,7 @@ def _cmd_train_detector(args: argparse.Namespace) -> int:
         DetectorConfig(width=args.width, input_size=args.input_size)
     except ValueError as exc:
         raise SystemExit(f"fetchbench train detector: {exc}") from None
+    _warn_data_seeds(args.data, "this training")
     data = args.data[0] if len(args.data) == 1 else args.data
     history = train(data, args.out, opts, resume=args.resume, command=_command_line())
     best = max(history, key=lambda h: h["val_ap50"]) if history else {}
@@ -232,6 +253,7 @@ def _cmd_train_keypoints(args: argparse.Namespace) -> int:
     from perception.train import TrainOptions, train
 
     _refuse_existing(args)
+    _warn_data_seeds([args.data], "this training")
     opts = TrainOptions(representation=args.representation, scheme=args.scheme,
                         width=args.width, epochs=args.epochs, batch_size=args.batch_size,
                         lr=args.lr, seed=args.seed, threads=args.threads,
@@ -275,7 +297,7 @@ def add_eval(sub: argparse._SubParsersAction, workers_default: int) -> None:
         "distance, false positives per rock-only frame, and a precision-recall curve PNG.")
     d.add_argument("--weights", type=Path, default=None,
                    help="checkpoint (default: the shipped perception/weights/detector.pt)")
-    _add_heldout_args(d, workers_default, "detector", "0..63")
+    _add_heldout_args(d, workers_default, "detector")
     d.add_argument("--threshold", type=float, default=None,
                    help="operating score threshold for recall / false positives "
                    "(default: the detector's, 0.25)")
@@ -319,7 +341,7 @@ def _cmd_eval_detector(args: argparse.Namespace) -> int:
     kwargs = {} if args.threshold is None else {"score_threshold": args.threshold}
     detector = TubeDetector.load(weights, **kwargs)
     seeds = range(args.seed, args.seed + args.n)
-    _warn_overlap(detector.train_data, seeds)
+    _warn_overlap(detector.train_seeds, seeds)
     fs = detector.config.frame_scale
     suffix = f"-x{fs:g}" if fs else ""
     data = args.data or Path(f"out/eval-detector-{args.seed}-{args.n}{suffix}")
@@ -358,10 +380,8 @@ def _cmd_eval_compare(args: argparse.Namespace) -> int:
     return 0
 
 
-def _warn_overlap(train_data: str, seeds: range) -> None:
-    from perception.dataset import seed_ranges
-
-    for a, b in seed_ranges(train_data) if train_data else []:
+def _warn_overlap(train_seeds: list[list[int]], seeds: range) -> None:
+    for a, b in train_seeds:
         if max(a, seeds.start) < min(b, seeds.stop):
             print(f"warning: seeds {seeds.start}:{seeds.stop} overlap the training seeds "
                   f"{a}:{b} of these weights; the numbers are not held-out", file=sys.stderr)

@@ -303,8 +303,16 @@ def _ranges(seeds: Iterable[int]) -> list[list[int]]:
 
 
 def seed_ranges(data_dir: str | Path) -> list[list[int]]:
+    """The scene seeds of a dataset folder as [start, stop) ranges ([] when unknown)."""
     meta = Path(data_dir) / "dataset.json"
     return json.loads(meta.read_text()).get("seed_ranges", []) if meta.exists() else []
+
+
+def training_seeds(data_dirs: str | Path | Sequence[str | Path]) -> list[list[int]]:
+    """The seeds of one or several dataset folders, merged into [start, stop) ranges: what a
+    checkpoint records as ``train_seeds``, so evaluations can warn about an overlap."""
+    dirs = [data_dirs] if isinstance(data_dirs, str | Path) else list(data_dirs)
+    return _ranges(s for d in dirs for a, b in seed_ranges(d) for s in range(a, b))
 
 
 def write_manifest(out: Path) -> int:

@@ -23,7 +23,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from perception.keypoints import WEIGHTS_DIR, WeightsError, load_checkpoint
+from perception.keypoints import (
+    WEIGHTS_DIR,
+    WeightsError,
+    checkpoint_train_seeds,
+    load_checkpoint,
+)
 
 PAPER_FILTERS = (16, 32, 64, 128, 256, 512, 1024, 256, 512)
 N_ANCHORS = 6
@@ -250,11 +255,13 @@ class TubeDetector:
     """A loaded detector: frames in, :class:`Detection` lists out."""
 
     def __init__(self, net: TinyYolo, *, path: Path | None = None, train_data: str = "",
-                 score_threshold: float = SCORE_THRESHOLD, nms_iou: float = NMS_IOU) -> None:
+                 score_threshold: float = SCORE_THRESHOLD, nms_iou: float = NMS_IOU,
+                 train_seeds: list[list[int]] | None = None) -> None:
         self.net = net.eval()
         self.config: DetectorConfig = net.config
         self.path = path
         self.train_data = train_data
+        self.train_seeds = train_seeds or []  # its scene seeds, [start, stop) ranges
         self.score_threshold = score_threshold
         self.nms_iou = nms_iou
 
@@ -270,7 +277,8 @@ class TubeDetector:
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise WeightsError(f"{path}: weights do not fit the tube detector "
                                f"({str(exc).splitlines()[0][:200]})") from None
-        return cls(net, path=Path(path), train_data=str(ckpt.get("data", "")), **kwargs)
+        return cls(net, path=Path(path), train_data=str(ckpt.get("data", "")),
+                   train_seeds=checkpoint_train_seeds(ckpt), **kwargs)
 
     def network_input(self, image: np.ndarray, scale: float | None = None):
         """The canvas the network sees for a frame, its scale and padding.

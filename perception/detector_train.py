@@ -29,7 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from perception.dataset import split_by_scene
+from perception.dataset import split_by_scene, training_seeds
 from perception.detector import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_VERSION,
@@ -288,6 +288,7 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
 
     out, resume_path = start_run(out, options.threads)
     frames = load(data_dir)
+    dirs = [data_dir] if isinstance(data_dir, str | Path) else list(data_dir)
     if options.frame_scale:
         # Frames stored at another scale than the network's would teach the wrong sizes.
         same = np.abs(frames.arrays["scale"] / options.frame_scale - 1) < 0.01
@@ -382,7 +383,8 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
                        f"{rec['val_ap50']:.3f}  AP@[.5:.95] {rec['val_ap50_95']:.3f}  "
                        f"({rec['frames_per_s']:.1f} frames/s){'  best' if improved else ''}")
         ckpt_common = {"config": config.to_json(), "history": history, "command": command,
-                       "data": str(data_dir), "n_train": int(len(train_idx)),
+                       "data": [str(d) for d in dirs], "train_seeds": training_seeds(dirs),
+                       "n_train": int(len(train_idx)),
                        "n_val": int(len(val_idx)), "n_parameters": n_parameters(net)}
         if improved:
             _atomic_save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,

@@ -66,15 +66,28 @@ def load_checkpoint(path: str | Path, fmt: str = CHECKPOINT_FORMAT, what: str = 
     return ckpt
 
 
+def checkpoint_train_seeds(ckpt: dict) -> list[list[int]]:
+    """The scene seeds a checkpoint was trained on, as [start, stop) ranges: its
+    ``train_seeds``, else (older checkpoints) those of the dataset folders its ``data``
+    names, where they still exist; [] when unknown."""
+    from perception.dataset import training_seeds
+
+    if ckpt.get("train_seeds"):
+        return [[int(a), int(b)] for a, b in ckpt["train_seeds"]]
+    data = ckpt.get("data") or []
+    return training_seeds([str(d) for d in (data if isinstance(data, list) else [data])])
+
+
 class KeypointModel:
     """A loaded U-Net with its representation and scheme."""
 
     def __init__(self, net: KeypointUNet, geometry: TubeGeometry | None = None, *,
                  snap_outline: bool = False, path: Path | None = None,
-                 train_data: str = "") -> None:
+                 train_data: str = "", train_seeds: list[list[int]] | None = None) -> None:
         self.net = net.eval()
         self.path = path  # the checkpoint it came from, if any
         self.train_data = train_data  # the dataset folder it was trained on, if recorded
+        self.train_seeds = train_seeds or []  # its scene seeds, [start, stop) ranges
         self.config: UNetConfig = net.config
         self.geometry = geometry or TubeGeometry()
         kps = self.geometry.keypoints(self.config.scheme)
@@ -93,7 +106,8 @@ class KeypointModel:
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise WeightsError(f"{path}: weights do not fit the keypoint U-Net "
                                f"({str(exc).splitlines()[0][:200]})") from None
-        return cls(net, path=Path(path), train_data=str(ckpt.get("data", "")))
+        return cls(net, path=Path(path), train_data=str(ckpt.get("data", "")),
+                   train_seeds=checkpoint_train_seeds(ckpt))
 
     def forward(self, rgb_uint8: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(B, S, S, 3) uint8 -> mask probabilities (B, S, S), maps (B, N*C, S, S)."""

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from perception.dataset import CropSet, load, split_by_scene
+from perception.dataset import CropSet, load, split_by_scene, training_seeds
 from perception.encodings import decode, encode_batch
 from perception.keypoints import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
 from perception.unet import KeypointUNet, UNetConfig, n_parameters
@@ -210,6 +210,7 @@ def train(data_dir: str | Path, out: str | Path, options: TrainOptions, *,
         ckpt = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
                 "config": config.to_json(), "state_dict": net.state_dict(),
                 "history": history, "command": command, "data": str(data_dir),
+                "train_seeds": training_seeds(data_dir),
                 "n_train": int(len(train_idx)), "n_val": int(len(val_idx)),
                 "n_parameters": n_parameters(net)}
         _atomic_save(ckpt, out)

@@ -39,6 +39,9 @@ ARM_POSES: dict[str, tuple[float, ...]] = {
     "unstow": (1.5708, 0.9, -2.6, 0.0, -0.8, 0.0),
 }
 FINGER_OPEN_M = 0.035
+PAD_SQUEEZE_N = 15.0
+"""Force each jaw squeezes a tube with: the finger actuators' ``forcerange`` limit, reached
+whenever the jaws close on something wider than 10 mm (``rover.xml``, class ``finger``)."""
 FINGER_POSES: dict[str, float] = {"home": FINGER_OPEN_M, "stow": 0.0, "unstow": 0.0}
 
 _MAST_BASE_Z = 0.49  # deck top, where the mast body sits

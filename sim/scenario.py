@@ -249,6 +249,21 @@ class WristCameraConfig(_Strict):
     fovy_deg: float = Field(58.0, ge=10.0, le=120.0)
 
 
+MARS_GRAVITY_M_S2 = 3.721
+EARTH_GRAVITY_M_S2 = 9.807
+
+
+class PhysicsConfig(_Strict):
+    """The physics of the scene: gravity (pointing down, world -Z).
+
+    Mars by default; the JPL Mars Yard (``mars_yard``), where the paper's images were
+    taken, is on Earth.
+    """
+
+    gravity_m_s2: float = Field(MARS_GRAVITY_M_S2, gt=0.0, le=30.0,
+                                description="3.721 on Mars, 9.807 on Earth")
+
+
 class RenderConfig(_Strict):
     """Off-screen rendering quality."""
 
@@ -268,6 +283,12 @@ class Scenario(_Strict):
     navcam: NavcamConfig = NavcamConfig()
     wrist_camera: WristCameraConfig = WristCameraConfig()
     render: RenderConfig = RenderConfig()
+    physics: PhysicsConfig = PhysicsConfig()
+    seed_group: str | None = Field(
+        None, min_length=1, max_length=200,
+        description="scenes are drawn from (seed, seed_group); null: the scenario's own "
+        "name, so every scenario draws its own scenes. Scenarios that set the same group "
+        "share the layout of every seed (paired conditions, as sweeps use)")
     source: str = Field("", description="file the scenario was read from (set by the loader)")
 
 
@@ -336,6 +357,31 @@ def load_suite(name_or_path: str | Path) -> list[Scenario]:
         except ScenarioError as exc:
             raise ScenarioError(f"{path}: key 'scenarios': entry {entry!r}: {exc}") from None
     return scenarios
+
+
+def override(scenario: Scenario, changes: dict[str, Any]) -> Scenario:
+    """``scenario`` with dotted keys set (``{"physics.gravity_m_s2": 9.807}``), validated.
+
+    The name, and with it the scenes' draws, stay the scenario's own unless ``changes``
+    sets ``name`` or ``seed_group``: an override on the same seeds gives paired scenes.
+
+    Raises:
+        ScenarioError: a key that does not exist or a value it does not allow (the
+            message names the key and what is allowed).
+    """
+    data = scenario.model_dump(mode="python")
+    for dotted, value in changes.items():
+        parts = dotted.split(".")
+        node = data
+        for i, part in enumerate(parts[:-1]):
+            child = node.get(part) if isinstance(node, dict) else None
+            if not isinstance(child, dict):
+                where = ".".join(parts[:i + 1])
+                raise ScenarioError(f"{scenario.source or scenario.name}: cannot set "
+                                    f"{dotted!r}: {where!r} is not a group of keys")
+            node = child
+        node[parts[-1]] = list(value) if isinstance(value, tuple) else value
+    return _validate(Scenario, data, Path(scenario.source or scenario.name))
 
 
 def _read_yaml(path: Path, model: type[BaseModel] = Scenario) -> dict:

@@ -5,14 +5,18 @@ scatters rocks, drops the tubes and lets physics settle them, then adds what
 depends on where they came to rest (dust film, sand drifts, occluding
 rocks) and compiles the final model with ``mujoco.MjSpec``.
 
-Randomness: one :class:`numpy.random.SeedSequence` per seed, split into
+Randomness: one :class:`numpy.random.SeedSequence` per (seed, scenario), split into
 independent streams (terrain, rocks, tubes, looks), so the same scenario and
 seed always give the same world, and a change to one part of a scenario does
-not reshuffle the others.
+not reshuffle the others. The scenario's name is part of the root
+(:func:`scene_seed_sequence`): seed S of ``nominal`` and seed S of ``dusty`` are two
+independent scenes. Scenarios that set the same ``seed_group`` share their draws
+instead (paired layouts, for sweeps over one condition).
 """
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 
 import mujoco
@@ -178,11 +182,23 @@ class World:
         return np.flatnonzero(self.model.geom_bodyid == self.tubes[index].body_id)
 
 
+def scene_seed_sequence(scenario: Scenario, seed: int) -> np.random.SeedSequence:
+    """The root of every random draw of the scene of ``scenario`` and ``seed``.
+
+    It holds the seed and a stable 64-bit hash of the scenario's ``seed_group`` (its
+    name unless the file sets one), so two scenarios give independent scenes for the
+    same seed unless they share a group on purpose.
+    """
+    if not isinstance(seed, int | np.integer) or isinstance(seed, bool) or seed < 0:
+        raise SceneBuildError(f"seed must be a non-negative integer, got {seed!r}")
+    group = scenario.seed_group or scenario.name
+    key = int.from_bytes(hashlib.sha256(group.encode("utf-8")).digest()[:8], "little")
+    return np.random.SeedSequence([int(seed), key])
+
+
 def sample_params(scenario: Scenario, seed: int) -> SceneParams:
     """Draws one concrete scene description from a scenario."""
-    if not isinstance(seed, int | np.integer) or seed < 0:
-        raise SceneBuildError(f"seed must be a non-negative integer, got {seed!r}")
-    streams = np.random.SeedSequence(int(seed)).spawn(4)
+    streams = scene_seed_sequence(scenario, seed).spawn(4)
     rng = np.random.default_rng(streams[0])
     t = scenario.terrain
 
@@ -264,7 +280,7 @@ def build_scene(scenario: Scenario, seed: int) -> World:
             a tube would not come to rest).
     """
     params = sample_params(scenario, seed)
-    streams = np.random.SeedSequence(int(seed)).spawn(8)[4:]
+    streams = scene_seed_sequence(scenario, seed).spawn(8)[4:]
     terrain = generate_terrain(params.terrain, np.random.default_rng(streams[0]),
                                sun_direction(params.sun_elevation_deg, params.sun_azimuth_deg))
     rocks = _scatter_rocks(scenario, params, terrain, np.random.default_rng(streams[1]))
@@ -379,7 +395,8 @@ def _add_tube_body(spec: mujoco.MjSpec, index: int, geometry: TubeGeometry, T: n
     return body
 
 
-def _physics_options(spec: mujoco.MjSpec) -> None:
+def _physics_options(spec: mujoco.MjSpec, scenario: Scenario) -> None:
+    spec.option.gravity = [0.0, 0.0, -scenario.physics.gravity_m_s2]
     spec.option.timestep = 0.002
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
@@ -394,7 +411,7 @@ def _settle_tubes(scenario: Scenario, params: SceneParams, terrain: Terrain,
     """Drops the tubes on the ground (physics only, no rover) and returns their rest poses."""
     spec = mujoco.MjSpec()
     spec.modelname = "settle"
-    _physics_options(spec)
+    _physics_options(spec, scenario)
     _add_ground(spec, terrain, collision_group=0)
     near = [r for r in rocks if any(np.hypot(r.pos[0] - t.x, r.pos[1] - t.y) < 0.6 + r.size_m
                                     for t in params.tubes)]
@@ -587,7 +604,7 @@ def _assemble(scenario: Scenario, params: SceneParams, terrain: Terrain, rocks: 
               rest_poses: list[np.ndarray], rng: np.random.Generator) -> World:
     spec = rover_mod.load_rover_spec(params.navcam, params.wrist)
     spec.modelname = f"fetchbench_{scenario.name}_{params.seed}"
-    _physics_options(spec)
+    _physics_options(spec, scenario)
     g = params.geometry
 
     # Ground: heightfield collides (group 3, hidden); a textured mesh is drawn.

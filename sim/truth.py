@@ -25,8 +25,10 @@ from sim.scene import World
 from sim.tube import SCHEMES, TubeGeometry, canonical_T_world_tube
 
 FORMAT_VERSION = 1
-KEYPOINT_MASK_RADIUS_PX = 1.0
-"""A keypoint is visible when a pixel of the tube's visible mask lies this close."""
+KEYPOINT_MASK_RADIUS_PX = 1.5
+"""A keypoint is visible when a pixel of the tube's visible mask lies this close. An outline
+corner lies on the silhouette, and at a sharp corner the nearest pixel centre the mask
+covers can be a pixel's diagonal away (1.01 px seen on an unoccluded tube)."""
 
 
 @dataclass(frozen=True)

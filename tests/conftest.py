@@ -11,12 +11,27 @@ import functools
 import pytest
 
 import sim
+from sim.scenario import EARTH_GRAVITY_M_S2, MARS_GRAVITY_M_S2
 
 
 @functools.lru_cache(maxsize=32)
-def cached_world(scenario: str, seed: int) -> sim.World:
-    """A built world shared between tests; tests must leave it in its stow state."""
-    return sim.build_scene(sim.load_scenario(scenario), seed)
+def cached_world(scenario: str, seed: int, gravity_m_s2: float | None = None) -> sim.World:
+    """A built world shared between tests; tests must leave it in its stow state.
+
+    ``gravity_m_s2`` overrides the scenario's (the scenes' draws stay the same)."""
+    sc = sim.load_scenario(scenario)
+    if gravity_m_s2 is not None:
+        from sim.scenario import override
+
+        sc = override(sc, {"physics.gravity_m_s2": gravity_m_s2})
+    return sim.build_scene(sc, seed)
+
+
+@pytest.fixture(params=[MARS_GRAVITY_M_S2, EARTH_GRAVITY_M_S2], ids=["mars", "earth"])
+def gravity(request) -> float:
+    """A test that takes ``gravity`` runs at both gravities the scenarios use (Mars, the
+    default, and Earth, the JPL Mars Yard's)."""
+    return request.param
 
 
 @pytest.fixture(scope="session")
@@ -27,11 +42,12 @@ def renderer():
 
 @pytest.fixture
 def world_factory():
-    """Returns ``make(scenario, seed)``; the world is reset to ``stow`` after the test."""
+    """Returns ``make(scenario, seed, gravity_m_s2=None)``; the world is reset to ``stow``
+    after the test."""
     used = []
 
-    def make(scenario: str, seed: int) -> sim.World:
-        w = cached_world(scenario, seed)
+    def make(scenario: str, seed: int, gravity_m_s2: float | None = None) -> sim.World:
+        w = cached_world(scenario, seed, gravity_m_s2)
         w.reset("stow")
         used.append(w)
         return w

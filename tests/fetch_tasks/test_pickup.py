@@ -17,8 +17,8 @@ def _truth_estimate(world, index=0):
     return TubeEstimate(T[:3, 3], T[:3, 2], 1.0, "truth")
 
 
-def test_good_grasp_lifts_by_friction_alone(world_factory):
-    world = world_factory("nominal", 1)
+def test_good_grasp_lifts_by_friction_alone(world_factory, gravity):
+    world = world_factory("nominal", 1, gravity)
     assert world.model.neq == 0 and world.model.nmocap == 0  # no weld, no teleport
     result = Pickup(world).attempt(_truth_estimate(world))
     assert result.success, result.detail
@@ -35,8 +35,8 @@ def test_good_grasp_lifts_by_friction_alone(world_factory):
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_deliberately_wrong_pose_fails_with_the_right_reason(world_factory, seed):
-    world = world_factory("nominal", seed)
+def test_deliberately_wrong_pose_fails_with_the_right_reason(world_factory, seed, gravity):
+    world = world_factory("nominal", seed, gravity)
     T = world.tube_pose(0)
     c, a = perturb(T[:3, 3], T[:3, 2], OracleNoise(40.0, 0.0, "across"),
                    np.random.default_rng(seed))
@@ -46,15 +46,17 @@ def test_deliberately_wrong_pose_fails_with_the_right_reason(world_factory, seed
     assert not result.held_at_close
 
 
-def test_near_zero_friction_makes_the_same_plan_slip(world_factory):
-    world = world_factory("nominal", 2)
+def test_near_zero_friction_makes_the_same_plan_slip(world_factory, gravity):
+    world = world_factory("nominal", 2, gravity)
     tube_body = world.tubes[0].body_id
     saved = world.model.geom_friction.copy()
     try:
         for g in range(world.model.ngeom):
             if world.model.geom(g).name in ("pad_left", "pad_right") or \
                     world.model.geom_bodyid[g] == tube_body:
-                world.model.geom_friction[g, 0] = 0.01
+                # 2 pads x 15 N x 0.002 = 0.06 N of friction, under the 50 g tube's weight
+                # on Mars (0.19 N) and on Earth (0.49 N); at 0.01 (0.3 N) it holds on Mars
+                world.model.geom_friction[g, 0] = 0.002
         result = Pickup(world).attempt(_truth_estimate(world))
     finally:
         world.model.geom_friction[:] = saved
@@ -64,8 +66,8 @@ def test_near_zero_friction_makes_the_same_plan_slip(world_factory):
 
 @pytest.mark.parametrize(("scenario", "seed"), [("nominal", 0), ("dusty", 1), ("multi_tube", 2),
                                                 ("occluded", 3)])
-def test_untouched_tube_stays_within_1mm_over_5s(world_factory, scenario, seed):
-    world = world_factory(scenario, seed)
+def test_untouched_tube_stays_within_1mm_over_5s(world_factory, scenario, seed, gravity):
+    world = world_factory(scenario, seed, gravity)
     assert tube_at_rest_drift(world, 5.0) < 1e-3
 
 

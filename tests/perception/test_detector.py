@@ -160,7 +160,7 @@ def test_tiny_training_on_rendered_frames_lowers_the_loss(tmp_path):
     opts2 = DetectorTrainOptions(**{**opts.__dict__, "epochs": 7})
     hist2 = train(tmp_path / "d", tmp_path / "det.pt", opts2, resume=True, progress=False)
     assert [h["epoch"] for h in hist2] == list(range(1, 8))
-    TubeDetector.load(tmp_path / "det.pt")
+    assert TubeDetector.load(tmp_path / "det.pt").train_seeds == [[11, 12]]  # for overlaps
 
 
 def test_frame_scale_runs_frames_at_their_own_size():

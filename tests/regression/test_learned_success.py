@@ -24,6 +24,7 @@ import pytest
 import sim
 from fetch_tasks.episode import EstimatorConfig
 from fetch_tasks.runner import EpisodeSpec, run_episodes
+from sim.seeds import SLOW_TEST_SEED, TEST_SEED
 
 LEARNED = EstimatorConfig("learned")
 # name: (episodes, minimum successes)
@@ -51,7 +52,7 @@ def _rate(name: str, n: int, first_seed: int, out_dir) -> tuple[float, list]:
 @pytest.mark.parametrize("name", sorted(FAST))
 def test_learned_pick_success(name, tmp_path):
     n, least = FAST[name]
-    rate, failures = _rate(name, n, 5000, tmp_path)
+    rate, failures = _rate(name, n, TEST_SEED, tmp_path)
     assert round(rate * n) >= least, failures
 
 
@@ -59,5 +60,5 @@ def test_learned_pick_success(name, tmp_path):
 @pytest.mark.parametrize("name", sorted(SLOW))
 def test_learned_pick_success_slow(name, tmp_path):
     n, least = SLOW[name]
-    rate, failures = _rate(name, n, 6000, tmp_path)
+    rate, failures = _rate(name, n, SLOW_TEST_SEED, tmp_path)
     assert round(rate * n) >= least, failures

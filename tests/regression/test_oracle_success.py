@@ -1,7 +1,8 @@
 """Regression: pick success with the zero-noise oracle, per shipped scenario.
 
 Thresholds from the issue: >= 95 % on nominal, >= 85 % on every other scenario.
-Seeds 5000+ (never used elsewhere). The heavier versions run with ``-m slow``.
+Seeds: the test range of docs/seeds.md (fast 200,000+, slow 250,000+). The heavier
+versions run with ``-m slow``.
 """
 
 from __future__ import annotations
@@ -10,14 +11,14 @@ import pytest
 
 import sim
 from fetch_tasks.episode import run_episode
+from sim.seeds import SLOW_TEST_SEED, TEST_SEED
 
-FAST = {"nominal": (20, 0.95)} | {s: (10, 0.85) for s in ("low_sun", "dusty", "occluded",
-                                                           "multi_tube", "high_mast")}
-SLOW = {"nominal": (100, 0.95)} | {s: (50, 0.85) for s in ("low_sun", "dusty", "occluded",
-                                                            "multi_tube", "high_mast")}
+OTHERS = ("low_sun", "dusty", "occluded", "multi_tube", "high_mast", "mars_yard")
+FAST = {"nominal": (20, 0.95)} | {s: (10, 0.85) for s in OTHERS}
+SLOW = {"nominal": (100, 0.95)} | {s: (50, 0.85) for s in OTHERS}
 
 
-def _rate(name: str, n: int, first_seed: int = 5000) -> tuple[float, list]:
+def _rate(name: str, n: int, first_seed: int = TEST_SEED) -> tuple[float, list]:
     scenario = sim.load_scenario(name)
     outcomes = [run_episode(scenario, first_seed + i) for i in range(n)]
     failures = [(o.seed, o.failure, o.detail) for o in outcomes if not o.success]
@@ -35,5 +36,5 @@ def test_oracle_pick_success(name):
 @pytest.mark.parametrize("name", sorted(SLOW))
 def test_oracle_pick_success_slow(name):
     n, threshold = SLOW[name]
-    rate, failures = _rate(name, n, first_seed=6000)
+    rate, failures = _rate(name, n, first_seed=SLOW_TEST_SEED)
     assert rate >= threshold, failures

@@ -10,7 +10,7 @@ import sim
 from sim.camera import T_world_cam_from_mujoco
 from sim.rover import CAMERAS
 from sim.snapshot import ARM_POSE_FOR_CAMERA
-from sim.truth import mask_distance, tube_views
+from sim.truth import KEYPOINT_MASK_RADIUS_PX, mask_distance, tube_views
 from sim.tube import SCHEMES
 
 
@@ -30,7 +30,9 @@ def test_projected_keypoints_land_on_the_tube_mask(world_factory, renderer, came
             continue
         for scheme in SCHEMES:
             d = mask_distance(tv.mask, tv.keypoints_uv[scheme])
-            assert (d <= 1.0).all(), (scheme, d)
+            # An outline corner lies on the silhouette (sim.truth.KEYPOINT_MASK_RADIUS_PX);
+            # a wrong K or camera pose puts keypoints several pixels off.
+            assert (d <= KEYPOINT_MASK_RADIUS_PX).all(), (scheme, d)
             assert tv.keypoints_visible[scheme].all()
             checked += 1
     if camera != "wrist":  # the wrist view at home may miss a tube near the edge

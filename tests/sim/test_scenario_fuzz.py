@@ -64,7 +64,7 @@ def _leaves(model: type[BaseModel], prefix: tuple[str, ...] = ()) -> list[Leaf]:
             out += _leaves(ann, path)
         elif typing.get_origin(ann) is typing.Literal:
             out.append(Leaf(path, "literal", choices=typing.get_args(ann)))
-        elif ann is str:
+        elif ann is str or str in typing.get_args(ann):  # str, or str | None
             out.append(Leaf(path, "text"))
         else:
             base = [a for a in typing.get_args(ann) if a is not type(None)] or [ann]

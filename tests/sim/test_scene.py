@@ -112,3 +112,23 @@ def test_occluders_and_drifts_exist_where_asked(world_factory):
 def test_no_weld_or_equality_constraints(world_factory):
     w = world_factory("nominal", 0)
     assert w.model.neq == 0  # the tube can only ever be held by contact
+
+
+def test_gravity_follows_the_scenario(world_factory, gravity):
+    world = world_factory("nominal", 0, gravity)
+    np.testing.assert_allclose(world.model.opt.gravity, [0.0, 0.0, -gravity])
+
+
+def test_scenarios_draw_their_own_scenes_unless_they_share_a_seed_group():
+    from sim.scenario import override
+    from sim.scene import sample_params
+
+    nominal, low_sun = sim.load_scenario("nominal"), sim.load_scenario("low_sun")
+    a, b = sample_params(nominal, 7), sample_params(low_sun, 7)
+    assert (a.tubes[0].x, a.tubes[0].y, a.tubes[0].yaw) != (b.tubes[0].x, b.tubes[0].y,
+                                                              b.tubes[0].yaw)
+    assert a.sun_azimuth_deg != b.sun_azimuth_deg
+    paired = sample_params(override(low_sun, {"seed_group": "nominal"}), 7)
+    assert (paired.tubes[0].x, paired.tubes[0].yaw) == (a.tubes[0].x, a.tubes[0].yaw)
+    assert paired.sun_azimuth_deg == a.sun_azimuth_deg  # same draw ...
+    assert paired.sun_elevation_deg != a.sun_elevation_deg  # ... of the scenario's own range

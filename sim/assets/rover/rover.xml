@@ -38,9 +38,14 @@
         <joint damping="4" armature="0.02" frictionloss="0.02"/>
         <position kp="120" forcerange="-30 30"/>
       </default>
+      <!-- Force-limited jaws: closing on a 16 mm tube (target 0, 8 mm short of it) the
+           servo asks 3000 x 0.008 = 24 N and is held at its 15 N limit, so each pad
+           squeezes with 15 N, within what small electric parallel grippers of this
+           stroke give (e.g. 3-40 N, adjustable, for an OnRobot RG2). sim/rover.py's
+           PAD_SQUEEZE_N is this number. -->
       <default class="finger">
         <joint type="slide" axis="0 1 0" range="0 0.04" damping="8" armature="0.01"/>
-        <position kp="400" ctrlrange="0 0.04" forcerange="-12 12"/>
+        <position kp="3000" ctrlrange="0 0.04" forcerange="-15 15"/>
       </default>
     </default>
   </default>
