@@ -162,7 +162,20 @@ def add_train(sub: argparse._SubParsersAction) -> None:
         description="Trains the keypoint U-Net with a progress bar and a validation pass "
         "each epoch (whole scenes held out). Writes CKPT (weights + history) and CKPT's "
         ".png loss curves after every epoch, and CKPT.resume.pt for --resume.")
-    k.add_argument("--data", type=Path, required=True, help="dataset folder (dataset keypoints)")
+    k.add_argument("--data", type=Path, nargs="+", required=True,
+                   help="dataset folder(s) (dataset keypoints); several are trained on together")
+    k.add_argument("--val-data", type=Path, default=None,
+                   help="a dataset of development seeds to validate on each epoch (default: "
+                   "10%% of the training scenes); with --patience, early stopping on it")
+    k.add_argument("--patience", type=int, default=0,
+                   help="stop after this many epochs without a lower validation keypoint "
+                   "error and keep the best epoch's weights (default 0: off)")
+    k.add_argument("--time-budget-min", type=float, default=0.0,
+                   help="stop after the epoch that passes this many minutes of training "
+                   "(default 0: no limit)")
+    k.add_argument("--photometric", choices=("mild", "mars"), default="mild",
+                   help="photometric augmentation: mild (gain, tint, contrast, noise; the "
+                   "default) or mars (also dust films, low-sun shadows and gamma)")
     k.add_argument("--repr", dest="representation", choices=REPRESENTATIONS, default="color",
                    help="keypoint representation (default: color)")
     k.add_argument("--scheme", choices=SCHEMES, default="axis",
@@ -190,6 +203,9 @@ def add_train(sub: argparse._SubParsersAction) -> None:
         "epochs without a better validation AP@0.5.")
     d.add_argument("--data", type=Path, nargs="+", required=True,
                    help="dataset folder(s) (dataset detector); several are trained on together")
+    d.add_argument("--val-data", type=Path, nargs="+", default=None,
+                   help="dataset folder(s) of development seeds to validate on each epoch "
+                   "(default: 10%% of the training scenes)")
     d.add_argument("--out", type=Path, required=True, help="checkpoint path (.pt)")
     d.add_argument("--epochs", type=int, default=30, help="epochs at most (default 30)")
     d.add_argument("--patience", type=int, default=8,
@@ -240,8 +256,11 @@ def _cmd_train_detector(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise SystemExit(f"fetchbench train detector: {exc}") from None
     _warn_data_seeds(args.data, "this training")
+    if args.val_data:
+        _warn_data_seeds(args.val_data, "this training's validation")
     data = args.data[0] if len(args.data) == 1 else args.data
-    history = train(data, args.out, opts, resume=args.resume, command=_command_line())
+    history = train(data, args.out, opts, val_data=args.val_data, resume=args.resume,
+                    command=_command_line())
     best = max(history, key=lambda h: h["val_ap50"]) if history else {}
     print(f"{args.out}: {len(history)} epochs; best validation AP@0.5 "
           f"{best.get('val_ap50', float('nan')):.3f} (epoch {best.get('epoch')}); "
@@ -253,12 +272,17 @@ def _cmd_train_keypoints(args: argparse.Namespace) -> int:
     from perception.train import TrainOptions, train
 
     _refuse_existing(args)
-    _warn_data_seeds([args.data], "this training")
+    _warn_data_seeds(args.data, "this training")
+    if args.val_data is not None:
+        _warn_data_seeds([args.val_data], "this training's validation")
     opts = TrainOptions(representation=args.representation, scheme=args.scheme,
                         width=args.width, epochs=args.epochs, batch_size=args.batch_size,
                         lr=args.lr, seed=args.seed, threads=args.threads,
-                        schedule=args.schedule)
-    history = train(args.data, args.out, opts, resume=args.resume, command=_command_line())
+                        schedule=args.schedule, patience=args.patience,
+                        time_budget_min=args.time_budget_min, photometric=args.photometric)
+    data = args.data[0] if len(args.data) == 1 else args.data
+    history = train(data, args.out, opts, val_data=args.val_data, resume=args.resume,
+                    command=_command_line())
     last = history[-1] if history else {}
     print(f"{args.out}: {len(history)} epochs; validation keypoint error "
           f"{last.get('val_keypoint_error_px_median', float('nan')):.2f} px (median); "

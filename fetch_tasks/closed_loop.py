@@ -24,6 +24,7 @@ import numpy as np
 from perception.detector_eval import match
 from perception.estimate import Observation, TubeEstimate
 from perception.two_stage import TwoStageConfig, TwoStageEstimator
+from perception.uncertainty import agree, fuse
 from sim.scene import World
 from sim.transforms import axis_angle_deg
 
@@ -32,8 +33,6 @@ if TYPE_CHECKING:
 
 NAVCAMS = ("navcam_left", "navcam_right")
 WRIST_MATCH_RADIUS_M = 0.12
-RELOOK_CONFIDENCE = 0.35
-RELOOK_DISAGREE_MM = 25.0
 
 _CACHE: dict = {}
 
@@ -93,6 +92,7 @@ class LearnedPerception:
         self.estimator = estimator_for(config or TwoStageConfig())
         self.log = StageLog()
         self.wrist_estimates: list[TubeEstimate | None] = []  # one per look
+        self.settled: Settled | None = None  # what the looks settled on
         self.recorder = recorder
 
     def observe(self, cameras: tuple[str, ...]) -> Observation:
@@ -134,8 +134,10 @@ class LearnedPerception:
         T = self.world.tubes[target].T_world_tube_rest
         nav = errors_to_truth(navcam_estimate, T)
         found = [e for e in self.wrist_estimates if e is not None]
-        # The wrist estimate the looks settled on (the one grasped), else the last one.
-        chosen = next((e for e in found if e is used), found[-1] if found else None)
+        # The wrist estimate the looks settled on (fused into the grasped one, or grasped
+        # itself), else the last one.
+        settled = self.settled.wrist if self.settled is not None else None
+        chosen = settled if settled is not None else (found[-1] if found else None)
         wr = errors_to_truth(chosen, T)
         navdet = self.log.navcam.get("detections", {})
         return {
@@ -175,56 +177,102 @@ class LearnedPerception:
 def wrist_estimate(estimator: TwoStageEstimator, obs: Observation, near: TubeEstimate
                    ) -> tuple[TubeEstimate | None, list[TubeEstimate]]:
     """The wrist frame's estimate of the tube ``near`` points at (within
-    :data:`WRIST_MATCH_RADIUS_M`): a PnP one if any (nearest), else the mask-based one;
-    and all the candidates."""
+    :data:`WRIST_MATCH_RADIUS_M`), and all the candidates.
+
+    Of the candidates (PnP poses, and mask poses on the plane at ``near``'s height), the
+    most certain one that agrees with ``near`` within their uncertainty
+    (:func:`perception.uncertainty.agree`); when none agrees, the nearest PnP pose (else
+    the nearest mask pose), for :func:`settle` to weigh.
+    """
     ests = [e for e in estimator.estimate_near(obs, near)
             if np.linalg.norm(e.centre_world - near.centre_world) <= WRIST_MATCH_RADIUS_M]
+    agreeing = [e for e in ests if agree(e, near)]
+    if agreeing:
+        return min(agreeing, key=_spread), ests
     best = min(ests, key=lambda e: (e.source.endswith("_mask"),
                                     np.linalg.norm(e.centre_world - near.centre_world)),
                default=None)
     return best, ests
 
 
-def relook_anchor(first: TubeEstimate | None, navcam_est: TubeEstimate) -> TubeEstimate | None:
-    """Where to look again from, or None when the first wrist estimate is sure enough.
+def _spread(est: TubeEstimate) -> float:
+    """A scalar size of an estimate's centre uncertainty (m²; inf without one)."""
+    return float(np.trace(est.cov_centre)) if est.cov_centre is not None else float("inf")
 
-    A second look is taken when the first wrist estimate is missing, under
-    :data:`RELOOK_CONFIDENCE`, or more than :data:`RELOOK_DISAGREE_MM` from the NavCam
-    estimate: over the wrist estimate, or 4 cm nearer the rover when there is none.
+
+CONFIDENT_NAVCAM_SIGMA_M = 0.010
+"""A NavCam estimate whose centre spread (largest sigma) is under this is trusted over
+wrist estimates that contradict it and each other."""
+
+
+@dataclass(frozen=True)
+class Settled:
+    """What :func:`settle` made of the looks so far.
+
+    Attributes:
+        estimate: the estimate to grasp, or None while another look is wanted.
+        look_at: where to look from next (when ``estimate`` is None).
+        wrist: the wrist estimate the decision rests on (None when the NavCam estimate
+            stands alone): what ``wrist_position_error_mm`` scores.
     """
-    if first is not None and first.confidence >= RELOOK_CONFIDENCE and \
-            _distance_mm(first, navcam_est) <= RELOOK_DISAGREE_MM:
-        return None
-    return first if first is not None else shifted(navcam_est, -0.04)
+
+    estimate: TubeEstimate | None
+    look_at: TubeEstimate | None = None
+    wrist: TubeEstimate | None = None
 
 
-def most_confident(estimates: list[TubeEstimate | None]) -> TubeEstimate | None:
-    found = [e for e in estimates if e is not None]
-    return max(found, key=lambda e: e.confidence) if found else None
+def settle(navcam_est: TubeEstimate, looks: list[TubeEstimate | None], *,
+           final: bool) -> Settled:
+    """What the looks so far say: the estimate to grasp, or where to look again.
 
-
-def _distance_mm(a: TubeEstimate, b: TubeEstimate) -> float:
-    return float(np.linalg.norm(a.centre_world - b.centre_world) * 1000)
+    - Wrist estimates that agree with the NavCam estimate within their uncertainty
+      (:func:`perception.uncertainty.agree`) are fused with it
+      (:func:`perception.uncertainty.fuse`): a look adds information and cannot throw
+      away a better estimate.
+    - A first look that found nothing, or something that contradicts the NavCam
+      estimate, asks for another look from another viewpoint: over the wrist estimate,
+      or 4 cm nearer the rover when there was none.
+    - After the last look, when no wrist estimate agrees with the NavCam one: two wrist
+      estimates that agree with each other outvote the NavCam (fused); otherwise a
+      confident NavCam estimate (:data:`CONFIDENT_NAVCAM_SIGMA_M`) stands, else the most
+      certain wrist estimate; with none at all, the NavCam estimate.
+    """
+    found = [w for w in looks if w is not None]
+    agreeing = [w for w in found if agree(w, navcam_est)]
+    if agreeing:
+        return Settled(fuse([navcam_est, *agreeing], "fused_" + agreeing[-1].source),
+                       wrist=agreeing[-1])
+    if not final:
+        return Settled(None, found[-1] if found else shifted(navcam_est, -0.04))
+    if len(found) >= 2 and agree(found[0], found[1]):
+        return Settled(fuse(found[:2], "fused_" + found[-1].source), wrist=found[-1])
+    sigma = navcam_est.sigma_centre_m
+    if not found or (sigma is not None and float(sigma.max()) <= CONFIDENT_NAVCAM_SIGMA_M):
+        return Settled(navcam_est)
+    best = min(found, key=_spread)
+    return Settled(best, wrist=best)
 
 
 def shifted(est: TubeEstimate, dx_m: float) -> TubeEstimate:
     """The same estimate with its centre moved ``dx_m`` along world x (a second viewpoint)."""
     c = est.centre_world.copy()
     c[0] += dx_m
-    return TubeEstimate(c, est.axis_world, est.confidence, est.source, est.extras)
+    return TubeEstimate(c, est.axis_world, est.confidence, est.source, est.extras,
+                        est.cov_centre, est.cov_axis)
 
 
 def wrist_look(perception: LearnedPerception):
-    """The pickup's look hook: the wrist estimate, with a re-look when it is unsure
-    (:func:`relook_anchor`). The more confident wrist estimate is used; with none, the
-    NavCam estimate stands."""
+    """The pickup's look hook: a wrist look, another one when :func:`settle` asks for it,
+    and the estimate the looks settled on (fused with the NavCam estimate where they
+    agree)."""
     def look(navcam_est: TubeEstimate, move_to_look) -> TubeEstimate | None:
         first = perception.wrist(navcam_est)
-        anchor = relook_anchor(first, navcam_est)
-        if anchor is None:
-            return first
-        second = perception.wrist(navcam_est) if move_to_look(anchor) else None
-        return most_confident([first, second])
+        settled = settle(navcam_est, [first], final=False)
+        if settled.estimate is None:
+            second = perception.wrist(navcam_est) if move_to_look(settled.look_at) else None
+            settled = settle(navcam_est, [first, second], final=True)
+        perception.settled = settled
+        return settled.estimate
 
     return look
 
@@ -268,13 +316,12 @@ class LearnedAgent:
             if not info.get("looked"):
                 continue  # the planner refused this one before the arm moved: the next one
             first = self._wrist(obs, info, target)
-            anchor = relook_anchor(first, target)
-            final = first
-            if anchor is not None:
-                obs, info = yield _action(anchor, look=True)
+            settled = settle(target, [first], final=False)
+            if settled.estimate is None:
+                obs, info = yield _action(settled.look_at, look=True)
                 second = self._wrist(obs, info, target) if info.get("looked") else None
-                final = most_confident([first, second])
-            yield _action(final or target, look=False)
+                settled = settle(target, [first, second], final=True)
+            yield _action(settled.estimate, look=False)
             return
 
     def _wrist(self, obs: dict, info: dict, near: TubeEstimate) -> TubeEstimate | None:

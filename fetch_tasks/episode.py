@@ -52,6 +52,7 @@ class EstimatorConfig:
     detector_threshold: float = DETECTOR_THRESHOLD
     stereo: bool = True
     min_pose_confidence: float = 0.0
+    uncertainty_calibrated: bool = True
 
     def __post_init__(self) -> None:
         if self.kind not in ESTIMATORS:
@@ -64,7 +65,8 @@ class EstimatorConfig:
         from perception.two_stage import TwoStageConfig
 
         return TwoStageConfig(self.detector_weights, self.keypoint_weights,
-                              self.detector_threshold, self.stereo, self.min_pose_confidence)
+                              self.detector_threshold, self.stereo, self.min_pose_confidence,
+                              self.uncertainty_calibrated)
 
     @property
     def oracle_noise(self) -> OracleNoise:
@@ -79,6 +81,8 @@ class EstimatorConfig:
                 custom.append(f"det>={self.detector_threshold:g}")
             if self.min_pose_confidence:
                 custom.append(f"pose>={self.min_pose_confidence:g}")
+            if not self.uncertainty_calibrated:
+                custom.append("uncalibrated")
             return "learned" + (f"({'+'.join(custom)})" if custom else "")
         if self.oracle_position_mm or self.oracle_axis_deg:
             return (f"oracle+{self.oracle_position_mm:g}mm/{self.oracle_axis_deg:g}deg"

@@ -281,14 +281,22 @@ def training_anchors(frames: FrameSet, idx: np.ndarray, size: int) -> np.ndarray
 
 
 def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, *,
-          resume: bool = False, progress: bool = True, command: str = "") -> list[dict]:
-    """Trains (or resumes) the detector; returns the per-epoch history."""
+          val_data: str | Path | list[str | Path] | None = None, resume: bool = False,
+          progress: bool = True, command: str = "") -> list[dict]:
+    """Trains (or resumes) the detector; returns the per-epoch history.
+
+    ``val_data``: dataset folder(s) of development seeds to validate on (AP each epoch,
+    early stopping, the best epoch kept); without it ``options.val_fraction`` of the
+    training scenes are held out.
+    """
     import torch
     from tqdm import tqdm
 
     out, resume_path = start_run(out, options.threads)
-    frames = load(data_dir)
     dirs = [data_dir] if isinstance(data_dir, str | Path) else list(data_dir)
+    val_dirs = [] if val_data is None else \
+        [val_data] if isinstance(val_data, str | Path) else list(val_data)
+    frames = load(dirs + val_dirs)
     if options.frame_scale:
         # Frames stored at another scale than the network's would teach the wrong sizes.
         same = np.abs(frames.arrays["scale"] / options.frame_scale - 1) < 0.01
@@ -299,7 +307,15 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
             tqdm.write(f"using {int(same.sum())} of {len(frames)} frames: the others are "
                        f"stored at another scale than --frame-scale {options.frame_scale}")
         frames = frames.subset(np.flatnonzero(same))
-    train_idx, val_idx = split_by_scene(frames, options.val_fraction, seed=options.seed)
+    if val_dirs:
+        val_seeds = training_seeds(val_dirs)
+        seeds = frames.arrays["seed"]
+        is_val = np.zeros(len(frames), bool)
+        for a, b in val_seeds:
+            is_val |= (seeds >= a) & (seeds < b)
+        train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
+    else:
+        train_idx, val_idx = split_by_scene(frames, options.val_fraction, seed=options.seed)
     if options.max_train_frames:
         train_idx = train_idx[:options.max_train_frames]
     S = options.input_size
@@ -384,6 +400,8 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
                        f"({rec['frames_per_s']:.1f} frames/s){'  best' if improved else ''}")
         ckpt_common = {"config": config.to_json(), "history": history, "command": command,
                        "data": [str(d) for d in dirs], "train_seeds": training_seeds(dirs),
+                       "val_data": [str(d) for d in val_dirs],
+                       "val_seeds": training_seeds(val_dirs) if val_dirs else [],
                        "n_train": int(len(train_idx)),
                        "n_val": int(len(val_idx)), "n_parameters": n_parameters(net)}
         if improved:

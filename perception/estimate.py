@@ -27,6 +27,10 @@ class TubeEstimate:
         confidence: in [0, 1]; planners may refuse low-confidence estimates.
         source: which estimator or camera produced it ('oracle', 'navcam', 'wrist', ...).
         extras: estimator-specific details (detections, keypoints, errors).
+        cov_centre: (3, 3) covariance of the centre in the world frame (m²), or None when
+            the estimator gives no uncertainty.
+        cov_axis: (3, 3) covariance of the unit axis in the world frame (rank 2: it lies
+            across the axis), or None.
     """
 
     centre_world: np.ndarray
@@ -34,6 +38,8 @@ class TubeEstimate:
     confidence: float = 1.0
     source: str = ""
     extras: dict = field(default_factory=dict)
+    cov_centre: np.ndarray | None = None
+    cov_axis: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         c = np.asarray(self.centre_world, dtype=float).reshape(3)
@@ -43,11 +49,41 @@ class TubeEstimate:
             raise ValueError(f"invalid tube estimate: centre {c}, axis {a}")
         object.__setattr__(self, "centre_world", c)
         object.__setattr__(self, "axis_world", a / n)
+        for name in ("cov_centre", "cov_axis"):
+            cov = getattr(self, name)
+            if cov is None:
+                continue
+            cov = np.asarray(cov, dtype=float).reshape(3, 3)
+            if not np.isfinite(cov).all() or np.linalg.eigvalsh((cov + cov.T) / 2).min() < \
+                    -1e-9 * max(1.0, float(np.abs(cov).max())):
+                raise ValueError(f"invalid tube estimate: {name} is not a covariance: {cov}")
+            object.__setattr__(self, name, (cov + cov.T) / 2)
+
+    @property
+    def sigma_centre_m(self) -> np.ndarray | None:
+        """(3,) standard deviations of the centre along world x, y, z, or None."""
+        return None if self.cov_centre is None else np.sqrt(np.maximum(
+            np.diag(self.cov_centre), 0.0))
+
+    @property
+    def sigma_axis_deg(self) -> float | None:
+        """The axis's angular spread (deg, one sigma, the larger of its two directions)."""
+        if self.cov_axis is None:
+            return None
+        return float(np.degrees(np.sqrt(max(float(np.linalg.eigvalsh(self.cov_axis)[-1]),
+                                            0.0))))
 
     def to_json(self) -> dict:
-        return {"centre_world": [round(float(x), 6) for x in self.centre_world],
-                "axis_world": [round(float(x), 6) for x in self.axis_world],
-                "confidence": round(float(self.confidence), 4), "source": self.source}
+        out = {"centre_world": [round(float(x), 6) for x in self.centre_world],
+               "axis_world": [round(float(x), 6) for x in self.axis_world],
+               "confidence": round(float(self.confidence), 4), "source": self.source}
+        if self.cov_centre is not None:
+            out["sigma_centre_mm"] = [round(float(x) * 1000, 3) for x in self.sigma_centre_m]
+            out["cov_centre_mm2"] = np.round(self.cov_centre * 1e6, 4).tolist()
+        if self.cov_axis is not None:
+            out["sigma_axis_deg"] = round(self.sigma_axis_deg, 3)
+            out["cov_axis_rad2"] = np.round(self.cov_axis, 8).tolist()
+        return out
 
 
 @dataclass(frozen=True)

@@ -59,6 +59,15 @@ class PoseEstimate:
     reprojection_px: float
     confidence: float
     inliers: np.ndarray = field(repr=False)
+    cov_centre_cam: np.ndarray | None = field(default=None, repr=False)
+    cov_axis_cam: np.ndarray | None = field(default=None, repr=False)
+
+    def covariance_in_world(self, T_world_cam: np.ndarray
+                            ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(3, 3) covariances of the centre (m²) and of the unit axis in the world frame."""
+        R = np.asarray(T_world_cam, float)[:3, :3]
+        return tuple(None if c is None else R @ c @ R.T
+                     for c in (self.cov_centre_cam, self.cov_axis_cam))
 
     @property
     def centre_cam(self) -> np.ndarray:
@@ -89,7 +98,8 @@ def _reproj(T: np.ndarray, K: np.ndarray, p_tube: np.ndarray) -> np.ndarray:
 def solve_pnp(uv_px: np.ndarray, K: np.ndarray, p_tube: np.ndarray,
               weights: np.ndarray | None = None, *, solver: str = DEFAULT_SOLVER,
               reproj_px: float = RANSAC_REPROJ_PX, min_weight: float = 0.05,
-              seed: int = 0, image_size: tuple[int, int] | None = None) -> PoseEstimate | None:
+              seed: int = 0, image_size: tuple[int, int] | None = None,
+              keypoint_sigma_px: float = 1.0) -> PoseEstimate | None:
     """Pose of the tube from keypoints in one image.
 
     Args:
@@ -99,6 +109,8 @@ def solve_pnp(uv_px: np.ndarray, K: np.ndarray, p_tube: np.ndarray,
         weights: (N,) decoder confidences; points under ``min_weight`` are dropped.
         solver: a key of :data:`PNP_SOLVERS` for RANSAC's minimal solutions.
         reproj_px: RANSAC inlier threshold.
+        keypoint_sigma_px: the keypoints' noise the covariance assumes at least
+            (:func:`pose_covariance`).
         image_size: (width, height) of the image the keypoints come from; when given, a
             pose whose model does not reproject mostly inside it, or reprojects far
             smaller or larger than it, is implausible for a crop cut around the tube and
@@ -167,8 +179,61 @@ def solve_pnp(uv_px: np.ndarray, K: np.ndarray, p_tube: np.ndarray,
     res_all = np.linalg.norm(_reproj(T, K, obj) - img, axis=1)
     inliers = np.zeros(len(uv), bool)
     inliers[idx[res_all <= reproj_px]] = True
+    keep = res_all <= reproj_px
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        return (_reproj(_T_from(x[:3], x[3:]), K, obj[keep]) - img[keep]).ravel()
+
+    cov_c, cov_a = pose_covariance(residuals, _x_from(T), sigma_floor_px=keypoint_sigma_px)
     return PoseEstimate(canonical_T_cam_tube(T), int(inliers.sum()), rms,
-                        pose_confidence(int(inliers.sum()), len(uv), rms, w[inliers]), inliers)
+                        pose_confidence(int(inliers.sum()), len(uv), rms, w[inliers]), inliers,
+                        cov_c, cov_a)
+
+
+def _x_from(T: np.ndarray) -> np.ndarray:
+    return np.concatenate([cv2.Rodrigues(np.ascontiguousarray(T[:3, :3]))[0].ravel(),
+                           T[:3, 3]])
+
+
+def pose_covariance(residuals, x: np.ndarray, *, sigma_floor_px: float = 1.0,
+                    eps: float = 1e-6) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """First-order covariances of a pose fitted to keypoints: of its centre (3, 3) and of
+    its unit axis (3, 3), in the frame the pose ``x = (rvec, t)`` is expressed in.
+
+    ``Σ_x = σ² (JᵀJ)⁺`` with ``J`` the (numerical) Jacobian of the pixel residuals at
+    the solution and ``σ²`` the residuals' variance
+    corrected for the 6 fitted parameters, at least ``sigma_floor_px`` ² (a fit through
+    few points, after RANSAC dropped the worst, can reach a residual near zero that says
+    nothing about the keypoints' real scatter);
+    then propagated to the centre (``t``) and to the axis (``R[:, 2]``). It describes
+    the keypoints' noise, not their outliers (a keypoint at the wrong end): the loop
+    calibrates it on development seeds (:mod:`perception.uncertainty`).
+
+    Returns:
+        (cov_centre, cov_axis), or (None, None) when there are too few residuals.
+    """
+    x = np.asarray(x, float)
+    r0 = residuals(x)
+    m = len(r0)
+    if m <= 6 or not np.isfinite(r0).all():
+        return None, None
+    J = np.empty((m, 6))
+    for k in range(6):
+        dx = np.zeros(6)
+        dx[k] = eps
+        J[:, k] = (residuals(x + dx) - residuals(x - dx)) / (2 * eps)
+    dof = max(m - 6, 1)
+    sigma2 = max(float(np.sum(r0**2)) / dof, sigma_floor_px**2)
+    cov_x = sigma2 * np.linalg.pinv(J.T @ J, rcond=1e-10)
+    # Axis R(rvec)[:, 2] against the rotation vector, numerically.
+    Ja = np.empty((3, 3))
+    for k in range(3):
+        dx = np.zeros(3)
+        dx[k] = eps
+        Ja[:, k] = (cv2.Rodrigues(x[:3] + dx)[0][:, 2] - cv2.Rodrigues(x[:3] - dx)[0][:, 2]) \
+            / (2 * eps)
+    cov_a = Ja @ cov_x[:3, :3] @ Ja.T
+    return cov_x[3:, 3:].copy(), cov_a
 
 
 def plausible_in_crop(T_cam_tube: np.ndarray, K: np.ndarray, p_tube: np.ndarray,
@@ -299,8 +364,11 @@ def solve_stereo(uv_left: np.ndarray, uv_right: np.ndarray, cam_left: CameraMode
     total = int(ok_l.sum() + ok_r.sum())
     conf = pose_confidence(int(inl.sum()), max(total, 1), rms,
                            np.concatenate([wl[ok_l], wr[ok_r]])[inl])
+    inl2 = np.repeat(inl, 2)
+    cov_c, cov_a = pose_covariance(lambda z: residuals(z)[inl2], x)
     return T, {"start": name, "reprojection_px": rms, "n_inliers": int(inl.sum()),
-               "n_both": int(both.sum()), "confidence": conf}
+               "n_both": int(both.sum()), "confidence": conf, "cov_centre_world": cov_c,
+               "cov_axis_world": cov_a}
 
 
 def _kabsch(p_model: np.ndarray, p_world: np.ndarray) -> np.ndarray | None:

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +47,9 @@ class TrainOptions:
     threads: int = 0  # 0: torch's default
     max_train_crops: int = 0  # 0: all
     schedule: str = "constant"  # or "cosine": lr decays to 1 % over the run
+    patience: int = 0  # stop after this many epochs without a better validation error (0: off)
+    time_budget_min: float = 0.0  # stop after the epoch that passes this much training time
+    photometric: str = "mild"  # or "mars": dust films, low-sun shadows and gamma as well
 
 
 def start_run(out: str | Path, threads: int) -> tuple[Path, Path]:
@@ -68,9 +71,42 @@ def _atomic_save(obj, path: Path) -> None:
     os.replace(tmp, path)
 
 
+REGOLITH_RGB = (0.62, 0.45, 0.32)
+"""A dust film's colour (the mean of the rendered regolith textures, roughly)."""
+
+
+def mars_photometric(rgb, rng: np.random.Generator):
+    """Photometric changes of the hard scenarios on a (B, 3, S, S) batch in [0, 1]: a
+    dust film (the whole crop pulled toward the regolith's colour and desaturated), a
+    soft-edged shadow across part of the crop (a low sun's, a rock's), and a gamma
+    change; each on about half the crops."""
+    import torch
+
+    B, _, S, _ = rgb.shape
+    out = rgb.clone()
+    dust = torch.from_numpy(rng.uniform(0.0, 0.5, (B, 1, 1, 1)) *
+                            (rng.random((B, 1, 1, 1)) < 0.5)).float()
+    grey = out.mean(dim=1, keepdim=True)
+    film = torch.tensor(REGOLITH_RGB).view(1, 3, 1, 1) * (0.6 + 0.8 * grey)
+    out = out * (1 - dust) + film * dust
+    yy, xx = torch.meshgrid(torch.arange(S, dtype=torch.float32),
+                            torch.arange(S, dtype=torch.float32), indexing="ij")
+    for b in np.flatnonzero(rng.random(B) < 0.5):
+        theta = rng.uniform(0, 2 * np.pi)
+        d = (xx - S / 2) * np.cos(theta) + (yy - S / 2) * np.sin(theta) - rng.uniform(-0.4, 0.4) * S
+        edge = torch.sigmoid(d / max(rng.uniform(1.0, 8.0), 1e-3))
+        out[b] = out[b] * (1 - float(rng.uniform(0.35, 0.75)) * edge)
+    gamma = torch.from_numpy(np.where(rng.random((B, 1, 1, 1)) < 0.5,
+                                      rng.uniform(0.7, 1.5, (B, 1, 1, 1)), 1.0)).float()
+    return out.clamp(1e-4, 1.0) ** gamma
+
+
 def augment(rgb, mask, kp, rng: np.random.Generator, *, jitter: bool = True,
-            photometric: bool = True):
-    """The paper's random jitter on a batch (tensors), keypoints moved to match."""
+            photometric: bool | str = True):
+    """The paper's random jitter on a batch (tensors), keypoints moved to match.
+
+    ``photometric``: False, True (mild gain, tint, contrast and noise) or ``"mars"``
+    (:func:`mars_photometric` first, then the mild ones)."""
     import torch
     import torch.nn.functional as F  # noqa: N812
 
@@ -87,6 +123,8 @@ def augment(rgb, mask, kp, rng: np.random.Generator, *, jitter: bool = True,
                             for b in range(B)]) > 0.5
         f = JITTER_SIZE / S
         kp = (kp + 0.5) * f - 0.5 - torch.from_numpy(off).float()[:, None, :]
+    if photometric == "mars":
+        rgb = mars_photometric(rgb, rng)
     if photometric:
         gain = torch.from_numpy(rng.uniform(0.7, 1.3, (B, 1, 1, 1))).float()
         tint = torch.from_numpy(rng.uniform(0.93, 1.07, (B, 3, 1, 1))).float()
@@ -139,15 +177,42 @@ def keypoint_errors_px(net: KeypointUNet, crops: CropSet, idx: np.ndarray,
     return np.concatenate(errs) if errs else np.zeros(0)
 
 
-def train(data_dir: str | Path, out: str | Path, options: TrainOptions, *,
-          resume: bool = False, progress: bool = True, command: str = "") -> list[dict]:
-    """Trains (or resumes) one U-Net; returns the per-epoch history."""
+def load_many(data_dirs: str | Path | list[str | Path]) -> CropSet:
+    """The crops of one or several dataset folders, concatenated."""
+    dirs = [data_dirs] if isinstance(data_dirs, str | Path) else list(data_dirs)
+    sets = [load(d) for d in dirs]
+    if len(sets) == 1:
+        return sets[0]
+    return CropSet({k: np.concatenate([cs.arrays[k] for cs in sets]) for k in sets[0].arrays})
+
+
+def train(data_dir: str | Path | list[str | Path], out: str | Path, options: TrainOptions, *,
+          val_data: str | Path | None = None, resume: bool = False, progress: bool = True,
+          command: str = "") -> list[dict]:
+    """Trains (or resumes) one U-Net; returns the per-epoch history.
+
+    Args:
+        data_dir: one or several dataset folders (``fetchbench dataset keypoints``).
+        val_data: a dataset folder of development seeds to validate on (every crop's
+            keypoint error each epoch); without it, ``options.val_fraction`` of the
+            training scenes are held out. With ``options.patience`` the run stops after
+            that many epochs without a lower median validation keypoint error, and
+            ``out`` keeps the best epoch's weights (``best_epoch``).
+    """
     import torch
     from tqdm import tqdm
 
     out, resume_path = start_run(out, options.threads)
-    crops = load(data_dir)
-    train_idx, val_idx = split_by_scene(crops, options.val_fraction, seed=options.seed)
+    dirs = [data_dir] if isinstance(data_dir, str | Path) else list(data_dir)
+    crops = load_many(dirs)
+    if val_data is not None:
+        val_set = load(val_data)
+        n_train = len(crops)
+        crops = CropSet({k: np.concatenate([crops.arrays[k], val_set.arrays[k]])
+                         for k in crops.arrays})
+        train_idx, val_idx = np.arange(n_train), np.arange(n_train, len(crops))
+    else:
+        train_idx, val_idx = split_by_scene(crops, options.val_fraction, seed=options.seed)
     if options.max_train_crops:
         train_idx = train_idx[:options.max_train_crops]
     config = UNetConfig.for_scheme(options.representation, options.scheme, options.width)
@@ -174,9 +239,13 @@ def train(data_dir: str | Path, out: str | Path, options: TrainOptions, *,
         return options.lr
 
     rng = np.random.default_rng([options.seed, start_epoch])
-    val_decode = val_idx[np.linspace(0, len(val_idx) - 1, min(VAL_DECODE_CROPS, len(val_idx)))
-                         .astype(int)] if len(val_idx) else val_idx
+    n_decode = len(val_idx) if val_data is not None else min(VAL_DECODE_CROPS, len(val_idx))
+    val_decode = val_idx[np.linspace(0, len(val_idx) - 1, n_decode).astype(int)] \
+        if len(val_idx) else val_idx
+    trained_s = sum(h.get("train_s", 0.0) for h in history)
     for epoch in range(start_epoch, options.epochs):
+        if _should_stop(history, options, trained_s):
+            break
         net.train()
         t0 = time.perf_counter()
         order = rng.permutation(train_idx)
@@ -186,7 +255,9 @@ def train(data_dir: str | Path, out: str | Path, options: TrainOptions, *,
         for s in bar:
             b = order[s * options.batch_size:(s + 1) * options.batch_size]
             rgb, mask, kp = _batch(crops, b, options.scheme)
-            rgb, mask, kp = augment(rgb, mask, kp, rng)
+            rgb, mask, kp = augment(rgb, mask, kp, rng,
+                                    photometric="mars" if options.photometric == "mars"
+                                    else True)
             for group in opt.param_groups:
                 group["lr"] = lr_at(epoch * steps + s)
             loss, _, _ = loss_fn(net(rgb), mask, kp, options.representation)
@@ -197,6 +268,7 @@ def train(data_dir: str | Path, out: str | Path, options: TrainOptions, *,
             n += len(b)
             bar.set_postfix(loss=f"{tot / n:.4f}")
         train_s = time.perf_counter() - t0
+        trained_s += train_s
         val_loss = _val_loss(net, crops, val_idx, options)
         errs = keypoint_errors_px(net, crops, val_decode, options.scheme)
         rec = {"epoch": epoch + 1, "train_loss": tot / max(n, 1), "val_loss": val_loss,
@@ -207,19 +279,44 @@ def train(data_dir: str | Path, out: str | Path, options: TrainOptions, *,
             tqdm.write(f"epoch {epoch + 1}: train {rec['train_loss']:.4f}  val {val_loss:.4f}  "
                        f"val keypoint error {rec['val_keypoint_error_px_median']:.2f} px  "
                        f"({rec['crops_per_s']:.0f} crops/s)")
-        ckpt = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
-                "config": config.to_json(), "state_dict": net.state_dict(),
-                "history": history, "command": command, "data": str(data_dir),
-                "train_seeds": training_seeds(data_dir),
-                "n_train": int(len(train_idx)), "n_val": int(len(val_idx)),
-                "n_parameters": n_parameters(net)}
-        _atomic_save(ckpt, out)
+        common = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
+                  "config": config.to_json(), "history": history, "command": command,
+                  "data": [str(d) for d in dirs] if len(dirs) > 1 else str(dirs[0]),
+                  "val_data": str(val_data) if val_data is not None else None,
+                  "train_seeds": training_seeds(dirs),
+                  "val_seeds": training_seeds(val_data) if val_data is not None else [],
+                  "n_train": int(len(train_idx)), "n_val": int(len(val_idx)),
+                  "n_parameters": n_parameters(net), "options": asdict(options)}
+        if options.patience and out.exists() and _best_epoch(history) != epoch + 1:
+            kept = torch.load(out, map_location="cpu", weights_only=True)  # the best so far
+            _atomic_save({**common, "state_dict": kept["state_dict"],
+                          "best_epoch": _best_epoch(history)}, out)
+        else:
+            _atomic_save({**common, "state_dict": net.state_dict(),
+                          "best_epoch": epoch + 1}, out)
         _atomic_save({"config": config.to_json(), "state_dict": net.state_dict(),
                       "optimizer": opt.state_dict(), "history": history, "epoch": epoch + 1},
                      resume_path)
         plot_history(history, out.with_suffix(".png"), title=f"{config.representation} / "
                      f"{config.scheme}")
     return history
+
+
+def _best_epoch(history: list[dict]) -> int | None:
+    """The epoch with the lowest median validation keypoint error (None without one)."""
+    scored = [h for h in history if h.get("val_keypoint_error_px_median") is not None]
+    return min(scored, key=lambda h: h["val_keypoint_error_px_median"])["epoch"] \
+        if scored else None
+
+
+def _should_stop(history: list[dict], options: TrainOptions, trained_s: float) -> bool:
+    """Early stopping (``patience`` epochs without a better validation error) or the
+    training-time budget spent."""
+    if options.time_budget_min and trained_s >= 60.0 * options.time_budget_min:
+        return True
+    best = _best_epoch(history)
+    return bool(options.patience and best is not None and
+                history[-1]["epoch"] - best >= options.patience)
 
 
 def _val_loss(net: KeypointUNet, crops: CropSet, val_idx: np.ndarray,

@@ -34,6 +34,12 @@ from perception.detector import SCORE_THRESHOLD, Detection, TubeDetector, box_io
 from perception.estimate import Observation, TubeEstimate
 from perception.keypoints import KeypointModel
 from perception.pose import solve_pnp, solve_stereo
+from perception.uncertainty import (
+    MODEL_FLOOR_M,
+    Calibration,
+    axis_covariance,
+    ray_covariance,
+)
 from sim.camera import CameraModel
 
 NAVCAMS = ("navcam_left", "navcam_right")
@@ -50,6 +56,15 @@ ANCHOR_SIZE_AGREEMENT = 0.15
 RECENTRE_M = 0.06
 """A NavCam estimate farther than this from its anchor is moved onto the anchor."""
 MIN_MASK_POINTS = 20
+KEYPOINT_SIGMA_CROP_PX = 2.0
+"""The decoded keypoints' noise a PnP covariance assumes at least (128-px crop pixels);
+the calibration (:mod:`perception.uncertainty`) scales what it gives."""
+ANCHOR_DISPARITY_SIGMA_PX = 0.5
+ANCHOR_SIZE_DEPTH_SIGMA = 0.15
+"""Relative precision of a depth from the mask's width."""
+MASK_CENTROID_SIGMA_PX = 2.0
+MASK_AXIS_SIGMA_DEG = 5.0
+"""Spread of a mask's principal direction as a tube's axis."""
 
 
 def estimate_confidence(detection_score: float, n_inliers: int, n_total: int,
@@ -84,6 +99,10 @@ class Anchor:
         ncc: the row search's peak correlation (also kept for 'size').
         axis_world: (3,) the mask's direction on the horizontal plane through the centre
             (:func:`mask_estimate`), or None when the mask is not elongated.
+        cov_centre: (3, 3) world covariance: the depth's precision along the ray
+            (:data:`ANCHOR_DISPARITY_SIGMA_PX` of disparity, or
+            :data:`ANCHOR_SIZE_DEPTH_SIGMA` of a size depth), the mask centroid's
+            (:data:`MASK_CENTROID_SIGMA_PX`) across it.
     """
 
     centre_world: np.ndarray
@@ -91,6 +110,7 @@ class Anchor:
     method: str
     ncc: float
     axis_world: np.ndarray | None
+    cov_centre: np.ndarray | None = None
 
     def to_json(self) -> dict:
         return {"centre_world": np.round(self.centre_world, 4).tolist(),
@@ -107,6 +127,9 @@ class TwoStageConfig:
         detector_threshold: minimum detection score.
         stereo: fuse the NavCam pair by stereo where a detection matches in both views.
         min_pose_confidence: estimates below are dropped.
+        calibrated: scale the estimates' covariances by the calibration measured for the
+            keypoint weights (:mod:`perception.uncertainty`); False gives the raw
+            first-order covariances (what the calibration itself is measured on).
     """
 
     detector_weights: str = ""
@@ -114,6 +137,7 @@ class TwoStageConfig:
     detector_threshold: float = SCORE_THRESHOLD
     stereo: bool = True
     min_pose_confidence: float = 0.0
+    calibrated: bool = True
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.detector_threshold <= 1.0:
@@ -145,6 +169,8 @@ class ViewResult:
     pose_confidence: float
     details: dict = field(default_factory=dict)
     mask_uv: np.ndarray | None = field(default=None, repr=False)  # (M, 2) frame px
+    cov_centre_world: np.ndarray | None = field(default=None, repr=False)  # of the PnP pose
+    cov_axis_world: np.ndarray | None = field(default=None, repr=False)
 
     def to_json(self) -> dict:
         return {"camera": self.camera, **self.detection.to_json(),
@@ -159,11 +185,13 @@ class TwoStageEstimator:
     then single-NavCam ones, each group most confident first."""
 
     def __init__(self, detector: TubeDetector, keypoints: KeypointModel,
-                 config: TwoStageConfig = TwoStageConfig()) -> None:
+                 config: TwoStageConfig = TwoStageConfig(),
+                 calibration: Calibration | None = None) -> None:
         self.detector = detector
         self.detector.score_threshold = config.detector_threshold
         self.keypoints = keypoints
         self.config = config
+        self.calibration = calibration or Calibration()
         self.last_views: dict[str, list[ViewResult]] = {}  # of the latest estimate()
 
     @classmethod
@@ -172,8 +200,10 @@ class TwoStageEstimator:
         from perception.keypoints import DEFAULT_WEIGHTS as KP
 
         det = TubeDetector.load(Path(config.detector_weights or DET))
-        kp = KeypointModel.load(Path(config.keypoint_weights or KP))
-        return cls(det, kp, config)
+        kp_path = Path(config.keypoint_weights or KP)
+        kp = KeypointModel.load(kp_path)
+        calibration = Calibration.for_weights(kp_path) if config.calibrated else None
+        return cls(det, kp, config, calibration)
 
     # -- per camera -------------------------------------------------------------------
     def views(self, observation: Observation) -> dict[str, list[ViewResult]]:
@@ -192,14 +222,17 @@ class TwoStageEstimator:
             res = []
             for d, c, p in zip(dets, crops, preds, strict=True):
                 est = solve_pnp(p.keypoints_uv, c.K, self.keypoints.p_tube, p.confidence,
-                                image_size=(S, S))
+                                image_size=(S, S), keypoint_sigma_px=KEYPOINT_SIGMA_CROP_PX)
                 T = est.in_world(cam.T_world_cam) if est is not None else None
                 conf = 0.0 if est is None else estimate_confidence(
                     d.score, est.n_inliers, len(p.keypoints_uv), est.reprojection_px)
+                cov_c, cov_a = (None, None) if est is None else \
+                    est.covariance_in_world(cam.T_world_cam)
                 ys, xs = np.nonzero(p.mask)
                 mask_uv = c.to_frame(np.column_stack([xs, ys]).astype(float)) if len(xs) else None
                 res.append(ViewResult(name, d, c.to_frame(p.keypoints_uv), p.confidence, T,
-                                      conf, mask_uv=mask_uv))
+                                      conf, mask_uv=mask_uv, cov_centre_world=cov_c,
+                                      cov_axis_world=cov_a))
             out[name] = res
         return out
 
@@ -267,8 +300,13 @@ class TwoStageEstimator:
                 uv = v.mask_uv.mean(axis=0)
                 centre = ray_point(cam, uv, depth, push_m=geometry.outer_diameter_m / 2)
                 est = mask_estimate(v.mask_uv, cam.K, cam.T_world_cam, float(centre[2]))
+                fx = float(cam.K[0, 0])
+                sigma_depth = (depth**2 / fb * ANCHOR_DISPARITY_SIGMA_PX
+                               if method == "disparity" else ANCHOR_SIZE_DEPTH_SIGMA * depth)
+                cov = ray_covariance(cam.centre_world, centre,
+                                     MASK_CENTROID_SIGMA_PX * depth / fx, sigma_depth)
                 out[(name, k)] = Anchor(centre, float(depth), method, float(ncc),
-                                        None if est is None else est[1])
+                                        None if est is None else est[1], cov)
         return out
 
     def estimate(self, observation: Observation) -> list[TubeEstimate]:
@@ -292,7 +330,9 @@ class TwoStageEstimator:
                                            info["n_inliers"], 2 * len(self.keypoints.p_tube),
                                            info["reprojection_px"])
                 keys = [("navcam_left", i), ("navcam_right", j)]
-                out.append(_recentred(self._estimate(T, conf, "navcam_stereo", [a, b], info),
+                out.append(_recentred(self._estimate(T, conf, "navcam_stereo", [a, b], info,
+                                                     info["cov_centre_world"],
+                                                     info["cov_axis_world"]),
                                       _best_anchor(anchors, keys)))
                 used |= set(keys)
         for name, results in views.items():
@@ -302,12 +342,14 @@ class TwoStageEstimator:
                 anchor = anchors.get((name, k))
                 if v.T_world_tube is not None:
                     out.append(_recentred(self._estimate(v.T_world_tube, v.pose_confidence, name,
-                                                         [v], {}), anchor))
+                                                         [v], {}, v.cov_centre_world,
+                                                         v.cov_axis_world), anchor))
                 elif anchor is not None:
                     out.append(_anchor_estimate(anchor, name, observation.camera(name), v))
         if stereo:
             out = _drop_duplicates(out)
-        out = [e for e in out if e.confidence >= self.config.min_pose_confidence]
+        out = [self.calibration.apply(e) for e in out
+               if e.confidence >= self.config.min_pose_confidence]
         return sorted(out, key=lambda e: (source_rank(e.source), -e.confidence))
 
     def estimate_near(self, observation: Observation, prior: TubeEstimate) -> list[TubeEstimate]:
@@ -324,17 +366,21 @@ class TwoStageEstimator:
                 est = mask_estimate(v.mask_uv, cam.K, cam.T_world_cam, float(prior.centre_world[2]))
                 if est is not None:
                     c, a = est
-                    out.append(TubeEstimate(c, a, 0.05 * v.detection.score, f"{name}_mask",
-                                            {"views": [v]}))
+                    out.append(self.calibration.apply(TubeEstimate(
+                        c, a, 0.05 * v.detection.score, f"{name}_mask", {"views": [v]},
+                        _plane_covariance(cam, c, prior),
+                        axis_covariance(a, np.radians(MASK_AXIS_SIGMA_DEG)))))
         return out
 
     @staticmethod
     def _estimate(T: np.ndarray, conf: float, source: str, views: list[ViewResult],
-                  info: dict) -> TubeEstimate:
+                  info: dict, cov_centre: np.ndarray | None = None,
+                  cov_axis: np.ndarray | None = None) -> TubeEstimate:
         return TubeEstimate(T[:3, 3].copy(), T[:3, 2].copy(), float(np.clip(conf, 0, 1)), source,
                             {"T_world_tube": T, "views": views,
                              "stereo": {k: v for k, v in info.items()
-                                        if isinstance(v, (int, float, str))}})
+                                        if isinstance(v, (int, float, str))}},
+                            cov_centre, cov_axis)
 
 
 def mask_estimate(mask_uv: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray,
@@ -476,15 +522,34 @@ def _best_anchor(anchors: dict[tuple[str, int], Anchor],
     return max(found, key=lambda a: (a.method == "disparity", a.ncc), default=None)
 
 
+def _plane_covariance(camera: CameraModel, centre_world: np.ndarray,
+                      prior: TubeEstimate) -> np.ndarray:
+    """Covariance of a point found where a pixel's ray meets the plane at ``prior``'s
+    height: the mask centroid's precision across the ray, and the prior height's along
+    it (a height error slides the point along the ray)."""
+    ray = centre_world - camera.centre_world
+    dist = float(np.linalg.norm(ray))
+    sin_elev = abs(ray[2]) / max(dist, 1e-9)
+    sigma_z = MODEL_FLOOR_M if prior.cov_centre is None else \
+        float(np.sqrt(max(prior.cov_centre[2, 2], 0.0)))
+    sigma_lat = MASK_CENTROID_SIGMA_PX * dist / float(camera.K[0, 0])
+    return ray_covariance(camera.centre_world, centre_world, sigma_lat,
+                          float(np.hypot(sigma_z / max(sin_elev, 0.2), sigma_lat)))
+
+
 def _recentred(est: TubeEstimate, anchor: Anchor | None) -> TubeEstimate:
     """``est`` moved onto ``anchor`` (with the anchor's mask axis where it has one) when
-    they are more than :data:`RECENTRE_M` apart; the move is noted in ``extras``."""
+    they are more than :data:`RECENTRE_M` apart; the move is noted in ``extras``, and the
+    estimate takes the anchor's uncertainty."""
     if anchor is None or np.linalg.norm(est.centre_world - anchor.centre_world) <= RECENTRE_M:
         return est
     axis = est.axis_world if anchor.axis_world is None else anchor.axis_world
+    cov_axis = est.cov_axis if anchor.axis_world is None else \
+        axis_covariance(axis, np.radians(MASK_AXIS_SIGMA_DEG))
     extras = {**est.extras, "anchor": anchor.to_json(),
               "centre_before_anchor": np.round(est.centre_world, 4).tolist()}
-    return TubeEstimate(anchor.centre_world, axis, est.confidence, est.source, extras)
+    return TubeEstimate(anchor.centre_world, axis, est.confidence, est.source, extras,
+                        anchor.cov_centre, cov_axis)
 
 
 def _anchor_estimate(anchor: Anchor, name: str, camera: CameraModel,
@@ -499,5 +564,7 @@ def _anchor_estimate(anchor: Anchor, name: str, camera: CameraModel,
         if np.linalg.norm(axis) < 1e-9:
             axis = np.array([1.0, 0.0, 0.0])
     scale = 0.05 if anchor.method == "disparity" else 0.02
+    sigma_axis = MASK_AXIS_SIGMA_DEG if anchor.axis_world is not None else 45.0
     return TubeEstimate(anchor.centre_world, axis, scale * view.detection.score,
-                        f"{name}_anchor", {"views": [view], "anchor": anchor.to_json()})
+                        f"{name}_anchor", {"views": [view], "anchor": anchor.to_json()},
+                        anchor.cov_centre, axis_covariance(axis, np.radians(sigma_axis)))

@@ -77,3 +77,36 @@ def test_tiny_training_on_rendered_crops_lowers_the_loss(renderer, tmp_path):
                                val_fraction=0.0, threads=1), resume=True, progress=False)
     assert len(hist2) == 7
     assert [h["train_loss"] for h in hist2[:6]] == losses  # resumed, not restarted
+
+
+def test_early_stopping_on_a_dev_set_keeps_the_best_epoch(renderer, tmp_path):
+    import numpy as np
+    import torch
+
+    from fetch_tasks.views import wrist_look_qs
+    from perception.dataset import Chunk, _write_shard, load, render_scene_crops
+    from perception.train import TrainOptions, mars_photometric, train
+
+    for name, seed in (("train", 13), ("dev", 100013)):
+        folder = tmp_path / name
+        recs = render_scene_crops("nominal", seed, renderer, wrist_poser=wrist_look_qs,
+                                  n_wrist=2)
+        _write_shard(folder, Chunk("nominal", (seed,)), recs)
+        (folder / "dataset.json").write_text(
+            f'{{"kind": "keypoints", "seed_ranges": [[{seed}, {seed + 1}]]}}')
+    opts = TrainOptions(representation="heatmap", epochs=8, batch_size=4, lr=3e-3,
+                        patience=2, threads=1, photometric="mars")
+    hist = train(tmp_path / "train", tmp_path / "k.pt", opts, val_data=tmp_path / "dev",
+                 progress=False)
+    errs = [h["val_keypoint_error_px_median"] for h in hist]
+    ckpt = torch.load(tmp_path / "k.pt", weights_only=True)
+    best = int(np.argmin(errs)) + 1
+    assert ckpt["best_epoch"] == best
+    assert len(hist) == len(errs) <= 8 and (len(hist) == 8 or len(hist) - best == 2)
+    assert ckpt["train_seeds"] == [[13, 14]] and ckpt["val_seeds"] == [[100013, 100014]]
+    assert ckpt["n_val"] == len(load(tmp_path / "dev"))
+    # The hard scenarios' augmentation keeps images in range and changes them.
+    x = torch.rand(6, 3, 32, 32)
+    y = mars_photometric(x, np.random.default_rng(0))
+    assert y.shape == x.shape and float(y.min()) >= 0 and float(y.max()) <= 1
+    assert not torch.allclose(x, y)

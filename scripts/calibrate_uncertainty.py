@@ -1,0 +1,159 @@
+"""Calibrates the two-stage estimator's covariances on development seeds.
+
+Runs learned episodes with the raw first-order covariances (``uncertainty_calibrated``
+off) on development seeds, compares every logged estimate of the target (NavCam ones and
+each wrist look's) with the truth, and finds per source kind the factor on the standard
+deviations that makes the errors fit their covariances at the median: the squared
+Mahalanobis error of the centre has the chi-square (3) median, the axis angle over its
+sigma the Rayleigh median. Writes ``perception/weights/uncertainty.json`` for the
+keypoint weights it was measured with (their SHA-256), with the command, the seeds and
+per source the share of estimates beyond the loop's agreement test.
+
+    python scripts/calibrate_uncertainty.py --seed 100000 --episodes 20 --workers 2 \
+        --out-run out/calibration-run
+
+Re-run it whenever the keypoint or detector weights change (the regeneration scripts
+do). Only development seeds are allowed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import sys
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import sim  # noqa: E402
+from fetch_tasks.episode import EstimatorConfig  # noqa: E402
+from fetch_tasks.runner import EpisodeSpec, match_finished, read_results, run_episodes  # noqa: E402,E501
+from perception.keypoints import DEFAULT_WEIGHTS  # noqa: E402
+from perception.uncertainty import (  # noqa: E402
+    AXIS_AGREE_SIGMAS,
+    AXIS_FLOOR_RAD,
+    CALIBRATION_FILE,
+    CHI2_3_AGREE,
+    CHI2_3_MEDIAN,
+    MODEL_FLOOR_M,
+    axis_angle_rad,
+    source_kind,
+    weights_sha256,
+)
+from sim.seeds import SEED_RANGES  # noqa: E402
+
+RAYLEIGH_MEDIAN = float(np.sqrt(2 * np.log(2)))
+SCENARIOS = ("nominal", "low_sun", "dusty", "occluded", "multi_tube", "high_mast", "mars_yard")
+NEAR_TRUTH_M = 0.10  # estimates of another tube (multi_tube) are left out
+
+
+def samples(records: list[dict]) -> dict[str, list[tuple[np.ndarray, np.ndarray, float, float]]]:
+    """Per source kind: (centre error (3,) m, raw centre covariance (3, 3) m², axis angle
+    rad, raw axis sigma rad) of every logged estimate near the target's truth."""
+    out: dict[str, list] = {}
+    for r in records:
+        p = r.get("perception")
+        if not p or r.get("true_centre") is None:
+            continue
+        c_true, a_true = np.array(r["true_centre"]), np.array(r["true_axis"])
+        ests = list(p["navcam"].get("estimates", []))
+        ests += [w["estimate"] for w in p.get("wrist", []) if w.get("estimate")]
+        for e in ests:
+            if "cov_centre_mm2" not in e:
+                continue
+            d = np.array(e["centre_world"]) - c_true
+            if np.linalg.norm(d) > NEAR_TRUTH_M:
+                continue
+            cov_c = np.array(e["cov_centre_mm2"]) * 1e-6
+            sigma_a = float(np.sqrt(max(np.linalg.eigvalsh(np.array(e["cov_axis_rad2"]))[-1],
+                                        0.0)))
+            out.setdefault(source_kind(e["source"]), []).append(
+                (d, cov_c, axis_angle_rad(np.array(e["axis_world"]), a_true), sigma_a))
+    return out
+
+
+def _centre_m2(s, f: float) -> np.ndarray:
+    return np.array([d @ np.linalg.solve(f**2 * cov + MODEL_FLOOR_M**2 * np.eye(3), d)
+                     for d, cov, _, _ in s])
+
+
+def _axis_ratio(s, f: float) -> np.ndarray:
+    return np.array([a / np.sqrt(f**2 * sa**2 + AXIS_FLOOR_RAD**2) for _, _, a, sa in s])
+
+
+def _solve(stat, target: float) -> float:
+    """The factor f in [1e-2, 1e3] where the median statistic (falling in f) is ``target``."""
+    lo, hi = np.log(1e-2), np.log(1e3)
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        if float(np.median(stat(np.exp(mid)))) > target:
+            lo = mid
+        else:
+            hi = mid
+    return float(np.exp((lo + hi) / 2))
+
+
+def calibrate(records: list[dict]) -> dict[str, dict]:
+    factors = {}
+    for kind, s in sorted(samples(records).items()):
+        if len(s) < 8:
+            print(f"{kind}: only {len(s)} estimates, left uncalibrated", file=sys.stderr)
+            continue
+        fc = _solve(lambda f, s=s: _centre_m2(s, f), CHI2_3_MEDIAN)
+        fa = _solve(lambda f, s=s: _axis_ratio(s, f), RAYLEIGH_MEDIAN)
+        err_mm = np.array([np.linalg.norm(d) for d, *_ in s]) * 1000
+        factors[kind] = {
+            "centre": round(fc, 4), "axis": round(fa, 4), "n": len(s),
+            "error_mm_median": round(float(np.median(err_mm)), 2),
+            "error_mm_p90": round(float(np.percentile(err_mm, 90)), 2),
+            "outside_agreement_share": round(float(np.mean(
+                (_centre_m2(s, fc) > CHI2_3_AGREE) | (_axis_ratio(s, fa) > AXIS_AGREE_SIGMAS))),
+                3),
+        }
+        print(f"{kind:16s} n {len(s):4d}  factor centre {fc:7.3f} axis {fa:7.3f}  "
+              f"error {factors[kind]['error_mm_median']:.1f} / p90 "
+              f"{factors[kind]['error_mm_p90']:.1f} mm  outside the agreement test "
+              f"{100 * factors[kind]['outside_agreement_share']:.0f} %")
+    return factors
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seed", type=int, default=SEED_RANGES["dev"].start)
+    ap.add_argument("--episodes", type=int, default=20, help="per scenario (default 20)")
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS))
+    ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    ap.add_argument("--out-run", type=Path, default=Path("out/calibration-run"))
+    ap.add_argument("--keypoint-weights", type=Path, default=DEFAULT_WEIGHTS)
+    ap.add_argument("--detector-weights", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=CALIBRATION_FILE)
+    a = ap.parse_args(argv)
+    dev = SEED_RANGES["dev"]
+    if not (a.seed in dev and a.seed + a.episodes - 1 in dev):
+        raise SystemExit(f"calibrate on development seeds only ({dev.describe()})")
+    config = EstimatorConfig("learned", keypoint_weights=str(a.keypoint_weights),
+                             detector_weights=str(a.detector_weights or ""),
+                             uncertainty_calibrated=False)
+    specs = [EpisodeSpec(sim.load_scenario(n), a.seed + i, config)
+             for n in a.scenarios.split(",") for i in range(a.episodes)]
+    done, _ = read_results(a.out_run / "results.jsonl")  # resumes a killed calibration run
+    finished = match_finished(specs, done)
+    records = run_episodes(specs, a.out_run, workers=a.workers, finished=finished)
+    factors = calibrate(records)
+    a.out.write_text(json.dumps({
+        "keypoint_weights": a.keypoint_weights.name,
+        "keypoint_weights_sha256": weights_sha256(a.keypoint_weights),
+        "seeds": [a.seed, a.seed + a.episodes], "scenarios": a.scenarios.split(","),
+        "command": "python scripts/calibrate_uncertainty.py " + " ".join(
+            shlex.quote(x) for x in (argv if argv is not None else sys.argv[1:])),
+        "factors": factors}, indent=1, allow_nan=False) + "\n")
+    print(f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
