@@ -35,7 +35,6 @@ from perception.estimate import Observation, TubeEstimate
 from perception.keypoints import KeypointModel
 from perception.pose import solve_pnp, solve_stereo
 from perception.uncertainty import (
-    MODEL_FLOOR_M,
     Calibration,
     axis_covariance,
     ray_covariance,
@@ -353,23 +352,37 @@ class TwoStageEstimator:
         return sorted(out, key=lambda e: (source_rank(e.source), -e.confidence))
 
     def estimate_near(self, observation: Observation, prior: TubeEstimate) -> list[TubeEstimate]:
-        """:meth:`estimate`, plus a mask-based estimate for every detection whose PnP
-        refused: the predicted mask's centroid and principal direction back-projected onto
-        the horizontal plane at ``prior``'s height (a look from above a tube lying on the
-        ground; the NavCam estimate gives the height). Ranked after the PnP estimates."""
-        out = self.estimate(observation)
+        """:meth:`estimate` for a look from above a tube lying on the ground (the wrist
+        camera's), each detection refined by its predicted mask (:func:`line_estimate`).
+
+        The mask's principal line, back-projected onto the horizontal plane at the tube's
+        height, places the tube across its axis and gives its yaw far better than the
+        keypoints do (a median 0.7 mm and 0.2 deg against 1.2 mm and 1 deg on development
+        seeds); the PnP pose of the same detection gives the position along the axis,
+        the height and the tilt. A detection whose PnP refused gets the mask's estimate
+        alone (source ``<camera>_mask``), at ``prior``'s height. Estimates of the NavCam
+        pair, if the observation holds it, are :meth:`estimate`'s."""
+        out = []
+        pnp_of: dict[int, TubeEstimate] = {}
+        for e in self.estimate(observation):
+            views = e.extras.get("views", [])
+            if len(views) == 1 and views[0].camera not in NAVCAMS:
+                pnp_of[id(views[0])] = e
+            else:
+                out.append(e)
         for name, results in self.last_views.items():
+            if name in NAVCAMS:
+                continue
             cam = observation.camera(name)
             for v in results:
-                if v.T_world_tube is not None or v.mask_uv is None or len(v.mask_uv) < 20:
-                    continue
-                est = mask_estimate(v.mask_uv, cam.K, cam.T_world_cam, float(prior.centre_world[2]))
-                if est is not None:
-                    c, a = est
-                    out.append(self.calibration.apply(TubeEstimate(
-                        c, a, 0.05 * v.detection.score, f"{name}_mask", {"views": [v]},
-                        _plane_covariance(cam, c, prior),
-                        axis_covariance(a, np.radians(MASK_AXIS_SIGMA_DEG)))))
+                pnp = pnp_of.get(id(v))
+                line = None
+                if v.mask_uv is not None and len(v.mask_uv) >= MIN_MASK_POINTS:
+                    line = line_estimate(v, cam, prior, pnp)
+                if line is not None:
+                    out.append(self.calibration.apply(line))
+                elif pnp is not None:
+                    out.append(pnp)
         return out
 
     @staticmethod
@@ -407,6 +420,70 @@ def mask_estimate(mask_uv: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray,
     axis[2] = 0.0
     n = np.linalg.norm(axis)
     return (pts[1], axis / n) if n > 1e-9 else None
+
+
+MASK_LINE_SIGMA_PX = 1.0
+"""Precision of a mask's principal line across the tube (frame pixels)."""
+MASK_LINE_YAW_SIGMA_DEG = 0.5
+MASK_ALONG_SIGMA_M = 0.015
+"""A mask centroid's precision along the tube (a buried or hidden end shifts it)."""
+NO_PNP_TILT_SIGMA_DEG = 8.0
+NO_PNP_DEPTH_SIGMA_M = 0.03
+
+
+def line_estimate(view: ViewResult, camera: CameraModel, prior: TubeEstimate,
+                  pnp: TubeEstimate | None = None) -> TubeEstimate | None:
+    """A top-down view's estimate from the predicted mask's principal line.
+
+    The line through the mask's centroid along its principal direction is
+    back-projected onto the horizontal plane at the tube's height (the PnP pose's, else
+    ``prior``'s): that gives the position across the axis and the yaw. Along the axis
+    the PnP centre is kept (the mask's centroid without one), and so are the PnP pose's
+    height and tilt (horizontal without one). The covariance follows: tight across the
+    line (:data:`MASK_LINE_SIGMA_PX`) and in yaw, the PnP pose's along the axis and
+    along the viewing ray (or :data:`MASK_ALONG_SIGMA_M` and
+    :data:`NO_PNP_DEPTH_SIGMA_M`), the PnP tilt's (or :data:`NO_PNP_TILT_SIGMA_DEG`).
+
+    Returns None when the mask is not elongated or its line misses the plane.
+    """
+    z_ref = float((pnp or prior).centre_world[2])
+    est = mask_estimate(view.mask_uv, camera.K, camera.T_world_cam, z_ref)
+    if est is None:
+        return None
+    centroid, axis_h = est
+    across = np.array([-axis_h[1], axis_h[0], 0.0])
+    ray = centroid - camera.centre_world
+    dist = float(np.linalg.norm(ray))
+    ray /= dist
+    fx = float(camera.K[0, 0])
+    if pnp is not None:
+        if float(np.dot(axis_h, pnp.axis_world)) < 0:
+            axis_h = -axis_h  # the seal end as the keypoints say
+        centre = centroid + float(np.dot(pnp.centre_world - centroid, axis_h)) * axis_h
+        cov_p = pnp.cov_centre if pnp.cov_centre is not None else np.eye(3) * 1e-4
+        sigma_along = float(np.sqrt(max(axis_h @ cov_p @ axis_h, 0.0)))
+        sigma_depth = float(np.sqrt(max(cov_p[2, 2], 0.0))) / max(abs(ray[2]), 0.2)
+        tilt = float(np.arcsin(np.clip(pnp.axis_world[2], -1.0, 1.0)))
+        sigma_tilt = pnp.sigma_axis_deg if pnp.sigma_axis_deg is not None else \
+            NO_PNP_TILT_SIGMA_DEG
+        source, extras = pnp.source, {**pnp.extras, "refined": "mask_line",
+                                      "pnp_centre_world": np.round(pnp.centre_world,
+                                                                   5).tolist()}
+        confidence = pnp.confidence
+    else:
+        centre = centroid
+        sigma_along, sigma_depth = MASK_ALONG_SIGMA_M, NO_PNP_DEPTH_SIGMA_M
+        tilt, sigma_tilt = 0.0, NO_PNP_TILT_SIGMA_DEG
+        source, extras = f"{view.camera}_mask", {"views": [view]}
+        confidence = 0.05 * view.detection.score
+    A = np.column_stack([across, axis_h, ray])
+    sig = np.array([MASK_LINE_SIGMA_PX * dist / fx, sigma_along, sigma_depth])
+    cov_c = A @ np.diag(sig**2) @ A.T
+    axis = np.cos(tilt) * axis_h + np.sin(tilt) * np.array([0.0, 0.0, 1.0])
+    up = np.cross(axis, across)  # across the axis, in the vertical plane through it
+    cov_a = np.radians(MASK_LINE_YAW_SIGMA_DEG) ** 2 * np.outer(across, across) + \
+        np.radians(sigma_tilt) ** 2 * np.outer(up, up)
+    return TubeEstimate(centre, axis, confidence, source, extras, cov_c, cov_a)
 
 
 def _elongated_pca(mask_uv: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -520,21 +597,6 @@ def _best_anchor(anchors: dict[tuple[str, int], Anchor],
     """Of a tube's views' anchors: a disparity one before a size one, best correlation first."""
     found = [anchors[k] for k in keys if k in anchors]
     return max(found, key=lambda a: (a.method == "disparity", a.ncc), default=None)
-
-
-def _plane_covariance(camera: CameraModel, centre_world: np.ndarray,
-                      prior: TubeEstimate) -> np.ndarray:
-    """Covariance of a point found where a pixel's ray meets the plane at ``prior``'s
-    height: the mask centroid's precision across the ray, and the prior height's along
-    it (a height error slides the point along the ray)."""
-    ray = centre_world - camera.centre_world
-    dist = float(np.linalg.norm(ray))
-    sin_elev = abs(ray[2]) / max(dist, 1e-9)
-    sigma_z = MODEL_FLOOR_M if prior.cov_centre is None else \
-        float(np.sqrt(max(prior.cov_centre[2, 2], 0.0)))
-    sigma_lat = MASK_CENTROID_SIGMA_PX * dist / float(camera.K[0, 0])
-    return ray_covariance(camera.centre_world, centre_world, sigma_lat,
-                          float(np.hypot(sigma_z / max(sin_elev, 0.2), sigma_lat)))
 
 
 def _recentred(est: TubeEstimate, anchor: Anchor | None) -> TubeEstimate:

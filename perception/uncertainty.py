@@ -102,9 +102,9 @@ def fuse(estimates: list[TubeEstimate], source: str = "fused") -> TubeEstimate:
     """The information-weighted mean of estimates of one tube (all with covariances).
 
     Centre: ``Σ = (Σ Σ_i⁻¹)⁻¹``, ``c = Σ Σ_i⁻¹ c_i``. Axis: the axes signed like the most
-    certain one, weighted by the inverse of their angular variance, normalised; its
-    covariance is the weights' harmonic combination. The confidence is the largest of
-    the inputs'. One estimate is returned as it is.
+    certain one and fused the same way by their covariances (so a top-down view's
+    precise yaw and a NavCam pair's precise tilt both count), then normalised. The
+    confidence is the largest of the inputs'. One estimate is returned as it is.
     """
     if len(estimates) == 1:
         return estimates[0]
@@ -114,11 +114,16 @@ def fuse(estimates: list[TubeEstimate], source: str = "fused") -> TubeEstimate:
     cov_c = np.linalg.inv(sum(infos))
     centre = cov_c @ sum(info @ e.centre_world for info, e in zip(infos, estimates,
                                                                    strict=True))
-    var_a = [float(np.linalg.eigvalsh(e.cov_axis)[-1]) + AXIS_FLOOR_RAD**2 for e in estimates]
-    ref = estimates[int(np.argmin(var_a))].axis_world
-    axis = sum(_aligned(e.axis_world, ref) / v for e, v in zip(estimates, var_a, strict=True))
+    # Axes: sign-aligned unit vectors fused like points (their covariances are rank 2,
+    # across the axis; the floor makes them invertible), then normalised.
+    ref = estimates[int(np.argmin([np.trace(e.cov_axis) for e in estimates]))].axis_world
+    a_infos = [np.linalg.inv(_floored(e.cov_axis, AXIS_FLOOR_RAD)) for e in estimates]
+    cov_a = np.linalg.inv(sum(a_infos))
+    axis = cov_a @ sum(info @ _aligned(e.axis_world, ref) for info, e in zip(a_infos, estimates,
+                                                                              strict=True))
     axis = axis / np.linalg.norm(axis)
-    cov_a = axis_covariance(axis, float(np.sqrt(1.0 / sum(1.0 / v for v in var_a))))
+    P = np.eye(3) - np.outer(axis, axis)
+    cov_a = P @ cov_a @ P
     return TubeEstimate(centre, axis, max(e.confidence for e in estimates), source,
                         {"fused_from": [e.source for e in estimates]}, cov_c, cov_a)
 
