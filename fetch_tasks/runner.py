@@ -355,9 +355,14 @@ def summarise(records: list[dict]) -> dict:
             "failures": dict(Counter(r["failure"] for r in rs if not r["success"])),
             "position_error_mm_median": round(pos[len(pos) // 2], 2) if pos else None,
             "axis_error_deg_median": round(ax[len(ax) // 2], 2) if ax else None,
+            "position_error_mm_p90": _p90(pos), "axis_error_deg_p90": _p90(ax),
             **_stage_summary(rs),
         }
     return out
+
+
+def _p90(values: list[float]) -> float | None:
+    return round(float(np.percentile(values, 90)), 2) if len(values) else None
 
 
 STAGE_KEYS = ("navcam_position_error_mm", "navcam_axis_error_deg", "wrist_position_error_mm",
@@ -377,9 +382,27 @@ def _stage_summary(rs: list[dict]) -> dict:
     for key in STAGE_KEYS:
         v = [r[key] for r in learned if r.get(key) is not None]
         out[f"{key}_median"] = round(float(np.median(v)), 2) if v else None
+        out[f"{key}_p90"] = _p90(v)
     out["wrist_looks_mean"] = round(float(np.mean([r.get("wrist_looks", 0) for r in learned])),
                                     2)
+    out["look_worse_share"] = look_worse_share(learned)
     return out
+
+
+LOOK_WORSE_MM = 5.0
+"""A grasped estimate this much farther from the truth than the NavCam estimate it started
+from counts as a look that made it worse."""
+
+
+def look_worse_share(records: list[dict]) -> float | None:
+    """Share of the episodes with a NavCam and a grasped estimate whose grasped estimate is
+    more than :data:`LOOK_WORSE_MM` worse than the NavCam one (None without any)."""
+    pairs = [(r["position_error_mm"], r["navcam_position_error_mm"]) for r in records
+             if r.get("position_error_mm") is not None and
+             r.get("navcam_position_error_mm") is not None]
+    if not pairs:
+        return None
+    return round(sum(used - nav > LOOK_WORSE_MM for used, nav in pairs) / len(pairs), 4)
 
 
 def stage_table(summary: dict) -> str:
@@ -387,7 +410,8 @@ def stage_table(summary: dict) -> str:
     if not any("navcam_detection_rate" in s for s in summary.values()):
         return ""
     rows = ["| scenario | NavCam detected | NavCam error (mm / deg) | wrist detected | "
-            "wrist error (mm / deg) | looks |", "|---|---:|---:|---:|---:|---:|"]
+            "wrist error (mm / deg) | grasped error (mm / deg) | looks | worse after looks |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|"]
 
     def f(v) -> str:
         return "-" if v is None else v if isinstance(v, str) else f"{v:g}"
@@ -399,7 +423,9 @@ def stage_table(summary: dict) -> str:
             f"| {'**all**' if name == 'all' else name} | {f(_pct(s['navcam_detection_rate']))} | "
             f"{f(s['navcam_position_error_mm_median'])} / {f(s['navcam_axis_error_deg_median'])} "
             f"| {f(_pct(s['wrist_detection_rate']))} | {f(s['wrist_position_error_mm_median'])} / "
-            f"{f(s['wrist_axis_error_deg_median'])} | {s['wrist_looks_mean']:g} |")
+            f"{f(s['wrist_axis_error_deg_median'])} | {f(s['position_error_mm_median'])} / "
+            f"{f(s['axis_error_deg_median'])} | {s['wrist_looks_mean']:g} | "
+            f"{f(_pct(s.get('look_worse_share')))} |")
     return "\n".join(rows)
 
 
