@@ -220,6 +220,11 @@ def add_train(sub: argparse._SubParsersAction) -> None:
                    "--input-size (0.65: NavCam at 832 x 640, wrist at 416 x 320; frames stored "
                    "at another scale are skipped); default 0 = letterbox, the paper's")
     d.add_argument("--lr", type=float, default=1e-3, help="peak Adam learning rate (1e-3)")
+    d.add_argument("--mars-augment", action="store_true",
+                   help="also film the tubes with dust and cast shadows (the hard scenarios)")
+    d.add_argument("--time-budget-min", type=float, default=0.0,
+                   help="stop after the epoch that passes this many minutes of training "
+                   "(default 0: no limit)")
     d.add_argument("--threads", type=int, default=0, help="torch threads (default: all)")
     d.add_argument("--seed", type=int, default=0, help="initialisation and shuffling seed")
     d.add_argument("--resume", action="store_true", help="continue from CKPT.resume.pt")
@@ -249,7 +254,8 @@ def _cmd_train_detector(args: argparse.Namespace) -> int:
         opts = DetectorTrainOptions(width=args.width, input_size=args.input_size,
                                     epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                                     patience=args.patience, seed=args.seed, threads=args.threads,
-                                    frame_scale=args.frame_scale)
+                                    frame_scale=args.frame_scale, mars=args.mars_augment,
+                                    time_budget_min=args.time_budget_min)
         from perception.detector import DetectorConfig
 
         DetectorConfig(width=args.width, input_size=args.input_size)

@@ -66,6 +66,8 @@ class DetectorTrainOptions:
     max_train_frames: int = 0  # 0: all
     augment: bool = True
     frame_scale: float = 0.0  # see DetectorConfig; 0: letterbox every frame to input_size
+    mars: bool = False  # augmentation also films tubes with dust and casts shadows
+    time_budget_min: float = 0.0  # stop after the epoch that passes this much training time
 
 
 # -- data -------------------------------------------------------------------------------
@@ -119,9 +121,41 @@ def window(img: np.ndarray, boxes: np.ndarray, ignore: np.ndarray, size: int,
     return out, boxes, ignore
 
 
+REGOLITH_RGB = np.array([158.0, 115.0, 82.0])
+"""A dust film's colour, roughly the rendered regolith's mean (uint8 scale)."""
+
+
+def mars_augment(img: np.ndarray, boxes: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The hard scenarios' looks on a frame (float32 RGB, 0-255): each tube box filmed
+    with dust toward the regolith's colour on about half the frames (what makes a dusty
+    tube hard to tell from the ground), and a soft-edged shadow across the frame on
+    about a third (a low sun's)."""
+    x = img.astype(np.float32)
+    if len(boxes) and rng.random() < 0.5:
+        for b in boxes:
+            x0, y0, x1, y1 = np.clip(np.round(b).astype(int), 0, [x.shape[1], x.shape[0]] * 2)
+            if x1 > x0 and y1 > y0:
+                patch = x[y0:y1, x0:x1]
+                grey = patch.mean(axis=2, keepdims=True)
+                film = REGOLITH_RGB * (0.6 + 0.8 * grey / 255.0)
+                k = rng.uniform(0.2, 0.7)
+                x[y0:y1, x0:x1] = patch * (1 - k) + film * k
+    if rng.random() < 0.33:
+        H, W = x.shape[:2]
+        theta = rng.uniform(0, 2 * np.pi)
+        yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+        d = (xx - W / 2) * np.cos(theta) + (yy - H / 2) * np.sin(theta) \
+            - rng.uniform(-0.4, 0.4) * max(H, W)
+        edge = 1.0 / (1.0 + np.exp(-d / rng.uniform(2.0, 15.0)))
+        x *= (1 - rng.uniform(0.35, 0.75) * edge)[..., None]
+    return x
+
+
 def augment(img: np.ndarray, boxes: np.ndarray, ignore: np.ndarray,
-            rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Random flip, scale 0.7-1.4 and shift, then gain, contrast, tint, blur and noise.
+            rng: np.random.Generator, *, mars: bool = False
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Random flip, scale 0.7-1.4 and shift, then gain, contrast, tint, blur and noise;
+    with ``mars``, :func:`mars_augment` first.
 
     A box cut to less than 40 % of its area by the new frame edge becomes ignored;
     one that leaves the frame or shrinks under 2 px is dropped.
@@ -138,7 +172,7 @@ def augment(img: np.ndarray, boxes: np.ndarray, ignore: np.ndarray,
         ys = boxes[:, [1, 3]] * s + M[1, 2]
         boxes, ignore = _clip_boxes(np.column_stack([xs.min(1), ys.min(1), xs.max(1),
                                                      ys.max(1)]), ignore, S)
-    x = out.astype(np.float32)
+    x = mars_augment(out, boxes, rng) if mars else out.astype(np.float32)
     x = (x - x.mean()) * rng.uniform(0.7, 1.3) + x.mean()
     x = x * rng.uniform(0.65, 1.35) * rng.uniform(0.9, 1.1, 3)
     if rng.random() < 0.3:
@@ -148,7 +182,7 @@ def augment(img: np.ndarray, boxes: np.ndarray, ignore: np.ndarray,
 
 
 def make_batch(frames: FrameSet, idx: np.ndarray, size: int,
-               rng: np.random.Generator | None):
+               rng: np.random.Generator | None, *, mars: bool = False):
     import torch
 
     imgs, targets = [], []
@@ -157,7 +191,7 @@ def make_batch(frames: FrameSet, idx: np.ndarray, size: int,
         if img.shape[:2] != (size, size):
             img, boxes, ignore = window(img, boxes, ignore, size, rng)
         if rng is not None:
-            img, boxes, ignore = augment(img, boxes, ignore, rng)
+            img, boxes, ignore = augment(img, boxes, ignore, rng, mars=mars)
         imgs.append(img)
         targets.append((boxes.astype(np.float32), ignore.astype(bool)))
     x = torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2).float() / 255
@@ -359,6 +393,12 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
                 tqdm.write(f"early stop: no better validation AP@0.5 since epoch "
                            f"{best['epoch']}")
             break
+        if options.time_budget_min and \
+                sum(h["train_s"] for h in history) >= 60.0 * options.time_budget_min:
+            if progress:
+                tqdm.write(f"stop: the training-time budget of {options.time_budget_min:g} "
+                           "min is spent")
+            break
         net.train()
         t0 = time.perf_counter()
         order = rng.permutation(train_idx)
@@ -368,7 +408,8 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
                    disable=not progress, leave=False)
         for s in bar:
             b = order[s * options.batch_size:(s + 1) * options.batch_size]
-            x, targets = make_batch(frames, b, S, rng if options.augment else None)
+            x, targets = make_batch(frames, b, S, rng if options.augment else None,
+                                    mars=options.mars)
             for group in opt.param_groups:
                 group["lr"] = lr_at(epoch * steps + s)
             loss, parts = yolo_loss(net(x), net.anchors, targets)

@@ -329,10 +329,10 @@ class TwoStageEstimator:
                                            info["n_inliers"], 2 * len(self.keypoints.p_tube),
                                            info["reprojection_px"])
                 keys = [("navcam_left", i), ("navcam_right", j)]
-                out.append(_recentred(self._estimate(T, conf, "navcam_stereo", [a, b], info,
-                                                     info["cov_centre_world"],
-                                                     info["cov_axis_world"]),
-                                      _best_anchor(anchors, keys)))
+                est = self._estimate(T, conf, "navcam_stereo", [a, b], info,
+                                     info["cov_centre_world"], info["cov_axis_world"])
+                est = line_stereo(est, a, b, cam_l, cam_r) or est
+                out.append(_recentred(est, _best_anchor(anchors, keys)))
                 used |= set(keys)
         for name, results in views.items():
             for k, v in enumerate(results):
@@ -420,6 +420,103 @@ def mask_estimate(mask_uv: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray,
     axis[2] = 0.0
     n = np.linalg.norm(axis)
     return (pts[1], axis / n) if n > 1e-9 else None
+
+
+LINE_STEREO_MIN_PLANE_ANGLE_DEG = 8.0
+"""Two views' mask-line planes closer to parallel than this (a tube lying along the
+baseline) do not fix a line: the keypoint stereo pose stands."""
+LINE_STEREO_SIGMA_PX = 0.5
+"""Precision of a NavCam mask's principal line across the tube (frame pixels)."""
+LINE_STEREO_MAX_MOVE_M = 0.05
+
+
+def _mask_line(mask_uv: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(point, unit direction) of a mask's principal line in the image, or None."""
+    pca = _elongated_pca(np.asarray(mask_uv, float))
+    return None if pca is None else (pca[0], pca[1][:, -1])
+
+
+def _line_plane(camera: CameraModel, point_uv: np.ndarray, dir_uv: np.ndarray) -> np.ndarray:
+    """The plane (n, d) with n·X + d = 0, world frame, through the camera centre and the
+    image line through ``point_uv`` along ``dir_uv``."""
+    Kinv = np.linalg.inv(camera.K)
+    R = camera.T_world_cam[:3, :3]
+    r1 = R @ (Kinv @ np.array([*point_uv, 1.0]))
+    r2 = R @ (Kinv @ np.array([*(point_uv + 50.0 * dir_uv), 1.0]))
+    n = np.cross(r1, r2)
+    n /= np.linalg.norm(n)
+    return np.array([*n, -float(n @ camera.centre_world)])
+
+
+def _intersect_planes(p1: np.ndarray, p2: np.ndarray, near: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The line where two planes meet, as (its point nearest ``near``, unit direction)."""
+    d = np.cross(p1[:3], p2[:3])
+    s = float(np.linalg.norm(d))
+    if s < 1e-9:
+        return None
+    d /= s
+    # The point on both planes nearest to `near`: min |x - near|² s.t. n_i·x = -d_i.
+    A = np.array([p1[:3], p2[:3]])
+    b = -np.array([p1[3], p2[3]]) - A @ near
+    x = near + A.T @ np.linalg.solve(A @ A.T, b)
+    return x, d
+
+
+def line_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
+                cam_l: CameraModel, cam_r: CameraModel) -> TubeEstimate | None:
+    """A NavCam stereo estimate moved onto the tube's axis line triangulated from the two
+    views' predicted masks.
+
+    Each mask's principal line and its camera centre span a plane; the two planes meet in
+    the 3D axis line, which needs no keypoint: it holds where the keypoints of a dusty or
+    half-hidden tube go wrong. The estimate keeps its position along the axis (the
+    keypoints'); across the axis and in depth it takes the line's, with the covariance
+    of :data:`LINE_STEREO_SIGMA_PX` of line offset in each view (numerically
+    propagated). Returns None (keep ``est``) without two elongated masks, when the
+    planes are within :data:`LINE_STEREO_MIN_PLANE_ANGLE_DEG` of parallel, or when the
+    line lies more than :data:`LINE_STEREO_MAX_MOVE_M` from the keypoints' centre.
+    """
+    if left.mask_uv is None or right.mask_uv is None:
+        return None
+    lines = [_mask_line(v.mask_uv) for v in (left, right)]
+    if any(line is None for line in lines):
+        return None
+
+    def solve(offsets: np.ndarray):
+        planes = []
+        for (pt, dv), off, cam in zip(lines, offsets, (cam_l, cam_r), strict=True):
+            normal_uv = np.array([-dv[1], dv[0]])
+            planes.append(_line_plane(cam, pt + off * normal_uv, dv))
+        return planes, _intersect_planes(planes[0], planes[1], est.centre_world)
+
+    planes, found = solve(np.zeros(2))
+    if found is None:
+        return None
+    angle = np.degrees(np.arccos(min(1.0, abs(float(planes[0][:3] @ planes[1][:3])))))
+    if angle < LINE_STEREO_MIN_PLANE_ANGLE_DEG:
+        return None
+    x, direction = found
+    if np.linalg.norm(x - est.centre_world) > LINE_STEREO_MAX_MOVE_M:
+        return None
+    axis = direction if float(direction @ est.axis_world) >= 0 else -direction
+    J = np.empty((3, 2))
+    for k in range(2):
+        dk = np.zeros(2)
+        dk[k] = 0.5
+        fp, fm = solve(dk)[1], solve(-dk)[1]
+        if fp is None or fm is None:
+            return None
+        J[:, k] = (fp[0] - fm[0]) / 1.0
+    cov_line = J @ J.T * LINE_STEREO_SIGMA_PX**2
+    cov_est = est.cov_centre if est.cov_centre is not None else np.eye(3) * 1e-4
+    along = float(axis @ cov_est @ axis)
+    P = np.eye(3) - np.outer(axis, axis)
+    cov_c = P @ cov_line @ P + along * np.outer(axis, axis)
+    extras = {**est.extras, "refined": "mask_line_stereo",
+              "centre_before_line": np.round(est.centre_world, 5).tolist(),
+              "line_plane_angle_deg": round(angle, 2)}
+    return TubeEstimate(x, axis, est.confidence, est.source, extras, cov_c, est.cov_axis)
 
 
 MASK_LINE_SIGMA_PX = 1.0
