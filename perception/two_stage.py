@@ -422,9 +422,10 @@ def mask_estimate(mask_uv: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray,
     return (pts[1], axis / n) if n > 1e-9 else None
 
 
-LINE_STEREO_MIN_PLANE_ANGLE_DEG = 8.0
+LINE_STEREO_MIN_PLANE_ANGLE_DEG = 1.5
 """Two views' mask-line planes closer to parallel than this (a tube lying along the
-baseline) do not fix a line: the keypoint stereo pose stands."""
+baseline) do not fix a line: the keypoint stereo pose stands. (At 2 m with a 0.2 m
+baseline the planes of a line across the baseline meet at about 6 deg.)"""
 LINE_STEREO_SIGMA_PX = 0.5
 """Precision of a NavCam mask's principal line across the tube (frame pixels)."""
 LINE_STEREO_MAX_MOVE_M = 0.05
@@ -474,8 +475,9 @@ def line_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
     keypoints'); across the axis and in depth it takes the line's, with the covariance
     of :data:`LINE_STEREO_SIGMA_PX` of line offset in each view (numerically
     propagated). Returns None (keep ``est``) without two elongated masks, when the
-    planes are within :data:`LINE_STEREO_MIN_PLANE_ANGLE_DEG` of parallel, or when the
-    line lies more than :data:`LINE_STEREO_MAX_MOVE_M` from the keypoints' centre.
+    planes are within :data:`LINE_STEREO_MIN_PLANE_ANGLE_DEG` of parallel, when the
+    line lies more than :data:`LINE_STEREO_MAX_MOVE_M` from the keypoints' centre, or
+    when its covariance across the axis is larger than the keypoint estimate's.
     """
     if left.mask_uv is None or right.mask_uv is None:
         return None
@@ -512,6 +514,8 @@ def line_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
     cov_est = est.cov_centre if est.cov_centre is not None else np.eye(3) * 1e-4
     along = float(axis @ cov_est @ axis)
     P = np.eye(3) - np.outer(axis, axis)
+    if np.trace(P @ cov_line @ P) >= np.trace(P @ cov_est @ P):
+        return None  # the keypoints place the axis better (a line near the baseline's plane)
     cov_c = P @ cov_line @ P + along * np.outer(axis, axis)
     extras = {**est.extras, "refined": "mask_line_stereo",
               "centre_before_line": np.round(est.centre_world, 5).tolist(),

@@ -9,8 +9,9 @@ what they measured (:func:`ray_covariance`).
 
 First-order covariances describe noise, not outliers, so each source's covariance is
 scaled by a factor measured on development seeds (:data:`CALIBRATION_FILE`, written by
-``scripts/calibrate_uncertainty.py``): the factor makes the median squared Mahalanobis
-error of that source equal to the chi-square median of its dimension. Calibration is
+``scripts/calibrate_uncertainty.py``): the factor makes the 90th percentile of that
+source's squared Mahalanobis errors the chi-square (3) one (the tails are heavier than a
+Gaussian's: the agreement test must hold for nine estimates in ten). Calibration is
 tied to the keypoint weights it was measured with (their SHA-256); other weights get
 the factor 1 with a warning.
 
@@ -33,7 +34,7 @@ from perception.estimate import TubeEstimate
 
 CALIBRATION_FILE = Path(__file__).resolve().parent / "weights" / "uncertainty.json"
 CHI2_3_MEDIAN = 2.366
-"""Median of the chi-square distribution with 3 degrees of freedom."""
+"""Median of the chi-square distribution with 3 degrees of freedom (tests use it)."""
 CHI2_3_AGREE = 16.27
 """Chi-square with 3 degrees of freedom at p = 0.001: centres farther apart disagree."""
 AXIS_AGREE_SIGMAS = 3.5

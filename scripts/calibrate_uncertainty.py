@@ -3,11 +3,15 @@
 Runs learned episodes with the raw first-order covariances (``uncertainty_calibrated``
 off) on development seeds, compares every logged estimate of the target (NavCam ones and
 each wrist look's) with the truth, and finds per source kind the factor on the standard
-deviations that makes the errors fit their covariances at the median: the squared
-Mahalanobis error of the centre has the chi-square (3) median, the axis angle over its
-sigma the Rayleigh median. Writes ``perception/weights/uncertainty.json`` for the
-keypoint weights it was measured with (their SHA-256), with the command, the seeds and
-per source the share of estimates beyond the loop's agreement test.
+deviations that makes the errors fit their covariances at the 90th percentile: the
+squared Mahalanobis error of the centre then has the chi-square (3) 90th percentile, the
+axis angle over its sigma the Rayleigh one. Not at the median: the errors' tails are
+heavier than a Gaussian's, and the loop's agreement test must accept nine in ten
+estimates of a tube, not half (calibrated at the median, 27 % of the NavCam stereo
+estimates fell outside the test on development seeds; at the 90th percentile, 7 %).
+Writes ``perception/weights/uncertainty.json`` for the keypoint weights it was measured
+with (their SHA-256), with the command, the seeds and per source the share of estimates
+beyond the loop's agreement test.
 
     python scripts/calibrate_uncertainty.py --seed 100000 --episodes 20 --workers 2 \
         --out-run out/calibration-run
@@ -38,7 +42,6 @@ from perception.uncertainty import (  # noqa: E402
     AXIS_FLOOR_RAD,
     CALIBRATION_FILE,
     CHI2_3_AGREE,
-    CHI2_3_MEDIAN,
     MODEL_FLOOR_M,
     axis_angle_rad,
     source_kind,
@@ -46,7 +49,10 @@ from perception.uncertainty import (  # noqa: E402
 )
 from sim.seeds import SEED_RANGES  # noqa: E402
 
-RAYLEIGH_MEDIAN = float(np.sqrt(2 * np.log(2)))
+QUANTILE = 0.9
+CHI2_3_Q90 = 6.2514
+"""The chi-square (3) distribution's 90th percentile."""
+RAYLEIGH_Q90 = float(np.sqrt(-2 * np.log(1 - QUANTILE)))
 SCENARIOS = ("nominal", "low_sun", "dusty", "occluded", "multi_tube", "high_mast", "mars_yard")
 NEAR_TRUTH_M = 0.10  # estimates of another tube (multi_tube) are left out
 
@@ -86,11 +92,12 @@ def _axis_ratio(s, f: float) -> np.ndarray:
 
 
 def _solve(stat, target: float) -> float:
-    """The factor f in [1e-2, 1e3] where the median statistic (falling in f) is ``target``."""
+    """The factor f in [1e-2, 1e3] where the statistic's :data:`QUANTILE` (falling in f)
+    is ``target``."""
     lo, hi = np.log(1e-2), np.log(1e3)
     for _ in range(60):
         mid = (lo + hi) / 2
-        if float(np.median(stat(np.exp(mid)))) > target:
+        if float(np.quantile(stat(np.exp(mid)), QUANTILE)) > target:
             lo = mid
         else:
             hi = mid
@@ -103,8 +110,8 @@ def calibrate(records: list[dict]) -> dict[str, dict]:
         if len(s) < 8:
             print(f"{kind}: only {len(s)} estimates, left uncalibrated", file=sys.stderr)
             continue
-        fc = _solve(lambda f, s=s: _centre_m2(s, f), CHI2_3_MEDIAN)
-        fa = _solve(lambda f, s=s: _axis_ratio(s, f), RAYLEIGH_MEDIAN)
+        fc = _solve(lambda f, s=s: _centre_m2(s, f), CHI2_3_Q90)
+        fa = _solve(lambda f, s=s: _axis_ratio(s, f), RAYLEIGH_Q90)
         err_mm = np.array([np.linalg.norm(d) for d, *_ in s]) * 1000
         factors[kind] = {
             "centre": round(fc, 4), "axis": round(fa, 4), "n": len(s),
