@@ -54,10 +54,14 @@ class TubeEstimate:
             if cov is None:
                 continue
             cov = np.asarray(cov, dtype=float).reshape(3, 3)
-            if not np.isfinite(cov).all() or np.linalg.eigvalsh((cov + cov.T) / 2).min() < \
-                    -1e-9 * max(1.0, float(np.abs(cov).max())):
+            if not np.isfinite(cov).all():
+                raise ValueError(f"invalid tube estimate: {name} is not finite: {cov}")
+            lam, V = np.linalg.eigh((cov + cov.T) / 2)
+            # Rank-2 axis covariances are singular, and a matrix read back from rounded
+            # JSON can have a slightly negative eigenvalue: clipped, not refused.
+            if lam.min() < -1e-3 * max(float(lam.max()), 1e-30):
                 raise ValueError(f"invalid tube estimate: {name} is not a covariance: {cov}")
-            object.__setattr__(self, name, (cov + cov.T) / 2)
+            object.__setattr__(self, name, V @ np.diag(np.maximum(lam, 0.0)) @ V.T)
 
     @property
     def sigma_centre_m(self) -> np.ndarray | None:
@@ -79,11 +83,16 @@ class TubeEstimate:
                "confidence": round(float(self.confidence), 4), "source": self.source}
         if self.cov_centre is not None:
             out["sigma_centre_mm"] = [round(float(x) * 1000, 3) for x in self.sigma_centre_m]
-            out["cov_centre_mm2"] = np.round(self.cov_centre * 1e6, 4).tolist()
+            out["cov_centre_mm2"] = _significant(self.cov_centre * 1e6)
         if self.cov_axis is not None:
             out["sigma_axis_deg"] = round(self.sigma_axis_deg, 3)
-            out["cov_axis_rad2"] = np.round(self.cov_axis, 8).tolist()
+            out["cov_axis_rad2"] = _significant(self.cov_axis)
         return out
+
+
+def _significant(a: np.ndarray, digits: int = 6) -> list:
+    """A matrix as nested lists of floats with ``digits`` significant digits (JSON)."""
+    return [[float(f"{x:.{digits}g}") for x in row] for row in np.asarray(a, float)]
 
 
 @dataclass(frozen=True)

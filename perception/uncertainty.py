@@ -9,9 +9,11 @@ what they measured (:func:`ray_covariance`).
 
 First-order covariances describe noise, not outliers, so each source's covariance is
 scaled by a factor measured on development seeds (:data:`CALIBRATION_FILE`, written by
-``scripts/calibrate_uncertainty.py``): the factor makes the 90th percentile of that
-source's squared Mahalanobis errors the chi-square (3) one (the tails are heavier than a
-Gaussian's: the agreement test must hold for nine estimates in ten). Calibration is
+``scripts/calibrate_uncertainty.py``): one factor per principal direction of the
+centre's covariance (a first-order covariance gets the shape wrong too), each fitted so
+that 90 % of that source's errors along it lie within 1.645 sigmas (the tails are
+heavier than a Gaussian's: the agreement test must hold for nine estimates in ten), and
+one for the axis. Calibration is
 tied to the keypoint weights it was measured with (their SHA-256); other weights get
 the factor 1 with a warning.
 
@@ -135,12 +137,27 @@ def weights_sha256(path: str | Path) -> str:
 
 
 class Calibration:
-    """Per-source factors on the covariances (``source -> (centre, axis)``)."""
+    """Per-source factors on the standard deviations: ``source -> (centre, axis)``, where
+    ``centre`` holds three factors, one for each principal direction of the centre's
+    covariance from its most certain to its least certain (a first-order covariance
+    gets the shape wrong as well as the size: a top-down view's depth is worse than its
+    residuals say, its position across the axis better)."""
 
-    def __init__(self, factors: dict[str, tuple[float, float]] | None = None,
+    def __init__(self, factors: dict[str, tuple[tuple[float, float, float], float]] | None = None,
                  info: dict | None = None) -> None:
         self.factors = dict(factors or {})
         self.info = info or {}
+
+    @classmethod
+    def from_json(cls, data: dict) -> Calibration:
+        """From ``uncertainty.json``'s content (a scalar centre factor applies to all
+        three directions)."""
+        factors = {}
+        for kind, v in data.get("factors", {}).items():
+            c = v["centre"]
+            c = (float(c),) * 3 if isinstance(c, int | float) else tuple(float(x) for x in c)
+            factors[kind] = (c, float(v["axis"]))
+        return cls(factors, data)
 
     @classmethod
     def for_weights(cls, keypoint_weights: str | Path,
@@ -154,22 +171,23 @@ class Calibration:
                           f"{keypoint_weights}: their uncertainties are not calibrated "
                           "(run scripts/calibrate_uncertainty.py)", stacklevel=2)
             return cls()
-        return cls({k: (float(v["centre"]), float(v["axis"]))
-                    for k, v in data["factors"].items()}, data)
+        return cls.from_json(data)
 
-    def factor(self, source: str) -> tuple[float, float]:
-        """(centre, axis) factors on the standard deviations of ``source`` (a camera
-        name with a suffix is looked up by its generic kind, e.g. ``navcam_left`` ->
-        ``navcam_mono``)."""
-        return self.factors.get(source_kind(source), (1.0, 1.0))
+    def factor(self, source: str) -> tuple[tuple[float, float, float], float]:
+        """(centre factors, axis factor) of ``source`` (a camera name with a suffix is
+        looked up by its generic kind, e.g. ``navcam_left`` -> ``navcam_mono``)."""
+        return self.factors.get(source_kind(source), ((1.0, 1.0, 1.0), 1.0))
 
     def apply(self, est: TubeEstimate) -> TubeEstimate:
         fc, fa = self.factor(est.source)
-        if (fc, fa) == (1.0, 1.0):
+        if fc == (1.0, 1.0, 1.0) and fa == 1.0:
             return est
-        return replace(est, cov_centre=None if est.cov_centre is None else fc**2 *
-                       est.cov_centre, cov_axis=None if est.cov_axis is None else fa**2 *
-                       est.cov_axis)
+        cov_c = None
+        if est.cov_centre is not None:
+            lam, V = np.linalg.eigh(est.cov_centre)
+            cov_c = V @ np.diag(np.maximum(lam, 0.0) * np.square(fc)) @ V.T
+        return replace(est, cov_centre=cov_c,
+                       cov_axis=None if est.cov_axis is None else fa**2 * est.cov_axis)
 
 
 def source_kind(source: str) -> str:

@@ -2,10 +2,12 @@
 
 Runs learned episodes with the raw first-order covariances (``uncertainty_calibrated``
 off) on development seeds, compares every logged estimate of the target (NavCam ones and
-each wrist look's) with the truth, and finds per source kind the factor on the standard
-deviations that makes the errors fit their covariances at the 90th percentile: the
-squared Mahalanobis error of the centre then has the chi-square (3) 90th percentile, the
-axis angle over its sigma the Rayleigh one. Not at the median: the errors' tails are
+each wrist look's) with the truth, and finds per source kind the factors on the standard
+deviations that make the errors fit their covariances at the 90th percentile: one factor
+for each principal direction of the centre's covariance (most certain first; a raw
+covariance gets the shape wrong, not only the size), fitted so that the error along that
+direction over its sigma has |N(0, 1)|'s 90th percentile, and one for the axis, fitted to
+the Rayleigh one. Not at the median: the errors' tails are
 heavier than a Gaussian's, and the loop's agreement test must accept nine in ten
 estimates of a tube, not half (calibrated at the median, 27 % of the NavCam stereo
 estimates fell outside the test on development seeds; at the 90th percentile, 7 %).
@@ -30,6 +32,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import norm
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -50,8 +53,8 @@ from perception.uncertainty import (  # noqa: E402
 from sim.seeds import SEED_RANGES  # noqa: E402
 
 QUANTILE = 0.9
-CHI2_3_Q90 = 6.2514
-"""The chi-square (3) distribution's 90th percentile."""
+NORMAL_Q90 = float(norm.ppf(0.5 + QUANTILE / 2))
+"""|N(0, 1)|'s quantile: a direction's error over its sigma."""
 RAYLEIGH_Q90 = float(np.sqrt(-2 * np.log(1 - QUANTILE)))
 SCENARIOS = ("nominal", "low_sun", "dusty", "occluded", "multi_tube", "high_mast", "mars_yard")
 NEAR_TRUTH_M = 0.10  # estimates of another tube (multi_tube) are left out
@@ -82,13 +85,24 @@ def samples(records: list[dict]) -> dict[str, list[tuple[np.ndarray, np.ndarray,
     return out
 
 
-def _centre_m2(s, f: float) -> np.ndarray:
-    return np.array([d @ np.linalg.solve(f**2 * cov + MODEL_FLOOR_M**2 * np.eye(3), d)
-                     for d, cov, _, _ in s])
+def _components(s) -> tuple[np.ndarray, np.ndarray]:
+    """Per sample, the centre error along its covariance's principal directions (most
+    certain first) and the sigmas there: (N, 3) errors (m), (N, 3) sigmas (m)."""
+    errs, sig = [], []
+    for d, cov, _, _ in s:
+        lam, V = np.linalg.eigh(cov)
+        errs.append(np.abs(V.T @ d))
+        sig.append(np.sqrt(np.maximum(lam, 0.0)))
+    return np.array(errs), np.array(sig)
 
 
 def _axis_ratio(s, f: float) -> np.ndarray:
     return np.array([a / np.sqrt(f**2 * sa**2 + AXIS_FLOOR_RAD**2) for _, _, a, sa in s])
+
+
+def _centre_m2(s, fc: tuple[float, float, float]) -> np.ndarray:
+    errs, sig = _components(s)
+    return np.sum(errs**2 / ((np.asarray(fc) * sig) ** 2 + MODEL_FLOOR_M**2), axis=1)
 
 
 def _solve(stat, target: float) -> float:
@@ -105,23 +119,29 @@ def _solve(stat, target: float) -> float:
 
 
 def calibrate(records: list[dict]) -> dict[str, dict]:
+    """Per source kind: three centre factors (one per principal direction of the raw
+    covariance, most certain first) and an axis factor, with what they were fitted on."""
     factors = {}
     for kind, s in sorted(samples(records).items()):
         if len(s) < 8:
             print(f"{kind}: only {len(s)} estimates, left uncalibrated", file=sys.stderr)
             continue
-        fc = _solve(lambda f, s=s: _centre_m2(s, f), CHI2_3_Q90)
+        errs, sig = _components(s)
+        fc = tuple(_solve(lambda f, e=errs[:, k], g=sig[:, k]: e / np.sqrt((f * g) ** 2
+                                                                             + MODEL_FLOOR_M**2),
+                          NORMAL_Q90) for k in range(3))
         fa = _solve(lambda f, s=s: _axis_ratio(s, f), RAYLEIGH_Q90)
         err_mm = np.array([np.linalg.norm(d) for d, *_ in s]) * 1000
         factors[kind] = {
-            "centre": round(fc, 4), "axis": round(fa, 4), "n": len(s),
+            "centre": [round(f, 4) for f in fc], "axis": round(fa, 4), "n": len(s),
             "error_mm_median": round(float(np.median(err_mm)), 2),
             "error_mm_p90": round(float(np.percentile(err_mm, 90)), 2),
             "outside_agreement_share": round(float(np.mean(
                 (_centre_m2(s, fc) > CHI2_3_AGREE) | (_axis_ratio(s, fa) > AXIS_AGREE_SIGMAS))),
                 3),
         }
-        print(f"{kind:16s} n {len(s):4d}  factor centre {fc:7.3f} axis {fa:7.3f}  "
+        print(f"{kind:16s} n {len(s):4d}  factors centre "
+              f"{' '.join(f'{f:.3f}' for f in fc)} axis {fa:7.3f}  "
               f"error {factors[kind]['error_mm_median']:.1f} / p90 "
               f"{factors[kind]['error_mm_p90']:.1f} mm  outside the agreement test "
               f"{100 * factors[kind]['outside_agreement_share']:.0f} %")
