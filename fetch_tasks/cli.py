@@ -85,12 +85,14 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
         print(f"# {scenario.source}")
         print(yaml.safe_dump(data, sort_keys=False, default_flow_style=None), end="")
         return 0
+    scenarios, suites = sim.available_scenarios(), sim.available_suites()
+    width = max(map(len, [*scenarios, *suites]))
     print("scenarios:")
-    for name in sim.available_scenarios():
-        print(f"  {name:12s} {sim.load_scenario(name).description}")
+    for name in scenarios:
+        print(f"  {name:{width}s} {sim.load_scenario(name).description}")
     print("suites:")
-    for name in sim.available_suites():
-        print(f"  {name:12s} {', '.join(s.name for s in load_suite(name))}")
+    for name in suites:
+        print(f"  {name:{width}s} {', '.join(s.name for s in load_suite(name))}")
     return 0
 
 
@@ -409,6 +411,9 @@ def _finish_recording(parts: Path | None, records: list[dict], recording) -> Non
     path, only, append, spawn = recording
     n, size = finish_recording(parts, records, path, only=only, append=append)
     what = "failed episode" if only == "failures" else "episode"
+    if n == 0 and not path.exists():
+        print(f"rerun recording: none written to {path} (no {what}s to keep)")
+        return
     print(f"rerun recording: {path} ({n} {what}{'s' if n != 1 else ''}"
           f"{' added' if append else ''}, {size / 1e6:.1f} MB); view it with `rerun {path}`")
     if spawn:

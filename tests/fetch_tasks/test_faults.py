@@ -26,6 +26,7 @@ from fetch_tasks.oracle import OracleEstimator
 from fetch_tasks.pickup import Pickup
 from fetch_tasks.runner import EpisodeSpec, run_episodes
 from perception.estimate import TubeEstimate
+from sim.seeds import REPORT_SEED
 
 FAULTY, HEALTHY = 1000, 1001
 
@@ -131,7 +132,7 @@ def test_a_renderer_that_cannot_start_stops_the_run_at_once(monkeypatch, tmp_pat
                  "--workers", "1",
                  "--out", str(out)])
     assert code == 2
-    assert calls == [1000]  # not once per episode
+    assert calls == [REPORT_SEED]  # the first episode; not once per episode
     err = capsys.readouterr().err
     assert "could not start" in err and f"--resume {out}" in err
     assert "Traceback" not in err

@@ -92,7 +92,9 @@ def test_run_records_every_episode_or_only_failures(tmp_path, capsys):
     assert rec["nominal-720"]["/world/terrain"] == rec["nominal-721"]["/world/terrain"] == 1
     assert not (tmp_path / "a" / "rerun-parts").exists()
 
-    # 60 mm of oracle error misses every tube: only failures are kept (both here).
+    # 60 mm of oracle error misses both tubes of seeds 722-723 (60 mm along the axis, as
+    # at 720-721, can still grasp): only the failures are kept.
+    args[args.index("720")] = "722"
     assert main([*args, "--workers", "2", "--oracle-noise", "60,0", "--out", str(tmp_path / "b"),
                  "--rerun",
                  str(tmp_path / "fail.rrd"), "--rerun-only", "failures"]) == 0
