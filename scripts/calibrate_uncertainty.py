@@ -78,8 +78,10 @@ def samples(records: list[dict]) -> dict[str, list[tuple[np.ndarray, np.ndarray,
             if np.linalg.norm(d) > NEAR_TRUTH_M:
                 continue
             cov_c = np.array(e["cov_centre_mm2"]) * 1e-6
-            sigma_a = float(np.sqrt(max(np.linalg.eigvalsh(np.array(e["cov_axis_rad2"]))[-1],
-                                        0.0)))
+            # A stereo estimate whose views gave too few residuals has no axis covariance:
+            # its centre still counts, its axis does not.
+            sigma_a = (float(np.sqrt(max(np.linalg.eigvalsh(np.array(e["cov_axis_rad2"]))[-1],
+                                         0.0))) if "cov_axis_rad2" in e else None)
             out.setdefault(source_kind(e["source"]), []).append(
                 (d, cov_c, axis_angle_rad(np.array(e["axis_world"]), a_true), sigma_a))
     return out
@@ -97,7 +99,9 @@ def _components(s) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _axis_ratio(s, f: float) -> np.ndarray:
-    return np.array([a / np.sqrt(f**2 * sa**2 + AXIS_FLOOR_RAD**2) for _, _, a, sa in s])
+    """Axis error over its calibrated sigma, for the samples that have an axis sigma."""
+    return np.array([a / np.sqrt(f**2 * sa**2 + AXIS_FLOOR_RAD**2) for _, _, a, sa in s
+                     if sa is not None])
 
 
 def _centre_m2(s, fc: tuple[float, float, float]) -> np.ndarray:
@@ -116,6 +120,12 @@ def _solve(stat, target: float) -> float:
         else:
             hi = mid
     return float(np.exp((lo + hi) / 2))
+
+
+def _axis_outside(s, f: float) -> np.ndarray:
+    """Per sample: its axis fails the agreement test (never, without an axis sigma)."""
+    return np.array([sa is not None and a / np.sqrt(f**2 * sa**2 + AXIS_FLOOR_RAD**2)
+                     > AXIS_AGREE_SIGMAS for _, _, a, sa in s])
 
 
 def calibrate(records: list[dict]) -> dict[str, dict]:
@@ -137,7 +147,7 @@ def calibrate(records: list[dict]) -> dict[str, dict]:
             "error_mm_median": round(float(np.median(err_mm)), 2),
             "error_mm_p90": round(float(np.percentile(err_mm, 90)), 2),
             "outside_agreement_share": round(float(np.mean(
-                (_centre_m2(s, fc) > CHI2_3_AGREE) | (_axis_ratio(s, fa) > AXIS_AGREE_SIGMAS))),
+                (_centre_m2(s, fc) > CHI2_3_AGREE) | _axis_outside(s, fa))),
                 3),
         }
         print(f"{kind:16s} n {len(s):4d}  factors centre "
