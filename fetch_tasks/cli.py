@@ -8,9 +8,11 @@ anything else is a bug and keeps its traceback.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -102,6 +104,8 @@ def _parse_noise(text: str) -> tuple[float, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"expected POS_MM,AXIS_DEG such as 5,2 (got {text!r})") from None
+    if not (math.isfinite(pos) and math.isfinite(ax)):
+        raise argparse.ArgumentTypeError(f"errors must be finite numbers (got {text!r})")
     if pos < 0 or ax < 0:
         raise argparse.ArgumentTypeError(f"errors must be >= 0 (got {text!r})")
     return pos, ax
@@ -128,6 +132,20 @@ def _seed(text: str) -> int:
     return value
 
 
+MAX_EPISODES = 10_000
+"""The most episodes per scenario one ``fetchbench run`` plans (its episodes are planned
+up front); a larger study is several runs with other ``--seed`` values."""
+
+
+def _episode_count(text: str) -> int:
+    value = _positive_int(text)
+    if value > MAX_EPISODES:
+        raise argparse.ArgumentTypeError(
+            f"at most {MAX_EPISODES:,} episodes per scenario (got {text}); split a larger "
+            "study into runs with other --seed values")
+    return value
+
+
 _RUN_DEFAULTS = {"episodes": 10, "seed": REPORT_SEED, "estimator": "learned",
                  "oracle_noise": (0.0, 0.0)}
 
@@ -140,13 +158,14 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         "DIR/results.jsonl (one line per episode, streamed), DIR/summary.json and "
         "DIR/summary.md, and prints the success table. Episode i of each scenario uses seed "
         "S+i. A killed or interrupted run is finished with --resume DIR; Ctrl-C stops with "
-        "the summary of what finished.")
+        "the summary of what finished, and so does SIGTERM (exit 143). One run at a time "
+        "writes into a folder (it holds DIR/.lock).")
     which = p.add_mutually_exclusive_group()
     which.add_argument("--scenario", action="append", metavar="NAME_OR_PATH",
                        help="scenario to run (repeatable)")
     which.add_argument("--suite", help="suite to run (default: default)")
-    p.add_argument("--episodes", type=_positive_int, default=None,
-                   help="episodes per scenario (default: 10)")
+    p.add_argument("--episodes", type=_episode_count, default=None,
+                   help=f"episodes per scenario (default: 10, at most {MAX_EPISODES:,})")
     p.add_argument("--seed", type=_seed, default=None,
                    help=f"first seed (default: {REPORT_SEED}, the first report seed; tune on "
                    "the dev seeds instead, see `fetchbench seeds`)")
@@ -201,8 +220,22 @@ def _default_workers() -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from fetch_tasks.runner import sigterm_as_interrupt
+
+    with sigterm_as_interrupt():  # SIGTERM stops the run as Ctrl-C does
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     import sim
-    from fetch_tasks.runner import RunPlan, match_finished, prepare_out_dir, read_results
+    from fetch_tasks.runner import (
+        RunPlan,
+        keep_orphans,
+        lock_out_dir,
+        prepare_out_dir,
+        read_results,
+        split_finished,
+    )
 
     if args.resume is not None:
         given = [flag for flag, value in (
@@ -219,18 +252,36 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise sim.FetchbenchError(
                 f"--resume DIR finishes the run in DIR with the options stored in "
                 f"DIR/config.json; drop {', '.join(given)} (only --workers may change)")
+        # Held until the run ends (released by the kernel however it ends).
+        lock = lock_out_dir(args.resume) if (args.resume / "config.json").is_file() else None
         plan = RunPlan.load(args.resume)
+        if plan.episodes > MAX_EPISODES:
+            raise sim.FetchbenchError(
+                f"cannot resume {args.resume}: its config.json plans {plan.episodes:,} "
+                f"episodes per scenario, more than the {MAX_EPISODES:,} a run may")
         compare = _load_compare(args.compare)
         recording = _recording_options(args, args.resume, append=True)
         specs = plan.specs()
         records, unreadable = read_results(args.resume / "results.jsonl")
-        finished = match_finished(specs, records)
+        finished, left = split_finished(specs, records)
+        if left:  # set aside before results.jsonl is rewritten without them
+            path = keep_orphans(args.resume, [rec for rec, _ in left])
+            why = Counter(reason for _, reason in left)
+            parts = [f"{why['outside']} outside it"] if why["outside"] else []
+            if why["duplicate"]:
+                parts.append(f"{why['duplicate']} duplicate{'s' if why['duplicate'] > 1 else ''}")
+            print(f"kept {len(left)} finished line{'s' if len(left) > 1 else ''} that do not "
+                  f"fit the plan ({', '.join(parts)}) in {path}")
         note = (f" (dropped {unreadable} unreadable line{'s' if unreadable > 1 else ''} of "
                 "results.jsonl: a kill tore it)") if unreadable else ""
         print(f"resuming {args.resume}: {len(finished)} of {len(specs)} episodes finished, "
               f"running the other {len(specs) - len(finished)}{note}")
-        return _execute_run(args.resume, plan, args.workers or plan.workers, finished,
-                            compare, recording)
+        try:
+            return _execute_run(args.resume, plan, args.workers or plan.workers, finished,
+                                compare, recording)
+        finally:
+            if lock is not None:
+                lock.close()
 
     for key, value in _RUN_DEFAULTS.items():
         if getattr(args, key) is None:
@@ -244,11 +295,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     recording = _recording_options(args, args.out)
     compare = _load_compare(args.compare)
     estimator = _estimator_config(args)  # bad options stop before the folder is made
-    prepare_out_dir(args.out, args.force, resumable=True)
-    plan = RunPlan(tuple(scenarios), estimator, args.episodes, args.seed,
-                   args.workers or _default_workers())
-    plan.save(args.out)
-    return _execute_run(args.out, plan, plan.workers, {}, compare, recording)
+    with prepare_out_dir(args.out, args.force, resumable=True):  # the folder's lock
+        plan = RunPlan(tuple(scenarios), estimator, args.episodes, args.seed,
+                       args.workers or _default_workers())
+        plan.save(args.out)
+        return _execute_run(args.out, plan, plan.workers, {}, compare, recording)
 
 
 def _recording_options(args: argparse.Namespace, out: Path, *, append: bool = False):
@@ -341,7 +392,8 @@ def _optional(what: str, out: Path, draw) -> bool:
 
 def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dict],
                  compare: tuple[Path, list[dict]] | None = None, recording=None) -> int:
-    """Runs (the rest of) ``plan`` in ``out`` and writes its summary; 130 after Ctrl-C.
+    """Runs (the rest of) ``plan`` in ``out`` and writes its summary; 130 after Ctrl-C,
+    143 after SIGTERM (the summary of what finished is written in both cases).
 
     What must not be lost is written first (``results.jsonl``, ``summary.json``,
     ``summary.md``, the merged recording); then the plots and the ``--compare``
@@ -349,8 +401,18 @@ def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dic
 
     ``compare``: (DIR, its records) from :func:`_load_compare`;
     ``recording``: (file, only, append, spawn) from :func:`_recording_options`, or None."""
+    import signal
+
     import sim
     from fetch_tasks.runner import RunInterrupted, run_episodes, summary_table, write_summary
+
+    def summarise(records: list[dict], meta: dict) -> dict:
+        try:
+            return write_summary(out, records, meta)
+        except sim.FetchbenchError as exc:  # a full disk: the results are safe
+            raise sim.FetchbenchError(
+                f"{exc}; the finished episodes are kept in {out}/results.jsonl: once fixed, "
+                f"`fetchbench run --resume {out}` writes the summary") from None
 
     specs, meta = plan.specs(), plan.meta()
     parts = out / "rerun-parts" if recording else None
@@ -359,21 +421,23 @@ def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dic
                                record_dir=parts)
     except RunInterrupted as stop:
         kept = [stop.records[i] for i in sorted(stop.records)]
-        summary = write_summary(out, kept, {**meta, "interrupted": True,
-                                            "finished": len(kept), "planned": len(specs)})
+        name = signal.Signals(stop.signum).name
+        summary = summarise(kept, {**meta, "interrupted": True, "signal": name,
+                                   "finished": len(kept), "planned": len(specs)})
         _finish_recording(parts, kept, recording)
         print(summary_table(summary))
         _draw_plots(out, kept)
-        print(f"fetchbench run: interrupted: {len(kept)} of {len(specs)} episodes finished, "
+        how = "interrupted" if stop.signum == signal.SIGINT else f"terminated ({name})"
+        print(f"fetchbench run: {how}: {len(kept)} of {len(specs)} episodes finished, "
               f"kept in {out}/results.jsonl (summary: {out}/summary.json); "
               f"`fetchbench run --resume {out}` runs the other {len(specs) - len(kept)}",
               file=sys.stderr)
-        return 130
+        return 128 + stop.signum
     except sim.RenderError as exc:
         raise sim.RenderError(f"{exc} The episodes that finished are kept in "
                               f"{out}/results.jsonl; once fixed, `fetchbench run --resume "
                               f"{out}` runs the rest.") from None
-    summary = write_summary(out, records, meta)
+    summary = summarise(records, meta)
     print(summary_table(summary))
     _finish_recording(parts, records, recording)
     plots = _draw_plots(out, records)
@@ -406,10 +470,15 @@ def _finish_recording(parts: Path | None, records: list[dict], recording) -> Non
     """Merges the per-episode recordings into the --rerun file (and opens the viewer)."""
     if recording is None or parts is None:
         return
+    import sim
     from fetch_tasks.recording import finish_recording, spawn_viewer
 
     path, only, append, spawn = recording
-    n, size = finish_recording(parts, records, path, only=only, append=append)
+    try:
+        n, size = finish_recording(parts, records, path, only=only, append=append)
+    except OSError as exc:
+        raise sim.FetchbenchError(f"cannot write the recording {path}: "
+                                  f"{exc.strerror or exc}") from None
     what = "failed episode" if only == "failures" else "episode"
     if n == 0 and not path.exists():
         print(f"rerun recording: none written to {path} (no {what}s to keep)")
@@ -464,14 +533,14 @@ def _cmd_tolerance(args: argparse.Namespace) -> int:
     scenario = sim.load_scenario(args.scenario)
     grid = ToleranceGrid(_float_list(args.position_mm, "--position-mm"),
                          _float_list(args.axis_deg, "--axis-deg"))
-    prepare_out_dir(args.out, args.force)
-    seeds = list(range(args.seed, args.seed + args.episodes))
-    rows = sweep(scenario, seeds, grid, workers=args.workers)
-    meta = {"scenario": scenario.name, "seeds": [seeds[0], seeds[-1]],
-            "position_mm": grid.position_mm, "axis_deg": grid.axis_deg,
-            "title": f"{scenario.name}: pick success vs oracle error "
-                     f"(seeds {seeds[0]}-{seeds[-1]})"}
-    files = write_outputs(args.out, rows, grid, meta)
+    with prepare_out_dir(args.out, args.force):  # the folder's lock
+        seeds = list(range(args.seed, args.seed + args.episodes))
+        rows = sweep(scenario, seeds, grid, workers=args.workers)
+        meta = {"scenario": scenario.name, "seeds": [seeds[0], seeds[-1]],
+                "position_mm": grid.position_mm, "axis_deg": grid.axis_deg,
+                "title": f"{scenario.name}: pick success vs oracle error "
+                         f"(seeds {seeds[0]}-{seeds[-1]})"}
+        files = write_outputs(args.out, rows, grid, meta)
     print(f"wrote {', '.join(str(f) for f in files)}")
     return 0
 
@@ -521,9 +590,14 @@ def main(argv: list[str] | None = None) -> int:
     except FetchbenchError as exc:
         print(f"fetchbench {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"fetchbench {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM where a command turns it into one
+        import signal
+
+        signum = getattr(exc, "signum", signal.SIGINT)
+        how = "interrupted" if signum == signal.SIGINT else \
+            f"terminated ({signal.Signals(signum).name})"
+        print(f"fetchbench {args.command}: {how}", file=sys.stderr)
+        return 128 + signum
     except BrokenPipeError:  # output piped into e.g. `head`: stop quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0

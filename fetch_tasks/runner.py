@@ -13,29 +13,49 @@ What goes wrong stays contained:
   ``detail`` and the run goes on; only a renderer that cannot start
   (:class:`~sim.errors.RenderError`) stops the run, since every later episode
   would fail the same way;
-- Ctrl-C raises :class:`RunInterrupted` carrying the finished records (workers
-  ignore SIGINT; the parent stops them), and a worker that dies stops the run
-  with a :class:`~sim.errors.FetchbenchError`; finished lines stay on disk in
-  both cases;
+- Ctrl-C, and SIGTERM inside :func:`sigterm_as_interrupt`, raise
+  :class:`RunInterrupted` carrying the finished records (workers ignore both
+  signals; the parent stops them, and a worker dies with its parent), and a
+  worker that dies stops the run with a :class:`~sim.errors.FetchbenchError`;
+  finished lines stay on disk in both cases;
+- a file that cannot be written (full disk, read-only folder) stops the run
+  with a :class:`~sim.errors.FetchbenchError` naming it; ``config.json`` and the
+  summaries are replaced atomically, and the results stream loses at most its
+  last line;
 - ``run_episodes(..., finished=...)`` resumes: it keeps records read back with
-  :func:`read_results` (a line torn by a kill is dropped) and runs the rest.
+  :func:`read_results` (a line torn by a kill is dropped) and runs the rest;
+  :func:`split_finished` also returns the lines that fit no episode of the plan,
+  for :func:`keep_orphans` to set aside;
+- :func:`prepare_out_dir` locks the output folder (``DIR/.lock``) for the run's
+  lifetime, so two runs cannot mix their files.
+
+Every JSON file is strict JSON: a non-finite number in a record or a summary
+becomes ``null``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
+import errno
+import fcntl
 import json
+import math
 import os
 import signal
+import sys
+import threading
+import time
 import traceback
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass
 from multiprocessing import get_context
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 from tqdm import tqdm
@@ -84,7 +104,12 @@ class RunPlan:
         config = {**self.meta(), "scenario_files": [sc.source for sc in self.scenarios],
                   "estimator_config": asdict(self.estimator),
                   "scenario_configs": [sc.model_dump(mode="json") for sc in self.scenarios]}
-        (out_dir / "config.json").write_text(json.dumps(config, indent=1) + "\n")
+        try:
+            text = strict_json(config, indent=1, nulls=False)
+        except ValueError as exc:
+            raise FetchbenchError(f"cannot write {out_dir / 'config.json'}: {exc} (every "
+                                  "option must be a finite number)") from None
+        write_text_atomic(out_dir / "config.json", text + "\n")
 
     @classmethod
     def load(cls, out_dir: Path) -> RunPlan:
@@ -127,16 +152,46 @@ def wilson_interval(successes: int, n: int) -> tuple[float, float]:
     return (float(ci.low), float(ci.high))
 
 
+class Terminated(KeyboardInterrupt):  # noqa: N818 (it is a KeyboardInterrupt)
+    """SIGTERM arrived inside :func:`sigterm_as_interrupt`; handled as Ctrl-C is."""
+
+    signum = signal.SIGTERM
+
+
 class RunInterrupted(KeyboardInterrupt):  # noqa: N818 (it is a KeyboardInterrupt)
-    """Ctrl-C stopped :func:`run_episodes`.
+    """Ctrl-C (or SIGTERM, see :func:`sigterm_as_interrupt`) stopped :func:`run_episodes`.
 
     Attributes:
         records: spec index -> record of every episode that finished (all on disk).
+        signum: the signal that stopped the run (SIGINT for Ctrl-C).
     """
 
-    def __init__(self, records: dict[int, dict]) -> None:
+    def __init__(self, records: dict[int, dict], signum: int = signal.SIGINT) -> None:
         super().__init__(f"interrupted after {len(records)} finished episodes")
         self.records = records
+        self.signum = signum
+
+
+def _raise_terminated(signum: int, frame) -> None:
+    # The first SIGTERM stops the run; later ones must not tear the summary being written
+    # (a scheduler that will not wait sends SIGKILL next).
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise Terminated()
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Inside, SIGTERM (``timeout``, ``docker stop``, batch schedulers) raises
+    :class:`Terminated` in the main thread, as Ctrl-C raises KeyboardInterrupt; the
+    previous handler is restored on leaving. Elsewhere than the main thread, a no-op."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def episode_key(record: dict) -> tuple[str, int, str]:
@@ -190,12 +245,40 @@ def _run_one(spec: EpisodeSpec, record_dir: Path | None = None) -> dict:
         release_freed_memory()
 
 
-def _init_worker() -> None:
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Ends this worker when the parent process dies, even by SIGKILL, so that no worker
+    is left orphaned (blocked on its pipe to a dead parent)."""
+    armed = False
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            armed = libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0
+        except (OSError, AttributeError):
+            armed = False
+    if os.getppid() != parent_pid:  # the parent died before the signal was armed
+        os._exit(1)
+    if not armed:  # elsewhere: watch the parent
+        def watch() -> None:
+            while os.getppid() == parent_pid:
+                time.sleep(1.0)
+            os._exit(1)
+
+        threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def _init_worker(parent_pid: int | None = None) -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     # One thread per worker: processes, not threads, share the cores.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    # Ctrl-C reaches the whole process group; the parent alone handles it and stops us.
+    # Ctrl-C reaches the whole process group, and so may SIGTERM (`timeout`, a scheduler
+    # killing the group); the parent alone handles them and stops us (with SIGKILL).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    if parent_pid is not None:
+        _die_with_parent(parent_pid)
 
 
 def read_results(path: Path) -> tuple[list[dict], int]:
@@ -221,26 +304,106 @@ def read_results(path: Path) -> tuple[list[dict], int]:
     return records, bad
 
 
-def match_finished(specs: list[EpisodeSpec], records: list[dict]) -> dict[int, dict]:
-    """Spec index -> record for the records that belong to ``specs`` (first one wins)."""
+def split_finished(specs: list[EpisodeSpec], records: list[dict]
+                   ) -> tuple[dict[int, dict], list[tuple[dict, str]]]:
+    """The records that belong to ``specs`` and those that do not.
+
+    Returns:
+        (spec index -> record, the first record of an episode winning;
+        [(record, why)] for the others, ``why`` being ``'outside'`` (no episode of the
+        plan has its scenario, seed and estimator) or ``'duplicate'`` (its episode already
+        has a record)).
+    """
     slots: dict[tuple[str, int, str], list[int]] = {}
     for i, spec in enumerate(specs):
         slots.setdefault(_spec_key(spec), []).append(i)
     finished: dict[int, dict] = {}
+    left: list[tuple[dict, str]] = []
     for rec in records:
         free = slots.get(episode_key(rec))
         if free:
             finished[free.pop(0)] = rec
-    return finished
+        else:
+            left.append((rec, "outside" if free is None else "duplicate"))
+    return finished, left
+
+
+def match_finished(specs: list[EpisodeSpec], records: list[dict]) -> dict[int, dict]:
+    """Spec index -> record for the records that belong to ``specs`` (first one wins)."""
+    return split_finished(specs, records)[0]
+
+
+ORPHANS_NAME = "results.orphaned.jsonl"
+
+
+def keep_orphans(out_dir: Path, records: list[dict]) -> Path:
+    """Appends ``records`` (finished lines that fit no episode of the plan) to
+    ``out_dir/results.orphaned.jsonl`` before ``results.jsonl`` is rewritten without them.
+
+    Raises:
+        FetchbenchError: the file cannot be written (``results.jsonl`` is untouched).
+    """
+    path = out_dir / ORPHANS_NAME
+    try:
+        with open(path, "ab", buffering=0) as f:
+            _write_all(f, "".join(strict_json(r) + "\n" for r in records).encode())
+            os.fsync(f.fileno())
+    except OSError as exc:
+        raise _cannot_write(path, exc) from None
+    return path
+
+
+def finite_or_null(obj):
+    """``obj`` with every NaN or infinite float (in dicts, lists, tuples) replaced by None."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: finite_or_null(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [finite_or_null(v) for v in obj]
+    return obj
+
+
+def strict_json(obj, *, nulls: bool = True, **kwargs) -> str:
+    """``json.dumps`` that writes only JSON: non-finite floats become null (``nulls``)
+    or raise ValueError (``nulls=False``), never a bare NaN or Infinity."""
+    return json.dumps(finite_or_null(obj) if nulls else obj, allow_nan=False, **kwargs)
+
+
+def _cannot_write(path: Path, exc: OSError) -> FetchbenchError:
+    return FetchbenchError(f"cannot write {path}: {exc.strerror or exc}")
+
+
+def _write_all(f, data: bytes) -> None:
+    """Writes all of ``data`` to an unbuffered file (a raw write may stop short)."""
+    view = memoryview(data)
+    while view:
+        n = f.write(view)
+        view = view[n if n is not None else len(view):]
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Replaces ``path`` with ``text`` all at once: a full disk or a kill leaves the old
+    file (or none), never a torn or empty one.
+
+    Raises:
+        FetchbenchError: it cannot be written (the message names the file and why).
+    """
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise _cannot_write(path, exc) from None
 
 
 def _write_atomic(path: Path, records: list[dict]) -> None:
-    tmp = path.with_suffix(".jsonl.tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write("".join(json.dumps(r) + "\n" for r in records))
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    write_text_atomic(path, "".join(strict_json(r) + "\n" for r in records))
 
 
 def _stop_pool(pool: ProcessPoolExecutor) -> None:
@@ -250,7 +413,7 @@ def _stop_pool(pool: ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in processes:  # ProcessPoolExecutor has no public terminate before 3.14
         if proc.is_alive():
-            proc.terminate()
+            proc.kill()  # not terminate(): the workers ignore SIGTERM
     for proc in processes:
         proc.join(timeout=10)
 
@@ -273,24 +436,41 @@ def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
             (:func:`fetch_tasks.recording.part_path`; merged by the caller).
 
     Raises:
-        RunInterrupted: Ctrl-C; carries the finished records.
+        RunInterrupted: Ctrl-C (or SIGTERM in :func:`sigterm_as_interrupt`); carries the
+            finished records.
         RenderError: the renderer cannot start (the run stops at once).
-        FetchbenchError: a worker process died.
+        FetchbenchError: a worker process died, or ``results.jsonl`` cannot be written
+            (a full disk: what is on disk resumes).
     """
-    out_dir.mkdir(parents=True, exist_ok=True)
     results_path = out_dir / "results.jsonl"
-    records: dict[int, dict] = dict(finished or {})
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _cannot_write(results_path, exc) from None
+    records: dict[int, dict] = {i: finite_or_null(r) for i, r in (finished or {}).items()}
     # Start the file from the kept records only: drops a line a kill tore in half.
     _write_atomic(results_path, [records[i] for i in sorted(records)])
     todo = [i for i in range(len(specs)) if i not in records]
     bar = tqdm(total=len(specs), initial=len(records), desc="episodes", unit="ep",
                disable=not progress, dynamic_ncols=True)
     try:
-        with open(results_path, "a", encoding="utf-8") as f:
+        try:
+            # Unbuffered: each line is on disk when written, and a full disk fails
+            # that write, not a later flush.
+            f = open(results_path, "ab", buffering=0)
+        except OSError as exc:
+            raise _cannot_write(results_path, exc) from None
+        with f:
             def done(i: int, rec: dict) -> None:
+                rec = finite_or_null(rec)
+                try:
+                    _write_all(f, (strict_json(rec) + "\n").encode())
+                except OSError as exc:
+                    raise FetchbenchError(
+                        f"cannot write {results_path}: {exc.strerror or exc}; the "
+                        f"{len(records)} episodes finished before are kept there: once "
+                        f"fixed, `fetchbench run --resume {out_dir}` runs the rest") from None
                 records[i] = rec
-                f.write(json.dumps(rec) + "\n")
-                f.flush()
                 if on_record is not None:
                     on_record(i, rec)
                 ok = sum(r["success"] for r in records.values())
@@ -302,12 +482,16 @@ def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
                     done(i, _run_one(specs[i], record_dir))
             else:
                 _run_pool(specs, todo, workers, done, out_dir, record_dir)
-    except KeyboardInterrupt:
-        raise RunInterrupted(records) from None
+    except KeyboardInterrupt as exc:
+        raise RunInterrupted(records, getattr(exc, "signum", signal.SIGINT)) from None
     finally:
         bar.close()
     ordered = [records[i] for i in range(len(specs))]
-    _write_atomic(results_path, ordered)
+    try:
+        _write_atomic(results_path, ordered)  # in episode order; the streamed file stays
+    except FetchbenchError as exc:
+        raise FetchbenchError(f"{exc}; every episode finished and is kept there: once fixed, "
+                              f"`fetchbench run --resume {out_dir}` writes the rest") from None
     return ordered
 
 
@@ -316,7 +500,7 @@ def _run_pool(specs: list[EpisodeSpec], todo: list[int], workers: int,
               record_dir: Path | None = None) -> None:
     ctx = get_context("spawn")  # EGL contexts and MuJoCo state do not survive fork
     pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
-                               initializer=_init_worker)
+                               initializer=_init_worker, initargs=(os.getpid(),))
     n_done = 0
     try:
         futures = {pool.submit(_run_one, specs[i], record_dir): i for i in todo}
@@ -447,23 +631,84 @@ def summary_table(summary: dict) -> str:
     return "\n".join(rows)
 
 
-def prepare_out_dir(out_dir: Path, force: bool, *, resumable: bool = False) -> None:
-    """Refuses to overwrite results unless ``force``.
+LOCK_NAME = ".lock"
+
+
+def lock_out_dir(out_dir: Path) -> IO:
+    """Takes ``out_dir/.lock`` (an exclusive ``flock``, not waiting) for as long as the
+    returned file stays open; the kernel drops it when the process ends, however it ends.
+
+    The lock file is left in place: deleting it would let a third run lock a new file
+    while a second still holds the old one.
+
+    Raises:
+        FetchbenchError: another process holds the folder, or it cannot be written.
+    """
+    path = out_dir / LOCK_NAME
+    try:
+        f = open(path, "a")  # noqa: SIM115 (held open for the run's lifetime)
+    except OSError as exc:
+        raise FetchbenchError(f"cannot write to {out_dir}: {exc.strerror or exc}") from None
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        f.close()
+        if exc.errno in (errno.EAGAIN, errno.EACCES):
+            raise FetchbenchError(
+                f"{out_dir} is in use by another `fetchbench run` (it holds {path}); wait "
+                "for that run to end, or choose another --out") from None
+        raise FetchbenchError(f"cannot lock {path}: {exc.strerror or exc}") from None
+    return f
+
+
+def describe_out_dir(out_dir: Path) -> str:
+    """What a non-empty output folder holds, in words: its result count, or its files."""
+    records, _ = read_results(out_dir / "results.jsonl")
+    if records:
+        n = len(records)
+        return f"{out_dir} already holds results ({n} episode{'s' if n != 1 else ''} in " \
+               "results.jsonl)"
+    names = sorted(p.name for p in out_dir.iterdir() if p.name != LOCK_NAME)
+    shown = [f"{name} (empty)" if (out_dir / name).is_file() and
+             (out_dir / name).stat().st_size == 0 else name for name in names[:5]]
+    more = f" and {len(names) - 5} more" if len(names) > 5 else ""
+    return f"{out_dir} holds no results but is not empty ({', '.join(shown)}{more})"
+
+
+def prepare_out_dir(out_dir: Path, force: bool, *, resumable: bool = False) -> IO:
+    """Creates and locks ``out_dir`` (:func:`lock_out_dir`); refuses a non-empty one
+    unless ``force``, which deletes the results of the run there.
 
     Args:
         resumable: the command has ``--resume DIR``; the refusal mentions it.
+
+    Returns:
+        The lock: keep it open for the run's lifetime.
+
+    Raises:
+        FetchbenchError: not a folder, cannot be created, in use, or not empty.
     """
     if out_dir.exists() and not out_dir.is_dir():
         raise FetchbenchError(f"{out_dir} exists and is not a folder")
-    if out_dir.is_dir() and any(out_dir.iterdir()):
-        if not force:
-            resume = (f"; if a run there was killed or interrupted, `--resume {out_dir}` "
-                      "finishes it") if resumable else ""
-            raise FetchbenchError(f"{out_dir} already holds results; choose another --out or "
-                                  f"pass --force to replace them{resume}")
-        for name in ("results.jsonl", "summary.json", "summary.md"):
-            (out_dir / name).unlink(missing_ok=True)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise FetchbenchError(f"cannot create --out {out_dir}: {exc.strerror or exc}") \
+            from None
+    lock = lock_out_dir(out_dir)
+    try:
+        if any(p.name != LOCK_NAME for p in out_dir.iterdir()):
+            if not force:
+                resume = (f"; if a run there was killed or interrupted, `--resume {out_dir}` "
+                          "finishes it") if resumable else ""
+                raise FetchbenchError(f"{describe_out_dir(out_dir)}; choose another --out or "
+                                      f"pass --force to replace its results{resume}")
+            for name in ("results.jsonl", ORPHANS_NAME, "summary.json", "summary.md"):
+                (out_dir / name).unlink(missing_ok=True)
+    except BaseException:
+        lock.close()
+        raise
+    return lock
 
 
 def write_summary(out_dir: Path, records: list[dict], meta: dict) -> dict:
@@ -472,13 +717,13 @@ def write_summary(out_dir: Path, records: list[dict], meta: dict) -> dict:
     Plots are not drawn here: they are optional extras that the caller draws after
     everything that must not be lost (results, summary, recording) is on disk.
     """
-    summary = summarise(records)
-    (out_dir / "summary.json").write_text(json.dumps({"meta": meta, "scenarios": summary},
-                                                     indent=1) + "\n")
+    summary = finite_or_null(summarise(records))
+    write_text_atomic(out_dir / "summary.json",
+                      strict_json({"meta": meta, "scenarios": summary}, indent=1) + "\n")
     stages = stage_table(summary)
     if stages:
         stages = f"\nPer stage (medians over the episodes that reached it):\n\n{stages}\n"
-    (out_dir / "summary.md").write_text(
-        f"# fetchbench run\n\n{meta.get('description', '')}\n\n{summary_table(summary)}\n"
-        f"{stages}")
+    write_text_atomic(out_dir / "summary.md",
+                      f"# fetchbench run\n\n{meta.get('description', '')}\n\n"
+                      f"{summary_table(summary)}\n{stages}")
     return summary

@@ -3,6 +3,7 @@ worker stop cleanly with what finished kept on disk."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -148,3 +149,100 @@ def test_a_busy_folder_points_to_force_and_resume(tmp_path, capsys):
     assert main([*RUN, "--episodes", "1", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "--force" in err and f"--resume {tmp_path}" in err
+
+
+_STAND_IN_RUN = '''
+"""fetchbench with stand-in episodes (0.4 s each, no scene): what the signals meet."""
+import sys
+import time
+
+import fetch_tasks.runner as runner
+from fetch_tasks.episode import Outcome
+
+
+def slow_episode(scenario, seed, config, **_):
+    time.sleep(0.4)
+    return Outcome(scenario.name, seed, config.label(), True, None, "stand-in")
+
+
+runner.run_episode = slow_episode  # in the spawned workers too: they import this file
+if __name__ == "__main__":
+    from fetch_tasks.cli import main
+
+    sys.exit(main(sys.argv[1:]))
+'''
+
+
+def _stand_in_run(tmp_path: Path, out: Path, episodes: int) -> subprocess.Popen:
+    script = tmp_path / "stand_in_run.py"
+    script.write_text(_STAND_IN_RUN)
+    return subprocess.Popen([sys.executable, str(script), *RUN, "--episodes", str(episodes),
+                             "--workers", "2", "--out", str(out)], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True, preexec_fn=_default_sigint)
+
+
+def _gone(pids: list[int], timeout_s: float = 10) -> bool:
+    """Whether every pid has exited (a zombie waiting for its reaper counts as gone)."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        alive = []
+        for pid in pids:
+            try:
+                state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+            except OSError:
+                continue
+            if state != "Z":
+                alive.append(pid)
+        if not alive:
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def _kill(pids: list[int]) -> None:
+    for pid in pids:  # leave no process behind, even when the test fails
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
+
+
+def test_sigterm_stops_like_ctrl_c_and_leaves_no_worker(tmp_path):
+    out = tmp_path / "run"
+    proc = _stand_in_run(tmp_path, out, episodes=60)
+    workers: list[int] = []
+    try:
+        _wait_for_lines(out / "results.jsonl", 1, proc)
+        workers = _workers_of(proc.pid)
+        assert len(workers) == 2
+        proc.send_signal(signal.SIGTERM)  # the parent alone, as `docker stop` does
+        proc.wait(timeout=60)
+        stdout, stderr = proc.communicate(timeout=10)  # hangs if a worker holds the pipes
+        assert proc.returncode == 143, stderr
+        assert "Traceback" not in stderr
+        k = len(read_results(out / "results.jsonl")[0])
+        assert 1 <= k < 60
+        assert f"terminated (SIGTERM): {k} of 60 episodes finished" in stderr
+        assert f"| nominal | {k} |" in stdout
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["meta"]["interrupted"] is True
+        assert summary["meta"]["signal"] == "SIGTERM"
+        assert summary["scenarios"]["all"]["episodes"] == k
+        assert _gone(workers), "worker processes outlived the run"
+    finally:
+        _kill([proc.pid, *workers])
+
+
+def test_workers_die_with_their_parent(tmp_path):
+    out = tmp_path / "run"
+    proc = _stand_in_run(tmp_path, out, episodes=60)
+    workers: list[int] = []
+    try:
+        _wait_for_lines(out / "results.jsonl", 1, proc)
+        workers = _workers_of(proc.pid)
+        assert len(workers) == 2
+        os.kill(proc.pid, signal.SIGKILL)  # the parent alone: nothing can clean up after it
+        proc.wait(timeout=30)
+        assert _gone(workers), "orphaned workers are still alive"
+    finally:
+        _kill([proc.pid, *workers])
+        proc.communicate(timeout=10)
