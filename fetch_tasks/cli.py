@@ -36,19 +36,18 @@ def _add_render(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=_seed, default=0, help="scene seed (default: 0)")
     p.add_argument("--out", type=Path, default=Path("out/render"),
                    help="output folder (default: out/render)")
-    p.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")
+    p.add_argument("--force", action="store_true",
+                   help="replace an earlier snapshot in --out (other files are never deleted)")
     p.set_defaults(func=_cmd_render)
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
     import sim
-    from sim.snapshot import write_snapshot
+    from sim.snapshot import check_out_dir, write_snapshot
 
     scenario = sim.load_scenario(args.scenario)
     out = Path(args.out)
-    if out.is_dir() and any(out.iterdir()) and not args.force:
-        raise sim.FetchbenchError(f"{out} is not empty; choose another --out or pass --force "
-                                  "to overwrite it")
+    check_out_dir(out, args.force)  # before the scene is built
     # The renderer first: without one (no EGL) the command stops before building anything.
     nav, wrist = scenario.navcam, scenario.wrist_camera
     with sim.Renderer(max_width=max(nav.width, wrist.width),

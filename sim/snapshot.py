@@ -55,25 +55,78 @@ def capture(world: World, renderer: Renderer) -> dict[str, CameraShot]:
     return shots
 
 
+def snapshot_files() -> list[str]:
+    """Names of the files :func:`write_snapshot` writes (all of them, every time)."""
+    per_camera = ("{}.png", "{}_depth.npy", "{}_depth.png", "{}_seg.png",
+                  "{}_seg_preview.png", "{}_truth.png")
+    return [*(f.format(c) for c in CAMERAS for f in per_camera), "montage.png", "truth.json"]
+
+
+_TMP_PREFIX = ".fetchbench-render-"
+
+
+def _foreign_entries(out_dir: Path) -> list[str]:
+    """Entries of ``out_dir`` that are not a snapshot's own files (sorted names)."""
+    ours = set(snapshot_files())
+    foreign = []
+    for entry in out_dir.iterdir():
+        mine = (entry.name in ours and entry.is_file() and not entry.is_symlink()) or (
+            entry.name.startswith(_TMP_PREFIX) and entry.is_dir() and not entry.is_symlink())
+        if not mine:
+            foreign.append(entry.name)
+    return sorted(foreign)
+
+
+def check_out_dir(out_dir: str | Path, force: bool) -> None:
+    """Refuses an output folder :func:`write_snapshot` may not write to.
+
+    ``force`` lets a new snapshot replace an old one; it never deletes anything else.
+
+    Raises:
+        FetchbenchError: ``out_dir`` is not a folder, or holds files and ``force`` is
+            False, or holds anything but a snapshot's own files.
+    """
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise FetchbenchError(f"{out_dir} exists and is not a folder")
+    if not out_dir.is_dir() or not any(out_dir.iterdir()):
+        return
+    where = out_dir.resolve()
+    foreign = _foreign_entries(out_dir)
+    if foreign:
+        named = ", ".join(repr(n[:60]) for n in foreign[:2])
+        more = f" and {len(foreign) - 2} more" if len(foreign) > 2 else ""
+        raise FetchbenchError(
+            f"{where} is not empty and holds entries fetchbench did not write ({named}{more}); "
+            "--force replaces only an earlier snapshot's own files and never deletes "
+            "anything else: choose another --out or move those entries away")
+    if not force:
+        raise FetchbenchError(f"{where} is not empty; choose another --out or pass --force "
+                              "to overwrite it")
+
+
 def write_snapshot(world: World, renderer: Renderer, out_dir: str | Path, *,
                    force: bool = False) -> list[Path]:
     """Renders the three cameras and writes images, depth, segmentation and ``truth.json``.
 
     Files appear only when all of them were written: they are rendered into a
-    temporary folder beside ``out_dir`` and moved into place at the end.
+    temporary folder (inside ``out_dir`` when it exists, else beside it) and moved
+    into place at the end. ``force`` replaces an earlier snapshot's files; a folder
+    holding anything else is refused (see :func:`check_out_dir`).
 
     Raises:
-        FetchbenchError: ``out_dir`` holds files and ``force`` is False.
+        FetchbenchError: ``out_dir`` holds files and ``force`` is False, or holds
+            files a snapshot does not write.
     """
     out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise FetchbenchError(f"{out_dir} exists and is not a folder")
-    if out_dir.is_dir() and any(out_dir.iterdir()) and not force:
-        raise FetchbenchError(f"{out_dir} is not empty; choose another --out or pass --force "
-                              "to overwrite it")
+    check_out_dir(out_dir, force)
     shots = capture(world, renderer)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    existed = out_dir.is_dir()
+    if existed:  # `--out .` included: the folder itself stays, only its files are replaced
+        tmp = Path(tempfile.mkdtemp(prefix=_TMP_PREFIX, dir=out_dir))
+    else:
+        out_dir.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
         for name, shot in shots.items():
             _imwrite(tmp / f"{name}.png", shot.rgb)
@@ -87,13 +140,19 @@ def write_snapshot(world: World, renderer: Renderer, out_dir: str | Path, *,
         truth = truth_json(world, {n: s.camera for n, s in shots.items()},
                            {n: s.tubes for n, s in shots.items()}, ARM_POSE_FOR_CAMERA)
         (tmp / "truth.json").write_text(json.dumps(truth, indent=1) + "\n")
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        os.replace(tmp, out_dir)
+        if not existed:
+            os.replace(tmp, out_dir)
+            return sorted(out_dir.iterdir())
+        for name in snapshot_files():
+            os.replace(tmp / name, out_dir / name)
+        for entry in out_dir.iterdir():  # earlier runs' leftovers (a killed render)
+            if entry.name.startswith(_TMP_PREFIX) and entry != tmp:
+                shutil.rmtree(entry, ignore_errors=True)
+        tmp.rmdir()
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return sorted(out_dir.iterdir())
+    return sorted(out_dir / name for name in snapshot_files())
 
 
 def _imwrite(path: Path, rgb: np.ndarray) -> None:

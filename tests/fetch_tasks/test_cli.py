@@ -9,6 +9,8 @@ import sys
 import cv2
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from fetch_tasks.cli import build_parser, main
 
@@ -114,3 +116,36 @@ def test_bad_options_are_one_sentence_and_status_2(argv, message, capsys, tmp_pa
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
     assert not (tmp_path / "o").exists()
+
+
+_SNAPSHOT_NAMES = ["montage.png", "truth.json", "navcam_left.png", "wrist_depth.npy",
+                   "navcam_right_seg_preview.png"]
+_FOREIGN_NAME = st.text(st.characters(codec="utf-8", exclude_characters="/\\\x00"),
+                        min_size=1, max_size=12).filter(
+    lambda n: n not in (".", "..") and n not in _SNAPSHOT_NAMES and n.strip() == n)
+
+
+@settings(max_examples=25, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(foreign=st.lists(_FOREIGN_NAME, min_size=1, max_size=4, unique_by=str.lower),
+       ours=st.lists(st.sampled_from(_SNAPSHOT_NAMES), max_size=3, unique=True),
+       as_folder=st.booleans(), cwd=st.booleans())
+def test_render_force_never_deletes_what_fetchbench_did_not_write(
+        tmp_path_factory, monkeypatch, capsys, foreign, ours, as_folder, cwd):
+    out = tmp_path_factory.mktemp("out")
+    for name in ours:
+        (out / name).write_bytes(b"old")
+    for name in foreign:
+        if as_folder:
+            (out / name).mkdir()
+            (out / name / "notes.txt").write_text("x")
+        else:
+            (out / name).write_text("x")
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+    if cwd:  # `--out .`
+        monkeypatch.chdir(out)
+    assert main(["render", "--seed", "5", "--out", "." if cwd else str(out), "--force"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert str(out) in err and any(repr(n) in err for n in foreign), err
+    assert sorted(p.relative_to(out) for p in out.rglob("*")) == before
