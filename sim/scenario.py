@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import reprlib
 import typing
 from dataclasses import dataclass
 from pathlib import Path
@@ -306,15 +307,27 @@ def resolve_scenario_path(name_or_path: str | Path) -> Path:
     text = str(name_or_path)
     if text.endswith((".yaml", ".yml")) or "/" in text or "\\" in text:
         path = Path(text)
-        if not path.is_file():
-            raise ScenarioError(f"scenario file {path} does not exist")
+        if not _is_file(path):
+            raise ScenarioError(f"scenario file {_short_path(path)} does not exist")
         return path
     path = scenario_dir() / f"{text}.yaml"
-    if not path.is_file():
+    if not _is_file(path):
         raise ScenarioError(
-            f"unknown scenario {text!r}: there is no {path}. Shipped scenarios: "
-            f"{', '.join(available_scenarios())}; or give a path to a .yaml file")
+            f"unknown scenario {_short(text)}: there is no {_short_path(path)}. Shipped "
+            f"scenarios: {', '.join(available_scenarios())}; or give a path to a .yaml file")
     return path
+
+
+def _is_file(path: Path) -> bool:
+    try:
+        return path.is_file()
+    except OSError:  # e.g. a name too long for the file system
+        return False
+
+
+def _short_path(path: Path, limit: int = 200) -> str:
+    text = str(path)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
@@ -336,12 +349,13 @@ def load_suite(name_or_path: str | Path) -> list[Scenario]:
     text = str(name_or_path)
     if text.endswith((".yaml", ".yml")) or "/" in text:
         path = Path(text)
-        if not path.is_file():
-            raise ScenarioError(f"suite file {path} does not exist")
+        if not _is_file(path):
+            raise ScenarioError(f"suite file {_short_path(path)} does not exist")
     else:
         path = scenario_dir() / "suites" / f"{text}.yaml"
-        if not path.is_file():
-            raise ScenarioError(f"unknown suite {text!r}: there is no {path}. Shipped suites: "
+        if not _is_file(path):
+            raise ScenarioError(f"unknown suite {_short(text)}: there is no "
+                                f"{_short_path(path)}. Shipped suites: "
                                 f"{', '.join(available_suites())}")
     data = _read_yaml(path, Suite)
     data.setdefault("name", path.stem)
@@ -355,7 +369,8 @@ def load_suite(name_or_path: str | Path) -> list[Scenario]:
         try:
             scenarios.append(load_scenario(target))
         except ScenarioError as exc:
-            raise ScenarioError(f"{path}: key 'scenarios': entry {entry!r}: {exc}") from None
+            raise ScenarioError(f"{path}: key 'scenarios': entry {_short(entry)}: {exc}") \
+                from None
     return scenarios
 
 
@@ -384,16 +399,110 @@ def override(scenario: Scenario, changes: dict[str, Any]) -> Scenario:
     return _validate(Scenario, data, Path(scenario.source or scenario.name))
 
 
+MAX_YAML_BYTES = 64 * 1024
+"""Largest scenario or suite file read (the shipped ones are under 1 KiB)."""
+MAX_YAML_DEPTH = 32
+"""Deepest nesting of lists and mappings in a file (the schema needs 4)."""
+MAX_YAML_VALUES = 10_000
+"""Most values (scalars, lists and mappings) a file may hold, each alias counted as often
+as it is used: a billion-laughs file is refused before it is expanded."""
+
+_LIMITS = (f"scenario and suite files may be at most {MAX_YAML_BYTES // 1024} KiB, nest "
+           f"{MAX_YAML_DEPTH} levels deep and hold {MAX_YAML_VALUES:,} values (an alias "
+           "counts as the values it stands for)")
+
+
+class _YamlLimitError(Exception):
+    """A file exceeds one of the limits above (raised while composing, before construction)."""
+
+    def __init__(self, what: str, mark: yaml.Mark | None) -> None:
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        super().__init__(f"{what}{where}")
+
+
+class _LimitedLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that counts values and depth as it composes the node graph.
+
+    Composing keeps an alias as a reference to its anchor's node (nothing is copied),
+    so the size of the expanded document is known from each node's size before any
+    Python object is built.
+    """
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._level = 0
+        self._size: dict[int, tuple[int, int]] = {}  # id(node) -> (values, height)
+
+    def fetch_more_tokens(self) -> None:
+        # The scanner looks far ahead inside deep flow collections (`[[[[...`, quadratic
+        # in the depth): stop it as soon as the nesting is too deep.
+        super().fetch_more_tokens()
+        if self.flow_level > MAX_YAML_DEPTH or len(self.indents) > MAX_YAML_DEPTH:
+            raise _YamlLimitError(f"it nests deeper than {MAX_YAML_DEPTH} levels", self.get_mark())
+
+    def compose_node(self, parent, index):
+        mark = self.peek_event().start_mark
+        alias = self.check_event(yaml.AliasEvent)
+        self._level += 1
+        try:
+            if self._level > MAX_YAML_DEPTH:
+                raise _YamlLimitError(f"it nests deeper than {MAX_YAML_DEPTH} levels", mark)
+            node = super().compose_node(parent, index)
+            if alias:
+                if id(node) not in self._size:
+                    raise _YamlLimitError("an alias refers to itself (a value that holds itself)",
+                                     mark)
+                values, height = self._size[id(node)]
+            else:
+                values, height = self._measure(node)
+                self._size[id(node)] = (values, height)
+            if self._level - 1 + height > MAX_YAML_DEPTH:
+                raise _YamlLimitError(f"its aliases nest deeper than {MAX_YAML_DEPTH} levels", mark)
+            if values > MAX_YAML_VALUES:
+                raise _YamlLimitError(f"it holds more than {MAX_YAML_VALUES:,} values once its "
+                                 "aliases are expanded", mark)
+            return node
+        finally:
+            self._level -= 1
+
+    def _measure(self, node: yaml.Node) -> tuple[int, int]:
+        if isinstance(node, yaml.ScalarNode):
+            return 1, 1
+        children = (node.value if isinstance(node, yaml.SequenceNode)
+                    else [n for pair in node.value for n in pair])
+        sizes = [self._size[id(child)] for child in children]
+        return (1 + sum(v for v, _ in sizes), 1 + max((h for _, h in sizes), default=0))
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    """``repr(value)``, cut to a short prefix without formatting all of a big value."""
+    text = _REPR.repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxstring, _REPR.maxother, _REPR.maxlong = 3, 60, 60, 40
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = _REPR.maxset = 6
+
+
 def _read_yaml(path: Path, model: type[BaseModel] = Scenario) -> dict:
     try:
-        text = path.read_text(encoding="utf-8")
+        with path.open("rb") as f:
+            raw = f.read(MAX_YAML_BYTES + 1)
     except OSError as exc:
         raise ScenarioError(f"cannot read {path}: {exc.strerror}") from None
+    if len(raw) > MAX_YAML_BYTES:
+        raise ScenarioError(f"{path}: refused: the file is larger than "
+                            f"{MAX_YAML_BYTES // 1024} KiB; {_LIMITS}") from None
+    try:
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ScenarioError(f"{path}: not a YAML text file (byte {exc.start} is not UTF-8); "
                             f"allowed: YAML with the keys {_keys(model)}") from None
     try:
-        data = yaml.safe_load(text) if text.strip() else None
+        data = yaml.load(text, Loader=_LimitedLoader) if text.strip() else None
+    except _YamlLimitError as exc:
+        raise ScenarioError(f"{path}: refused: {exc}; {_LIMITS}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
@@ -419,7 +528,7 @@ def _read_merged(path: Path, chain: tuple[Path, ...]) -> dict:
     if base is None:
         return data
     if not isinstance(base, str):
-        raise ScenarioError(f"{path}: key 'base': expected a scenario name, got {base!r}; "
+        raise ScenarioError(f"{path}: key 'base': expected a scenario name, got {_short(base)}; "
                             f"allowed: a shipped scenario ({', '.join(available_scenarios())}) "
                             "or a path to a .yaml file")
     try:
@@ -427,7 +536,10 @@ def _read_merged(path: Path, chain: tuple[Path, ...]) -> dict:
                                           else str(path.parent / base))
     except ScenarioError as exc:
         raise ScenarioError(f"{path}: key 'base': {exc}") from None
-    base_data = _read_merged(base_path, (*chain, resolved))
+    try:
+        base_data = _read_merged(base_path, (*chain, resolved))
+    except ScenarioError as exc:  # say which file asked for it
+        raise ScenarioError(f"{path}: key 'base': {exc}") from None
     base_data.pop("name", None)
     base_data.pop("description", None)
     return _deep_merge(base_data, data)
@@ -463,7 +575,7 @@ def _explain(exc: ValidationError, model: type[BaseModel], path: Path) -> str:
             close = difflib.get_close_matches(loc[-1], names, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             where = ".".join(loc[:-1]) or "the top level"
-            lines.append(f"{path}: unknown key {key!r}{hint}; allowed keys in {where}: "
+            lines.append(f"{path}: unknown key {_short(key)}{hint}; allowed keys in {where}: "
                          f"{', '.join(names)}")
             continue
         if err["type"] == "missing":
@@ -474,9 +586,9 @@ def _explain(exc: ValidationError, model: type[BaseModel], path: Path) -> str:
             msg = "expected a mapping of keys"
         elif err["type"] == "invalid_key":
             msg = "keys must be text"
-        got = repr(err.get("input"))
-        got = got if len(got) <= 80 else got[:77] + "..."
-        lines.append(f"{path}: key {key!r}: {msg} (got {got}); allowed: {_allowed(model, loc)}")
+        got = _short(err.get("input"))
+        lines.append(f"{path}: key {_short(key)}: {msg} (got {got}); allowed: "
+                     f"{_allowed(model, loc)}")
     if len(errors) > _MAX_PROBLEMS:
         lines.append(f"{path}: ... and {len(errors) - _MAX_PROBLEMS} more problems")
     return "\n".join(lines)
