@@ -27,6 +27,7 @@ from perception.keypoints import (
     WEIGHTS_DIR,
     WeightsError,
     checkpoint_train_seeds,
+    first_line,
     load_checkpoint,
 )
 
@@ -276,7 +277,7 @@ class TubeDetector:
             net.load_state_dict(ckpt["state_dict"])
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise WeightsError(f"{path}: weights do not fit the tube detector "
-                               f"({str(exc).splitlines()[0][:200]})") from None
+                               f"({first_line(exc)})") from None
         return cls(net, path=Path(path), train_data=str(ckpt.get("data", "")),
                    train_seeds=checkpoint_train_seeds(ckpt), **kwargs)
 

@@ -55,15 +55,25 @@ def load_checkpoint(path: str | Path, fmt: str = CHECKPOINT_FORMAT, what: str = 
     if not p.is_file():
         raise WeightsError(f"{what} weights {p} not found; train them with "
                            f"{train_command} or omit --weights for the shipped ones")
+    if p.stat().st_size == 0:  # an interrupted copy or save
+        raise WeightsError(f"{p} is not a readable fetchbench {what} checkpoint (the file is "
+                           "empty)")
     try:
         ckpt = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:
         raise WeightsError(f"{p} is not a readable fetchbench {what} checkpoint "
-                           f"({type(exc).__name__}: {str(exc).splitlines()[0][:200]})") from None
+                           f"({first_line(exc)})") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != fmt:
         raise WeightsError(f"{p} is not a fetchbench {what} checkpoint "
                            f"(expected format {fmt!r})")
     return ckpt
+
+
+def first_line(exc: BaseException) -> str:
+    """``Type: first line of the message`` (at most 200 characters; the type alone when
+    the message is empty, as ``torch.load`` of an empty file gives)."""
+    lines = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {lines[0][:200]}" if lines else type(exc).__name__
 
 
 def checkpoint_train_seeds(ckpt: dict) -> list[list[int]]:
@@ -105,7 +115,7 @@ class KeypointModel:
             net.load_state_dict(ckpt["state_dict"])
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise WeightsError(f"{path}: weights do not fit the keypoint U-Net "
-                               f"({str(exc).splitlines()[0][:200]})") from None
+                               f"({first_line(exc)})") from None
         return cls(net, path=Path(path), train_data=str(ckpt.get("data", "")),
                    train_seeds=checkpoint_train_seeds(ckpt))
 

@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from fetch_tasks.cli import main
+from perception.detector import TubeDetector
 from perception.keypoints import CHECKPOINT_FORMAT, KeypointModel, WeightsError
 from perception.unet import KeypointUNet, UNetConfig
 
@@ -26,6 +27,7 @@ def test_round_trip(tmp_path):
 @pytest.mark.parametrize("case,message", [
     ("missing", "not found"),
     ("truncated", "not a readable"),
+    ("empty", "not a readable"),
     ("foreign", "not a fetchbench keypoint checkpoint"),
     ("architecture", "do not fit the keypoint U-Net"),
     ("pickle", "not a readable"),
@@ -35,6 +37,8 @@ def test_bad_weights(tmp_path, case, message, capsys):
     if case == "truncated":
         torch.save(_ckpt(UNetConfig.for_scheme("color", "axis")), p)
         p.write_bytes(p.read_bytes()[:5000])
+    elif case == "empty":
+        p.write_bytes(b"")
     elif case == "foreign":
         torch.save({"state_dict": {}}, p)
     elif case == "architecture":
@@ -53,6 +57,25 @@ def test_bad_weights(tmp_path, case, message, capsys):
     assert "code ran" not in capsys.readouterr().out  # loading never executes code
     assert main(["eval", "keypoints", "--weights", str(p), "--data", str(tmp_path / "d")]) == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["eval", "detector", "--weights", "EMPTY"],
+                                  ["eval", "keypoints", "--weights", "EMPTY"],
+                                  ["run", "--keypoint-weights", "EMPTY"],
+                                  ["run", "--detector-weights", "EMPTY"]])
+def test_an_empty_weights_file_is_one_line_not_a_traceback(tmp_path, capsys, argv):
+    empty = tmp_path / "empty.pt"
+    empty.write_bytes(b"")
+    with pytest.raises(WeightsError, match=f"{empty} is not a readable fetchbench detector "
+                                           "checkpoint"):
+        TubeDetector.load(empty)
+    argv = [str(empty) if a == "EMPTY" else a for a in argv]
+    if argv[0] == "run":
+        argv += ["--out", str(tmp_path / "out")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"{empty} is not a readable fetchbench" in err and "Traceback" not in err, err
+    assert len(err.strip().splitlines()) == 1, err
 
 
 def test_train_refuses_to_overwrite(tmp_path, capsys):
