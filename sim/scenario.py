@@ -485,7 +485,9 @@ _REPR.maxlevel, _REPR.maxstring, _REPR.maxother, _REPR.maxlong = 3, 60, 60, 40
 _REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = _REPR.maxset = 6
 
 
-def _read_yaml(path: Path, model: type[BaseModel] = Scenario) -> dict:
+def _read_yaml(path: Path, model: type[BaseModel] = Scenario, *, echo: bool = True) -> dict:
+    """The top-level mapping of ``path``; ``echo=False`` (a ``base:`` file, which may be
+    any file at all) keeps every word of its content out of the messages."""
     try:
         with path.open("rb") as f:
             raw = f.read(MAX_YAML_BYTES + 1)
@@ -507,7 +509,8 @@ def _read_yaml(path: Path, model: type[BaseModel] = Scenario) -> dict:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(exc, "problem", None) or str(exc)
-        raise ScenarioError(f"{path}: not valid YAML{where}: {problem}") from None
+        said = f": {problem}" if echo else " (a base file's content is not shown)"
+        raise ScenarioError(f"{path}: not valid YAML{where}{said}") from None
     if data is None:
         start = "`base: nominal`" if model is Scenario else "`scenarios: [nominal, dusty]`"
         raise ScenarioError(f"{path}: the file is empty (or only comments); write at least "
@@ -518,26 +521,34 @@ def _read_yaml(path: Path, model: type[BaseModel] = Scenario) -> dict:
     return data
 
 
-def _read_merged(path: Path, chain: tuple[Path, ...]) -> dict:
+def _read_merged(path: Path, chain: tuple[Path, ...], *, echo: bool = True) -> dict:
+    """``path``'s keys over those of its ``base:`` chain. A base file is validated as a
+    scenario of its own, and its content is never shown back (``base:`` may name any file,
+    and a file that is no scenario would be printed as "unknown keys")."""
     resolved = path.resolve()
     if resolved in chain:
         cycle = " -> ".join(str(p) for p in (*chain, resolved))
         raise ScenarioError(f"{path}: key 'base': scenarios inherit in a cycle: {cycle}")
-    data = _read_yaml(path)
+    data = _read_yaml(path, echo=echo)
     base = data.pop("base", None)
     if base is None:
         return data
+    shipped = (f"a shipped scenario ({', '.join(available_scenarios())}) or a path to a "
+               ".yaml file")
     if not isinstance(base, str):
-        raise ScenarioError(f"{path}: key 'base': expected a scenario name, got {_short(base)}; "
-                            f"allowed: a shipped scenario ({', '.join(available_scenarios())}) "
-                            "or a path to a .yaml file")
+        got = f", got {_short(base)}" if echo else ""
+        raise ScenarioError(f"{path}: key 'base': expected a scenario name{got}; allowed: "
+                            f"{shipped}")
     try:
         base_path = resolve_scenario_path(base if not base.endswith(".yaml")
                                           else str(path.parent / base))
     except ScenarioError as exc:
-        raise ScenarioError(f"{path}: key 'base': {exc}") from None
+        detail = exc if echo else f"no such scenario (the value is not shown); allowed: {shipped}"
+        raise ScenarioError(f"{path}: key 'base': {detail}") from None
     try:
-        base_data = _read_merged(base_path, (*chain, resolved))
+        base_data = _read_merged(base_path, (*chain, resolved), echo=False)
+        _validate(Scenario, {**base_data, "name": base_data.get("name", base_path.stem),
+                   "source": str(base_path)}, base_path, echo=False)
     except ScenarioError as exc:  # say which file asked for it
         raise ScenarioError(f"{path}: key 'base': {exc}") from None
     base_data.pop("name", None)
@@ -555,15 +566,19 @@ def _deep_merge(base: dict, override: dict) -> dict:
     return out
 
 
-def _validate(model: type[BaseModel], data: dict, path: Path) -> Any:
+def _validate(model: type[BaseModel], data: dict, path: Path, *, echo: bool = True) -> Any:
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        raise ScenarioError(_explain(exc, model, path)) from None
+        raise ScenarioError(_explain(exc, model, path, echo=echo)) from None
 
 
-def _explain(exc: ValidationError, model: type[BaseModel], path: Path) -> str:
-    """One line per problem: file, dotted key, what is wrong and what is allowed."""
+def _explain(exc: ValidationError, model: type[BaseModel], path: Path, *,
+             echo: bool = True) -> str:
+    """One line per problem: file, dotted key, what is wrong and what is allowed.
+
+    With ``echo=False`` no value is shown, nor an unknown key unless it is a near miss
+    of an allowed one (a typo, which gives nothing of the file away)."""
     lines = []
     errors = exc.errors()
     for err in errors[:_MAX_PROBLEMS]:
@@ -575,7 +590,9 @@ def _explain(exc: ValidationError, model: type[BaseModel], path: Path) -> str:
             close = difflib.get_close_matches(loc[-1], names, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             where = ".".join(loc[:-1]) or "the top level"
-            lines.append(f"{path}: unknown key {_short(key)}{hint}; allowed keys in {where}: "
+            named = f"key {_short(key)}{hint}" if echo or close else \
+                "key (not shown: a base file's content is not echoed)"
+            lines.append(f"{path}: unknown {named}; allowed keys in {where}: "
                          f"{', '.join(names)}")
             continue
         if err["type"] == "missing":
@@ -586,8 +603,8 @@ def _explain(exc: ValidationError, model: type[BaseModel], path: Path) -> str:
             msg = "expected a mapping of keys"
         elif err["type"] == "invalid_key":
             msg = "keys must be text"
-        got = _short(err.get("input"))
-        lines.append(f"{path}: key {_short(key)}: {msg} (got {got}); allowed: "
+        got = f" (got {_short(err.get('input'))})" if echo else ""
+        lines.append(f"{path}: key {_short(key)}: {msg}{got}; allowed: "
                      f"{_allowed(model, loc)}")
     if len(errors) > _MAX_PROBLEMS:
         lines.append(f"{path}: ... and {len(errors) - _MAX_PROBLEMS} more problems")

@@ -128,3 +128,38 @@ def test_an_echoed_value_is_a_short_prefix(tmp_path, key):
     with pytest.raises(ScenarioError) as err:
         sim.load_scenario(path)
     assert "x" * 80 not in str(err.value) and len(str(err.value)) < 1000, str(err.value)
+
+
+SECRET = "hunter2-Zq9"
+
+
+@pytest.mark.parametrize("content", [
+    f"root:{SECRET}:19000:0:99999:7:::\nbin:*:19000:0:99999:7:::\n",  # /etc/shadow
+    f"password: {SECRET}\n", f"tubes: {SECRET}\n", f"sun: {{elevation_deg: {SECRET}}}\n",
+    f"{SECRET}: 1\n", f"tubes: {{{SECRET}: 1}}\n", f"a: *{SECRET}\n", f"base: {SECRET}\n",
+    f"sunn: [{SECRET}]\n", f"- {SECRET}\n", f"{SECRET} is the password\n",
+    f"token = '{SECRET}'\nuser: admin\n",
+])
+def test_a_base_file_that_is_no_scenario_is_not_shown_back(tmp_path, content, capsys):
+    other = tmp_path / "secret.txt"
+    other.write_text(content)
+    child = tmp_path / "child.yaml"
+    child.write_text(f"name: child\nbase: {other}\n")
+    with pytest.raises(ScenarioError) as err:
+        sim.load_scenario(child)
+    message = str(err.value)
+    assert SECRET not in message, message
+    assert str(child) in message and str(other) in message and "key 'base'" in message
+    from fetch_tasks.cli import main
+
+    assert main(["render", "--scenario", str(child), "--out", str(tmp_path / "o")]) == 2
+    assert SECRET not in capsys.readouterr().err
+
+
+def test_a_typo_in_a_base_file_is_still_named(tmp_path):
+    (tmp_path / "base.yaml").write_text("name: b\nsunn: {elevation_deg: 40}\n")
+    child = tmp_path / "child.yaml"
+    child.write_text("name: child\nbase: base.yaml\n")
+    with pytest.raises(ScenarioError, match=r"base\.yaml: unknown key 'sunn' \(did you mean "
+                                            r"'sun'\?\)"):
+        sim.load_scenario(child)
