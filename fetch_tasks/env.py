@@ -38,7 +38,8 @@ Action (``Box`` float32 (6,), or (7,) with ``wrist_looks``):
     y in [-1, 1], z in [-0.3, 0.5]) and axis direction (normalised here; any
     sign: the grasp is symmetric about the jaws). With ``wrist_looks`` a 7th
     value: >= 0.5 looks at that pose (a look beyond the N-th grasps), < 0.5 grasps
-    it. The grasp is planned from
+    it. Every value must be finite (else :class:`InvalidActionError`, and the step
+    does not count). The grasp is planned from
     where the arm is; grasping the very pose of the first look keeps the plan made
     for it. Poses are used in float64 as given (pass float64 to avoid rounding).
 
@@ -47,7 +48,8 @@ Reward:
     that ends in a collision). With ``wrist_looks``, a pose the planner refuses
     before the arm has moved (``unreachable``, ``ik_failed``) does not end the
     episode: the arm stays stowed and another pose may be tried; ``truncated``
-    after ``4 * (wrist_looks + 1)`` steps.
+    after ``4 * (wrist_looks + 1)`` steps. A step after the episode ended (terminated
+    or truncated) raises ``gymnasium.error.ResetNeeded``.
 
 Info (deterministic for a given seed and actions):
     reset: ``world_seed``, ``n_tubes``, ``cameras`` (camera name -> ``K``,
@@ -82,11 +84,28 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 ACTION_LOW = np.array([0.5, -1.0, -0.3, -1.0, -1.0, -1.0], np.float32)
 ACTION_HIGH = np.array([2.5, 1.0, 0.5, 1.0, 1.0, 1.0], np.float32)
+ACTION_NAMES = ("x", "y", "z", "ax", "ay", "az", "look")
+
+
+class InvalidActionError(ValueError):
+    """An action value that is NaN or infinite; the step is refused and does not count.
+
+    Attributes:
+        index: the action component (0..6).
+        name: its name (``x``, ``y``, ``z``, ``ax``, ``ay``, ``az``, ``look``).
+        value: what was given.
+    """
+
+    def __init__(self, index: int, value: float) -> None:
+        self.index, self.name, self.value = index, ACTION_NAMES[index], value
+        super().__init__(f"action component {index} ({self.name}) is {value}; every value "
+                         "must be finite")
 
 
 class TubeFetchEnv(gym.Env):
@@ -131,6 +150,7 @@ class TubeFetchEnv(gym.Env):
         self._pickup = None  # the attempt under way (looks)
         self._first_look = None
         self._looks = self._steps = 0
+        self._ended = False  # terminated or truncated: step() needs a reset first
 
     # -- helpers -------------------------------------------------------------------------
     def _render_obs(self, wrist_at_home: bool) -> dict[str, np.ndarray]:
@@ -171,6 +191,7 @@ class TubeFetchEnv(gym.Env):
         world_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
         self._world = sim.build_scene(self.scenario, world_seed)
         self._pickup, self._first_look, self._looks, self._steps = None, None, 0, 0
+        self._ended = False
         obs = self._render_obs(wrist_at_home=True)
         self._last_obs = obs
         w = self._world
@@ -183,11 +204,22 @@ class TubeFetchEnv(gym.Env):
     def step(self, action):
         if self._world is None:
             raise RuntimeError("call reset() before step()")
+        if self._ended:
+            raise ResetNeeded("the episode has ended (terminated or truncated); call reset() "
+                              "before step()")
+        n = 7 if self.wrist_looks else 6
+        a = np.array(action, dtype=np.float64).reshape(n)  # a copy: the caller's stays
+        bad = np.flatnonzero(~np.isfinite(a))
+        if bad.size:  # NaN would be clipped into the box (and NaN >= 0.5 is a grasp)
+            raise InvalidActionError(int(bad[0]), float(a[bad[0]]))
+        result = self._step(a)
+        self._ended = bool(result[2] or result[3])
+        return result
+
+    def _step(self, a: np.ndarray):
         from fetch_tasks.pickup import Pickup
         from perception.estimate import TubeEstimate
 
-        n = 7 if self.wrist_looks else 6
-        a = np.asarray(action, dtype=np.float64).reshape(n)
         a[:6] = np.clip(a[:6], ACTION_LOW, ACTION_HIGH)
         axis = a[3:6] if np.linalg.norm(a[3:6]) > 1e-6 else np.array([1.0, 0.0, 0.0])
         est = TubeEstimate(a[:3], axis, 1.0, "agent")

@@ -162,3 +162,47 @@ def test_learned_agent_in_the_env_matches_fetchbench_run(scenario, seed):
     if ref.position_error_mm is not None and "position_error_mm" in info:
         # the same estimate was grasped, to the micrometre
         assert info["position_error_mm"] == pytest.approx(ref.position_error_mm, abs=1e-3)
+
+
+FAR = [2.5, 1.0, 0.0, 1.0, 0.0, 0.0]  # out of the arm's reach: refused before the arm moves
+TINY = SMALL.replace("name: nominal_small", """name: nominal_tiny
+terrain: {x_range_m: [-0.5, 2.5], y_range_m: [-1.0, 1.0], texture_px: 256,
+          detail_texture_px: 0}
+rocks: {density_per_m2: 0.5}
+render: {shadow_size: 256, msaa_samples: 0}""")
+
+
+def test_a_non_finite_action_is_refused_and_a_step_after_the_end_needs_a_reset(
+        tmp_path, monkeypatch):
+    from gymnasium.error import ResetNeeded
+
+    from fetch_tasks.env import InvalidActionError
+
+    small_scenario = str(tmp_path / "tiny.yaml")  # a cheap scene: no step here needs detail
+    (tmp_path / "tiny.yaml").write_text(TINY)
+
+    env = gym.make("fetchbench/TubeFetch-v0", scenario=small_scenario, wrist_looks=1)
+    env.reset(seed=3)
+    truth = _truth_action(env).astype(np.float64)
+    for i in range(7):
+        for bad in (np.nan, np.inf, -np.inf):
+            action = np.r_[truth, 0.0]
+            action[i] = bad
+            with pytest.raises(InvalidActionError, match=f"component {i}") as err:
+                env.step(action)
+            assert isinstance(err.value, ValueError) and err.value.index == i
+    assert env.unwrapped._steps == 0  # refusals are no steps
+    # The episode ends by truncation (steps stubbed: eight refused poses cost minutes).
+    monkeypatch.setattr(env.unwrapped, "_step", lambda a: ({}, 0.0, False, True, {}))
+    env.step(np.r_[FAR, 1.0])
+    with pytest.raises(ResetNeeded):
+        env.step(np.r_[truth, 1.0])  # a look after the end
+    env.close()
+
+    env = gym.make("fetchbench/TubeFetch-v0", scenario=small_scenario)
+    env.reset(seed=3)
+    obs, reward, terminated, truncated, info = env.step(np.array(FAR))
+    assert terminated and reward == 0.0
+    with pytest.raises(ResetNeeded):  # the pickup is not run (nor paid) again
+        env.step(_truth_action(env))
+    env.close()
