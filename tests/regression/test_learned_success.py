@@ -1,18 +1,19 @@
 """Regression: pick success with the learned two-stage estimator on the shipped weights.
 
-Seeds 5000+ and 6000+ (never used for training: detector seeds 0..63, keypoints 0..95;
-nor for tuning: development seeds 7000+). An episode is deterministic for its seed, so
-the thresholds sit a little under what the pipeline reached on exactly these seeds
-(measured 2026-12-13, with the NavCam anchors): any regression that loses more episodes
-than the margin fails, and a 10-point drop in the true rate loses about 10 % of them.
+The test seeds of the protocol (``sim.seeds``, ``docs/seeds.md``): 200,000+ for the fast
+run, 250,000+ for the ``slow`` one; never used for training (0-99,999), tuning
+(development seeds 100,000+) or the reported figures (1,000,000+). An episode is
+deterministic for its seed, so the thresholds sit a little under what the pipeline
+reached on exactly these seeds (measured 2026-12-17, with the uncertainty calibration
+and the fused looks): any regression that loses more episodes than the margin fails.
 
-- fast (default run): nominal 12/12, low_sun 5/6, dusty 6/6, occluded 6/6,
-  multi_tube 6/6, high_mast 6/6; one episode of margin.
-- ``slow`` (seeds 6000+, 100 nominal and 50 per other scenario): nominal 98/100,
-  low_sun 48/50, dusty 44/50, occluded 42/50, multi_tube 50/50, high_mast 50/50; a
-  margin of 3 episodes (nominal) or 2 (the others), so a 10-point drop (10 or 5
-  episodes) is caught while a change of rendering by a driver's rounding that flips one
-  borderline grasp is not.
+- fast (default run): nominal 12/12, low_sun 5/6, dusty 4/6 (a tube knocked 2.3 cm
+  away by a grasp 52 mm off, and one not detected), occluded 6/6, multi_tube 6/6,
+  high_mast 6/6; one episode of margin.
+- ``slow`` (100 nominal and 50 per other scenario): SLOW_MEASURED below; a margin of
+  3 episodes (nominal) or 2 (the others), so a 10-point drop (10 or 5 episodes) is
+  caught while a change of rendering by a driver's rounding that flips one borderline
+  grasp is not.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from sim.seeds import SLOW_TEST_SEED, TEST_SEED
 
 LEARNED = EstimatorConfig("learned")
 # name: (episodes, minimum successes)
-FAST = {"nominal": (12, 11), "low_sun": (6, 4), "dusty": (6, 5), "occluded": (6, 5),
+FAST = {"nominal": (12, 11), "low_sun": (6, 4), "dusty": (6, 3), "occluded": (6, 5),
         "multi_tube": (6, 5), "high_mast": (6, 5)}
 # name: (episodes, minimum successes)
 SLOW = {"nominal": (100, 95), "low_sun": (50, 46), "dusty": (50, 42), "occluded": (50, 40),
