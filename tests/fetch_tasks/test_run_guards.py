@@ -198,17 +198,26 @@ def test_an_unwritable_out_is_one_line(stand_in, where, capsys):
     assert stand_in["seeds"] == []
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into a read-only folder")
-def test_a_read_only_folder_is_one_line(stand_in, tmp_path, capsys):
+def test_a_read_only_folder_is_one_line(stand_in, tmp_path, capsys, monkeypatch):
     parent = tmp_path / "ro"
     parent.mkdir()
     parent.chmod(0o500)
+    # Root writes into a 0o500 folder anyway: refuse the creation as the kernel would.
+    real_mkdir = Path.mkdir
+
+    def mkdir(self, *args, **kwargs):
+        if parent in self.parents:
+            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(self))
+        return real_mkdir(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "mkdir", mkdir)
     try:
         assert main([*RUN, "--episodes", "1", "--out", str(parent / "run")]) == 2
     finally:
         parent.chmod(0o700)
     err = capsys.readouterr().err
     assert "cannot create --out" in err and len(_messages(err)) == 1
+    assert not (parent / "run").exists()
 
 
 class _FullDisk:
