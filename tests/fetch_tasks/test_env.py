@@ -109,6 +109,7 @@ def test_async_vector_env_with_two_workers(small_scenario):
     assert result.stdout.strip().endswith("ok")
 
 
+@pytest.mark.slow  # ~40 s; the looks mode is also played by the equivalence tests below
 @pytest.mark.filterwarnings("ignore:.*symmetric and normalized space")
 def test_check_env_with_looks(small_scenario):
     env = gym.make("fetchbench/TubeFetch-v0", scenario=small_scenario, wrist_looks=2)

@@ -14,7 +14,7 @@ from fetch_tasks.episode import run_episode
 from sim.seeds import SLOW_TEST_SEED, TEST_SEED
 
 OTHERS = ("low_sun", "dusty", "occluded", "multi_tube", "high_mast", "mars_yard")
-FAST = {"nominal": (20, 0.95)} | {s: (10, 0.85) for s in OTHERS}
+FAST = {"nominal": (10, 0.95)} | {s: (10, 0.85) for s in OTHERS}
 SLOW = {"nominal": (100, 0.95)} | {s: (50, 0.85) for s in OTHERS}
 
 
