@@ -10,7 +10,10 @@ and the fused looks): any regression that loses more episodes than the margin fa
 - fast (default run): nominal 12/12, low_sun 5/6, dusty 4/6 (a tube knocked 2.3 cm
   away by a grasp 52 mm off, and one not detected), occluded 6/6, multi_tube 6/6,
   high_mast 6/6; one episode of margin.
-- ``slow`` (100 nominal and 50 per other scenario): SLOW_MEASURED below; a margin of
+- ``slow`` (100 nominal and 50 per other scenario): nominal 100/100, low_sun 50/50,
+  dusty 47/50 (3 not detected), occluded 45/50 (3 grasps refused or hitting the
+  occluding rock at NavCam estimates 104-149 mm off, 1 missed, 1 look pose out of
+  reach), multi_tube 50/50, high_mast 50/50; a margin of
   3 episodes (nominal) or 2 (the others), so a 10-point drop (10 or 5 episodes) is
   caught while a change of rendering by a driver's rounding that flips one borderline
   grasp is not.
@@ -32,7 +35,7 @@ LEARNED = EstimatorConfig("learned")
 FAST = {"nominal": (12, 11), "low_sun": (6, 4), "dusty": (6, 3), "occluded": (6, 5),
         "multi_tube": (6, 5), "high_mast": (6, 5)}
 # name: (episodes, minimum successes)
-SLOW = {"nominal": (100, 95), "low_sun": (50, 46), "dusty": (50, 42), "occluded": (50, 40),
+SLOW = {"nominal": (100, 97), "low_sun": (50, 48), "dusty": (50, 45), "occluded": (50, 43),
         "multi_tube": (50, 48), "high_mast": (50, 48)}
 
 
