@@ -206,14 +206,25 @@ def _kill(pids: list[int]) -> None:
             os.kill(pid, signal.SIGKILL)
 
 
-def test_sigterm_stops_like_ctrl_c_and_leaves_no_worker(tmp_path):
-    out = tmp_path / "run"
+@contextlib.contextmanager
+def _stand_in_run_with_workers(tmp_path, out):
+    """A 60-episode stand-in run with its first result on disk and its two workers;
+    whatever happens, no process is left behind."""
     proc = _stand_in_run(tmp_path, out, episodes=60)
     workers: list[int] = []
     try:
         _wait_for_lines(out / "results.jsonl", 1, proc)
         workers = _workers_of(proc.pid)
         assert len(workers) == 2
+        yield proc, workers
+    finally:
+        _kill([proc.pid, *workers])
+        proc.communicate(timeout=10)
+
+
+def test_sigterm_stops_like_ctrl_c_and_leaves_no_worker(tmp_path):
+    out = tmp_path / "run"
+    with _stand_in_run_with_workers(tmp_path, out) as (proc, workers):
         proc.send_signal(signal.SIGTERM)  # the parent alone, as `docker stop` does
         proc.wait(timeout=60)
         stdout, stderr = proc.communicate(timeout=10)  # hangs if a worker holds the pipes
@@ -228,21 +239,10 @@ def test_sigterm_stops_like_ctrl_c_and_leaves_no_worker(tmp_path):
         assert summary["meta"]["signal"] == "SIGTERM"
         assert summary["scenarios"]["all"]["episodes"] == k
         assert _gone(workers), "worker processes outlived the run"
-    finally:
-        _kill([proc.pid, *workers])
 
 
 def test_workers_die_with_their_parent(tmp_path):
-    out = tmp_path / "run"
-    proc = _stand_in_run(tmp_path, out, episodes=60)
-    workers: list[int] = []
-    try:
-        _wait_for_lines(out / "results.jsonl", 1, proc)
-        workers = _workers_of(proc.pid)
-        assert len(workers) == 2
+    with _stand_in_run_with_workers(tmp_path, tmp_path / "run") as (proc, workers):
         os.kill(proc.pid, signal.SIGKILL)  # the parent alone: nothing can clean up after it
         proc.wait(timeout=30)
         assert _gone(workers), "orphaned workers are still alive"
-    finally:
-        _kill([proc.pid, *workers])
-        proc.communicate(timeout=10)
