@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from fetch_tasks.ground import ExactGround, Ground
 from sim import rover
 from sim.physics import check_physics, physics_faulted
 from sim.scene import World
@@ -45,11 +46,18 @@ class IKResult:
 
 
 class Arm:
-    """Kinematic model of the arm in one world (its own scratch ``MjData``)."""
+    """Kinematic model of the arm in one world (its own scratch ``MjData``).
 
-    def __init__(self, world: World) -> None:
+    Args:
+        world: the scene (its model gives the arm's own kinematics and state).
+        ground: what the collision checks know of the ground and the obstacles
+            (:mod:`fetch_tasks.ground`); default: the simulator's exact world.
+    """
+
+    def __init__(self, world: World, ground: Ground | None = None) -> None:
         m = world.model
         self.world = world
+        self.ground: Ground = ground if ground is not None else ExactGround(world)
         self.model = m
         self.qadr = np.array([m.joint(j).qposadr[0] for j in rover.ARM_JOINTS])
         self.dofadr = np.array([m.joint(j).dofadr[0] for j in rover.ARM_JOINTS])
@@ -68,8 +76,10 @@ class Arm:
         self.is_arm_geom = is_arm
         tube_bodies = [t.body_id for t in world.tubes]
         self.is_tube_geom = np.isin(m.geom_bodyid, tube_bodies)
-        # Everything the arm must not hit: ground, rocks and the rover's own body.
+        # Everything the arm must not hit: ground, rocks and the rover's own body (the
+        # executor's physical contact check; the planner's checks go through the ground).
         self.is_obstacle_geom = ~is_arm & ~self.is_tube_geom & (m.geom_contype > 0)
+        self.arm_collision_geoms = np.nonzero(is_arm & (m.geom_contype > 0))[0]
         self.home = rover.arm_qpos("home")[:6]
         self.base_xy = world.data.body("shoulder").xpos[:2].copy()
 
@@ -169,18 +179,9 @@ class Arm:
 
     # -- collision checks --------------------------------------------------------------
     def collisions(self, q: np.ndarray, fingers: np.ndarray | None = None) -> list[str]:
-        """Arm-vs-obstacle contacts at a configuration (kinematic, no physics)."""
-        d = self._at(q, fingers)
-        mujoco.mj_collision(self.model, d)
-        hits = []
-        for c in d.contact[:d.ncon]:
-            g1, g2 = c.geom1, c.geom2
-            if (self.is_arm_geom[g1] and self.is_obstacle_geom[g2]) or \
-                    (self.is_arm_geom[g2] and self.is_obstacle_geom[g1]):
-                if c.dist < -0.001:
-                    a, b = (g1, g2) if self.is_arm_geom[g1] else (g2, g1)
-                    hits.append(f"{self.model.geom(a).name or a}~{self.model.geom(b).name or b}")
-        return hits
+        """Arm-vs-obstacle contacts at a configuration (kinematic, no physics), against
+        the arm's ground model."""
+        return self.ground.arm_collisions(self, self._at(q, fingers))
 
     def path_collisions(self, path: np.ndarray, fingers: np.ndarray | None = None,
                         samples: int = 12) -> list[str]:

@@ -184,6 +184,11 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-stereo", action="store_true", default=None,
                    help="learned: a pose per NavCam view by PnP alone, no stereo fusion "
                    "(an ablation)")
+    p.add_argument("--ground", choices=["exact", "perceived"], default=None,
+                   help="what the planner knows of the ground and rocks: perceived (an "
+                   "elevation map from the NavCam stereo pair) or exact (the simulator's); "
+                   "default: exact (docs/ground.md says why the perceived map is not the "
+                   "default yet)")
     p.add_argument("--oracle-noise", type=_parse_noise, default=None,
                    metavar="POS_MM,AXIS_DEG",
                    help="oracle errors: centre moved POS_MM in a random horizontal direction, "
@@ -245,7 +250,7 @@ def _run(args: argparse.Namespace) -> int:
             ("--keypoint-weights", args.keypoint_weights),
             ("--detector-threshold", args.detector_threshold),
             ("--min-pose-confidence", args.min_pose_confidence),
-            ("--no-stereo", args.no_stereo),
+            ("--no-stereo", args.no_stereo), ("--ground", args.ground),
             ("--out", args.out), ("--force", args.force)) if value not in (None, False)]
         if given:
             raise sim.FetchbenchError(
@@ -339,7 +344,7 @@ def _estimator_config(args: argparse.Namespace):
         if given:
             raise sim.FetchbenchError(f"--{given[0].replace('_', '-')} applies to --estimator "
                                       "learned only")
-        return EstimatorConfig(args.estimator, *args.oracle_noise)
+        return EstimatorConfig(args.estimator, *args.oracle_noise, ground=args.ground or "")
     if args.oracle_noise != (0.0, 0.0):
         raise sim.FetchbenchError("--oracle-noise applies to --estimator oracle only")
     try:
@@ -349,7 +354,8 @@ def _estimator_config(args: argparse.Namespace):
                                                   if args.detector_threshold is None
                                                   else args.detector_threshold),
                               stereo=not args.no_stereo,
-                              min_pose_confidence=args.min_pose_confidence or 0.0)
+                              min_pose_confidence=args.min_pose_confidence or 0.0,
+                              ground=args.ground or "")
     except ValueError as exc:
         flag = "--min-pose-confidence" if "min_pose" in str(exc) else "--detector-threshold"
         raise sim.FetchbenchError(f"{flag}: {exc}") from None

@@ -94,6 +94,7 @@ class LearnedPerception:
         self.wrist_estimates: list[TubeEstimate | None] = []  # one per look
         self.settled: Settled | None = None  # what the looks settled on
         self.recorder = recorder
+        self.navcam_observation: Observation | None = None  # the stereo pair, once taken
 
     def observe(self, cameras: tuple[str, ...]) -> Observation:
         return observe(self.world, cameras)
@@ -102,6 +103,7 @@ class LearnedPerception:
         """Estimates of every tube the NavCam pair sees (most confident first)."""
         t0 = time.perf_counter()
         obs = self.observe(NAVCAMS)
+        self.navcam_observation = obs
         ests = self.estimator.estimate(obs)
         self.log.timings["navcam_perception_s"] = time.perf_counter() - t0
         self.log.navcam = {"estimates": [e.to_json() for e in ests],

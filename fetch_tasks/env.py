@@ -65,6 +65,10 @@ Arguments (``gymnasium.make("fetchbench/TubeFetch-v0", **kwargs)``):
     ``scenario`` (str, default "nominal"): shipped name or path to a YAML file.
     ``render_mode`` (None | "rgb_array"): ``render()`` returns the three views side by side.
     ``wrist_looks`` (int, default 0): looks allowed before the grasp.
+    ``ground`` ("exact" | "perceived", default "exact"): what the planner knows of
+    the ground and the rocks: an elevation map from the NavCam pair of the reset
+    observation (:mod:`fetch_tasks.ground`), or the simulator's exact world (what an
+    oracle agent plans on).
 
 Seeding:
     ``reset(seed=S)`` builds world seed ``S`` (the same scene ``fetchbench run``
@@ -73,7 +77,8 @@ Seeding:
 
 Version history:
     v0: initial version; ``wrist_looks`` and the ``cameras`` info added later (the
-    default one-step task is unchanged).
+    default one-step task is unchanged); then ``ground`` (the default, "exact", is the
+    earlier task).
 """
 
 from __future__ import annotations
@@ -113,10 +118,16 @@ class TubeFetchEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1}
 
     def __init__(self, scenario: str = "nominal", render_mode: str | None = None,
-                 wrist_looks: int = 0) -> None:
+                 wrist_looks: int = 0, ground: str = "exact") -> None:
         import mujoco
 
         import sim
+        from fetch_tasks.ground import GROUNDS
+
+        if ground not in GROUNDS:
+            raise ValueError(f"ground {ground!r}; allowed: {', '.join(GROUNDS)}")
+        self.ground = ground
+        self._ground = None  # the ground model of the episode (built at reset)
 
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode {render_mode!r}; allowed: None, 'rgb_array'")
@@ -174,6 +185,18 @@ class TubeFetchEnv(gym.Env):
         obs["joints"] = self._joints()
         return obs
 
+    def _make_ground(self, obs: dict[str, np.ndarray]):
+        """The episode's ground model; the perceived one from the reset's NavCam pair."""
+        from fetch_tasks.ground import ExactGround, perceived_ground
+        from sim.render import Frame
+
+        w = self._world
+        if self.ground == "exact":
+            return ExactGround(w)
+        left, right = (Frame(w.camera_model(c), obs[c]) for c in ("navcam_left",
+                                                                  "navcam_right"))
+        return perceived_ground(w.model, w.data, w.geometry, left, right)
+
     def _joints(self) -> np.ndarray:
         from sim.rover import ARM_JOINTS, FINGER_JOINTS
 
@@ -195,6 +218,7 @@ class TubeFetchEnv(gym.Env):
         obs = self._render_obs(wrist_at_home=True)
         self._last_obs = obs
         w = self._world
+        self._ground = self._make_ground(obs)
         w.set_arm_pose("home")
         cameras = {c: w.camera_model(c).to_json() for c in ("navcam_left", "navcam_right",
                                                             "wrist")}
@@ -224,7 +248,7 @@ class TubeFetchEnv(gym.Env):
         axis = a[3:6] if np.linalg.norm(a[3:6]) > 1e-6 else np.array([1.0, 0.0, 0.0])
         est = TubeEstimate(a[:3], axis, 1.0, "agent")
         if not self.wrist_looks:
-            return self._grasp_result(est, Pickup(self._world).attempt(est))
+            return self._grasp_result(est, Pickup(self._world, ground=self._ground).attempt(est))
         self._steps += 1
         truncated = self._steps >= 4 * (self.wrist_looks + 1)
         if a[6] >= 0.5 and self._looks < self.wrist_looks:
@@ -248,7 +272,7 @@ class TubeFetchEnv(gym.Env):
         value if the attempt ended or was refused, else None."""
         from fetch_tasks.pickup import Pickup
 
-        pickup = Pickup(self._world)
+        pickup = Pickup(self._world, ground=self._ground)
         ended = pickup.begin(est)
         if ended is None:
             self._pickup = pickup

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fetch_tasks.grasp import finger_sweep_points
+from fetch_tasks.ground import GROUNDS, ExactGround, perceived_ground
 from fetch_tasks.oracle import OracleEstimator, OracleNoise
 from fetch_tasks.pickup import Pickup, PickupResult
 from perception.estimate import TubeEstimate
@@ -31,6 +33,10 @@ WORKSPACE_CENTRE_XY = np.array([1.35, 0.0])
 
 
 ESTIMATORS = ("learned", "oracle")
+DEFAULT_GROUND = {"learned": "exact", "oracle": "exact"}
+"""The ground each estimator plans on unless told. The learned estimator is meant to
+plan on what the rover perceives; it stays on the exact ground until the perceived map
+stops refusing grasps behind rocks (docs/ground.md: measured, not yet good enough)."""
 DETECTOR_THRESHOLD = 0.25  # perception.detector.SCORE_THRESHOLD (not imported here: torch)
 
 
@@ -41,6 +47,10 @@ class EstimatorConfig:
     ``learned``: the two-stage estimator (:mod:`perception.two_stage`) on the rendered
     NavCam pair and wrist camera, with the weights named here ('' = the shipped ones).
     ``oracle``: the true poses plus the oracle errors.
+
+    ``ground``: what the planner knows of the ground and the rocks
+    (:mod:`fetch_tasks.ground`): 'perceived' (from the NavCam stereo pair) or 'exact'
+    (the simulator's); '' picks the estimator's default (:data:`DEFAULT_GROUND`).
     """
 
     kind: str = "oracle"
@@ -53,10 +63,15 @@ class EstimatorConfig:
     stereo: bool = True
     min_pose_confidence: float = 0.0
     uncertainty_calibrated: bool = True
+    ground: str = ""
 
     def __post_init__(self) -> None:
         if self.kind not in ESTIMATORS:
             raise ValueError(f"unknown estimator {self.kind!r}; allowed: {', '.join(ESTIMATORS)}")
+        if not self.ground:
+            object.__setattr__(self, "ground", DEFAULT_GROUND[self.kind])
+        if self.ground not in GROUNDS:
+            raise ValueError(f"unknown ground {self.ground!r}; allowed: {', '.join(GROUNDS)}")
         OracleNoise(self.oracle_position_mm, self.oracle_axis_deg, self.oracle_direction)
         self.two_stage  # noqa: B018 (validates the thresholds)
 
@@ -73,6 +88,10 @@ class EstimatorConfig:
         return OracleNoise(self.oracle_position_mm, self.oracle_axis_deg, self.oracle_direction)
 
     def label(self) -> str:
+        ground = "" if self.ground == DEFAULT_GROUND[self.kind] else f"[{self.ground} ground]"
+        return self._label() + ground
+
+    def _label(self) -> str:
         if self.kind == "learned":
             custom = [Path(w).stem for w in (self.detector_weights, self.keypoint_weights) if w]
             if not self.stereo:
@@ -100,6 +119,7 @@ class Outcome:
     success: bool
     failure: str | None
     detail: str
+    ground: str | None = None
     n_tubes: int = 0
     target: str | None = None
     true_centre: list[float] | None = None
@@ -108,6 +128,7 @@ class Outcome:
     estimated_axis: list[float] | None = None
     position_error_mm: float | None = None
     axis_error_deg: float | None = None
+    grasp_ground_error_mm: float | None = None
     lift_m: float = 0.0
     held_at_close: bool = False
     pad_contacts: int = 0
@@ -194,13 +215,24 @@ def _run(world: World, config: EstimatorConfig, recorder) -> Outcome:
         estimator.bind(world, np.random.default_rng(np.random.SeedSequence([seed, 101])))
         estimates = rank_estimates(estimator.estimate())
     timings["estimate_s"] = time.perf_counter() - t1
-    if recorder is not None and perception is None:
+    navcam_obs = perception.navcam_observation if perception is not None else None
+    if (recorder is not None or config.ground == "perceived") and navcam_obs is None:
         from fetch_tasks.closed_loop import NAVCAMS, observe
 
-        recorder.observation(observe(world, NAVCAMS))
+        navcam_obs = observe(world, NAVCAMS)
+    if recorder is not None and perception is None:
+        recorder.observation(navcam_obs)
         recorder.estimates("oracle", estimates)
+    t_g = time.perf_counter()
+    ground = ExactGround(world) if config.ground == "exact" else perceived_ground(
+        world.model, world.data, world.geometry, navcam_obs.frames["navcam_left"],
+        navcam_obs.frames["navcam_right"])
+    timings["ground_s"] = time.perf_counter() - t_g
+    if recorder is not None and config.ground == "perceived":
+        recorder.ground(ground.map)
 
-    base = Outcome(scenario.name, seed, config.label(), False, None, "", n_tubes=len(world.tubes))
+    base = Outcome(scenario.name, seed, config.label(), False, None, "", ground=config.ground,
+                   n_tubes=len(world.tubes))
     if not estimates:
         base.failure, base.detail = "not_detected", "the estimator reported no tube"
         if perception is not None:
@@ -212,7 +244,7 @@ def _run(world: World, config: EstimatorConfig, recorder) -> Outcome:
         return base
 
     t2 = time.perf_counter()
-    pickup = Pickup(world)
+    pickup = Pickup(world, ground=ground)
     result: PickupResult | None = None
     used = estimates[0]
     for est in estimates:
@@ -244,6 +276,10 @@ def _run(world: World, config: EstimatorConfig, recorder) -> Outcome:
     base.estimated_axis = _round(used.axis_world)
     base.position_error_mm = round(pos_err, 3)
     base.axis_error_deg = round(ax_err, 3)
+    if result.plan is not None:
+        pts = finger_sweep_points(result.plan.T_grasp, pickup.finger_open_m)
+        true_ground = float(np.max(world.terrain.height_at(pts[:, 0], pts[:, 1])))
+        base.grasp_ground_error_mm = round((result.plan.ground_z - true_ground) * 1000, 3)
     base.lift_m = round(result.lift_m, 4)
     base.held_at_close = result.held_at_close
     base.pad_contacts = result.pad_contacts

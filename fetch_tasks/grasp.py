@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from fetch_tasks.arm import Arm, Trajectory, cartesian_line, joint_move
+from fetch_tasks.ground import Ground
 from perception.estimate import TubeEstimate
-from sim.terrain import Terrain
 from sim.transforms import invert_T, make_T
 
 LOOK_HEIGHT_M = 0.35
@@ -76,7 +76,18 @@ def grasp_frame(axis_world: np.ndarray, centre_world: np.ndarray,
     return make_T(np.stack([x, y, z], axis=1), np.asarray(centre_world, dtype=float))
 
 
-def grasp_height(terrain: Terrain, T_centre: np.ndarray, centre_z: float,
+def finger_sweep_points(T_centre: np.ndarray, finger_open_m: float) -> np.ndarray:
+    """(36, 3) points the fingertips pass over as the open jaws come down around the
+    tube at ``T_centre`` and close (only their x, y matter)."""
+    y = T_centre[:3, 1]
+    c = T_centre[:3, 3]
+    ax = T_centre[:3, 0]
+    offsets = np.linspace(0.010, finger_open_m + 0.012, 6)
+    return np.array([c + side * off * y + along * ax for side in (-1, 1) for off in offsets
+                     for along in (-0.012, 0.0, 0.012)])
+
+
+def grasp_height(ground: Ground, T_centre: np.ndarray, centre_z: float,
                  finger_open_m: float) -> tuple[float, float]:
     """tcp height for the grasp, and the highest ground the fingertips pass over.
 
@@ -85,27 +96,30 @@ def grasp_height(terrain: Terrain, T_centre: np.ndarray, centre_z: float,
     go as low as the ground allows (no deeper than 8 mm under the tube's
     centre), and at least 3 mm below the centre so the pad faces span the
     tube's equator. Where both cannot hold (a tube lying in a groove) the tips
-    just touch the ground.
+    just touch the ground. Where the ground model is uncertain (a perceived one) the
+    tips keep that much more clearance.
     """
-    y = T_centre[:3, 1]
-    c = T_centre[:3, 3]
-    ax = T_centre[:3, 0]
-    offsets = np.linspace(0.010, finger_open_m + 0.012, 6)
-    pts = np.array([c + side * off * y + along * ax for side in (-1, 1) for off in offsets
-                    for along in (-0.012, 0.0, 0.012)])
-    ground = float(np.max(terrain.height_at(pts[:, 0], pts[:, 1])))
-    tip_lo = ground + FINGERTIP_CLEARANCE_M
+    pts = finger_sweep_points(T_centre, finger_open_m)
+    heights = ground.ground_at(pts[:, 0], pts[:, 1])
+    extra = float(np.max(ground.clearance_at(pts[:, 0], pts[:, 1])))
+    ground_z = float(np.max(heights))
+    tip_lo = ground_z + FINGERTIP_CLEARANCE_M + extra
     tip_hi = centre_z - PAD_REACH_BELOW_CENTRE_M
-    tip = min(max(tip_lo, centre_z - 0.008), tip_hi) if tip_lo <= tip_hi else ground
-    return tip + TCP_TO_TIP_M, ground
+    tip = min(max(tip_lo, centre_z - 0.008), tip_hi) if tip_lo <= tip_hi else ground_z
+    return tip + TCP_TO_TIP_M, ground_z
 
 
-def plan_grasp(arm: Arm, estimate: TubeEstimate, terrain: Terrain, *,
-               finger_open_m: float, q_start: np.ndarray) -> GraspPlan:
-    """Plans the look, pre-grasp, descent and lift for one estimate (no motion)."""
+def plan_grasp(arm: Arm, estimate: TubeEstimate, *, finger_open_m: float,
+               q_start: np.ndarray, descent: bool = True) -> GraspPlan:
+    """Plans the look, pre-grasp, descent and lift for one estimate (no motion), on the
+    arm's ground model (:attr:`Arm.ground`: heights and collision checks).
+
+    ``descent=False`` plans the look and the pre-grasp only (``descend`` and ``lift``
+    None): for a look that will re-plan the grasp from what the wrist camera sees.
+    """
     c = estimate.centre_world
     T_centre = grasp_frame(estimate.axis_world, c)
-    z_grasp, ground = grasp_height(terrain, T_centre, float(c[2]), finger_open_m)
+    z_grasp, ground = grasp_height(arm.ground, T_centre, float(c[2]), finger_open_m)
     T_grasp = T_centre.copy()
     T_grasp[2, 3] = z_grasp
     T_pre = T_grasp.copy()
@@ -132,6 +146,13 @@ def plan_grasp(arm: Arm, estimate: TubeEstimate, terrain: Terrain, *,
     if not ik_pre.ok:
         return GraspPlan(**plan, failure="unreachable" if ik_pre.pos_err_m > 0.01 else "ik_failed",
                          detail=f"pre-grasp: IK error {ik_pre.pos_err_m * 1000:.1f} mm")
+    if not descent:
+        hits = arm.path_collisions(joint_move(ik_look.q, ik_pre.q).path,
+                                   np.array([finger_open_m, finger_open_m]))
+        if hits:
+            return GraspPlan(**plan, q_look=ik_look.q, q_pregrasp=ik_pre.q, failure="collision",
+                             detail=f"look -> pre-grasp would hit {hits[0]}")
+        return GraspPlan(**plan, q_look=ik_look.q, q_pregrasp=ik_pre.q)
     descend, why = cartesian_line(arm, ik_pre.q, T_grasp, speed_mps=0.06)
     if descend is None:
         return GraspPlan(**plan, q_look=ik_look.q, q_pregrasp=ik_pre.q, failure="ik_failed",

@@ -18,6 +18,7 @@ import numpy as np
 
 from fetch_tasks.arm import FINGER_OPEN, Arm, Executor, joint_move
 from fetch_tasks.grasp import GraspPlan, plan_grasp, route
+from fetch_tasks.ground import ExactGround, Ground
 from perception.estimate import TubeEstimate
 from sim import rover
 from sim.scene import World
@@ -91,9 +92,10 @@ class Pickup:
     """Runs grasp attempts in one world: plan, move, close, lift, hold, judge."""
 
     def __init__(self, world: World, *, finger_open_m: float = FINGER_OPEN,
-                 max_sim_time_s: float = 40.0) -> None:
+                 max_sim_time_s: float = 40.0, ground: Ground | None = None) -> None:
         self.world = world
-        self.arm = Arm(world)
+        self.ground: Ground = ground if ground is not None else ExactGround(world)
+        self.arm = Arm(world, self.ground)
         self.finger_open_m = finger_open_m
         self.max_sim_time_s = max_sim_time_s
         self.executor: Executor | None = None  # of the attempt under way
@@ -120,15 +122,21 @@ class Pickup:
             on_plan: called with every grasp plan made (the first, and a re-plan after
                 the look), feasible or not.
         """
-        ended = self.begin(estimate, step_hook=step_hook, on_plan=on_plan)
+        ended = self.begin(estimate, step_hook=step_hook, on_plan=on_plan,
+                           look_first=look is not None)
         if ended is not None:
             return ended
         final = look(estimate, self.look_from) if look is not None else None
         return self.finish(final)
 
     def begin(self, estimate: TubeEstimate, *, step_hook=None,
-              on_plan: Callable[[GraspPlan], None] | None = None) -> PickupResult | None:
+              on_plan: Callable[[GraspPlan], None] | None = None,
+              look_first: bool = True) -> PickupResult | None:
         """Plans the grasp of ``estimate`` and moves the arm to its look pose.
+
+        On a perceived ground with ``look_first`` (a wrist look will follow), the
+        descent is not planned yet: the NavCam estimate it would go down on may be
+        centimetres off, and the look re-plans it (:meth:`finish` plans it in any case).
 
         Returns the result when the attempt already ended (the plan is infeasible,
         ``sim_time_s`` 0; a collision or timeout on the way), else None: the arm is at
@@ -139,8 +147,8 @@ class Pickup:
         target = nearest_tube(world, estimate.centre_world)
         rest = world.tubes[target].T_world_tube_rest
         q0 = arm.q()
-        plan = plan_grasp(arm, estimate, world.terrain, finger_open_m=self.finger_open_m,
-                          q_start=arm.home)
+        plan = self._make_plan(estimate, arm.home,
+                               descent=not (look_first and self.ground.kind == "perceived"))
         self._on_plan = on_plan
         if on_plan is not None:
             on_plan(plan)
@@ -172,8 +180,7 @@ class Pickup:
         arm, ex = self.arm, self.executor
         if ex is None or ex.stopped:
             return False
-        p = plan_grasp(arm, estimate, self.world.terrain, finger_open_m=self.finger_open_m,
-                       q_start=arm.q())
+        p = self._make_plan(estimate, arm.q(), descent=self.ground.kind != "perceived")
         legs = route(arm, arm.q(), p.q_look, self._open()) if p.feasible else None
         for leg in legs or []:
             ex.run(leg)
@@ -189,15 +196,18 @@ class Pickup:
         target, rest, plan = self._target, self._rest, self._plan
         if (r := self.stopped_result()) is not None:
             return r
+        if final is None and plan.descend is None:
+            final = plan.estimate  # the look's plan had no descent yet
         if final is not None:
-            replan = plan_grasp(arm, final, world.terrain, finger_open_m=self.finger_open_m,
-                                q_start=arm.q())
+            replan = self._make_plan(final, arm.q())
             if self._on_plan is not None:
                 self._on_plan(replan)
             if not replan.feasible:
                 return self._result(False, replan.failure, f"after the wrist look: "
                                     f"{replan.detail}", target, rest, replan)
             plan = replan
+        else:
+            arm.ground = self.ground.for_target(plan.estimate)
         for leg in route(arm, arm.q(), plan.q_pregrasp, self._open()) or []:
             ex.run(leg)
         if (r := self.stopped_result(plan)) is not None:
@@ -220,6 +230,14 @@ class Pickup:
         result = self._judge(target, rest, plan, held_at_close)
         result.events = ex.log.events
         return result
+
+    def _make_plan(self, estimate: TubeEstimate, q_start: np.ndarray, *,
+                   descent: bool = True) -> GraspPlan:
+        """A grasp plan for ``estimate``; from here on the arm's checks use the ground
+        model for that target (whose own tube is no obstacle)."""
+        self.arm.ground = self.ground.for_target(estimate)
+        return plan_grasp(self.arm, estimate, finger_open_m=self.finger_open_m,
+                          q_start=q_start, descent=descent)
 
     def _open(self) -> np.ndarray:
         return np.array([self.finger_open_m] * 2)

@@ -228,6 +228,26 @@ class EpisodeRecorder:
             self._log_true_keypoints(cam, frame.camera)
         self.estimates(stage, estimates if chosen is None else [chosen])
 
+    def ground(self, emap) -> None:
+        """The perceived elevation map (:class:`perception.ground.ElevationMap`) as points
+        under ``world/perceived_ground``, next to the true terrain: cells the NavCams saw
+        in sand, filled cells grey, obstacle cells red; its error to the true terrain
+        (``metrics``) is scored here, outside the planner."""
+        self._now()
+        X, Y = emap.cell_centres()
+        Z = emap.surface
+        colours = np.where(emap.obstacle[..., None], np.array([220, 40, 40], np.uint8),
+                           np.where(emap.observed[..., None], np.array([250, 200, 120], np.uint8),
+                                    np.array([120, 120, 120], np.uint8)))
+        pts = np.stack([X, Y, Z], axis=-1).reshape(-1, 3)
+        self.rec.log("world/perceived_ground", rr.Points3D(
+            pts, colors=colours.reshape(-1, 3), radii=emap.cell_m * 0.35))
+        seen = emap.observed & ~emap.obstacle
+        err = (emap.ground - self.world.terrain.height_at(X, Y))[seen] * 1000
+        if err.size:
+            self.rec.log("metrics/perceived_ground_error_mm/median",
+                         rr.Scalars(float(np.median(np.abs(err)))))
+
     def estimates(self, stage: str, estimates: list[TubeEstimate]) -> None:
         """Estimated tubes as capsules with their signed axes; errors to the nearest true tube."""
         self._now()

@@ -126,6 +126,8 @@ class RunPlan:
                                   "not written by `fetchbench run`; start a new run instead")
         try:
             config = json.loads(path.read_text(encoding="utf-8"))
+            # Runs from before the ground option planned on the exact ground.
+            config["estimator_config"].setdefault("ground", "exact")
             return cls(tuple(Scenario.model_validate(c) for c in config["scenario_configs"]),
                        EstimatorConfig(**config["estimator_config"]), int(config["episodes"]),
                        int(config["first_seed"]), int(config.get("workers", 1)))

@@ -1,0 +1,548 @@
+"""The ground as the rover perceives it: an elevation map from the NavCam stereo pair.
+
+Everything here comes from two images and their camera models, never from the
+simulator's terrain or rocks:
+
+1. :func:`disparity`: OpenCV's semi-global matcher (``StereoSGBM``, three-way mode)
+   on the rectified pair, sub-pixel, invalid pixels NaN.
+2. :func:`stereo_points`: each valid left pixel triangulated (``Z = f b / d``) and
+   moved to the world frame with the left camera's pose.
+3. :func:`elevation_map`: the points binned into square cells over the workspace
+   (robust mean per cell, with its spread), points near the estimated tubes left out
+   (a tube is not ground and not an obstacle), then:
+
+   - ``ground``: the seen cells that are no rock (more than :data:`OBSTACLE_M` above a
+     median over :data:`GROUND_WINDOW_M`), filled smoothly under rocks, tubes and
+     shadows;
+   - ``surface``: the visible top of everything (ground and rocks); a cell no ray
+     reached (behind a rock) is as high as the rays that passed over it allow (a
+     free-space test against the measured depth), so what the cameras could not see
+     counts as high as it may be;
+   - ``obstacle``: cells where the surface stands more than :data:`OBSTACLE_M` above
+     the ground (rocks);
+   - ``sigma``: the one-sigma height uncertainty of each cell (the spread of its
+     points over their square-rooted count, plus the disparity noise model; filled
+     cells get :data:`FILLED_SIGMA_M` more).
+
+The planner samples ``ground`` for the fingertip height and ``surface`` for
+collisions (``fetch_tasks.ground``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from sim.camera import CameraModel
+from sim.render import Frame
+
+CELL_M = 0.01
+"""Edge of one elevation cell."""
+MIN_POINTS = 3
+"""Fewer stereo points than this leave a cell unknown."""
+GROUND_WINDOW_M = 0.15
+"""Window of the median that takes the rocks out of the surface."""
+OBSTACLE_M = 0.012
+"""Surface this far above the ground is an obstacle (a rock)."""
+TUBE_MARGIN_M = 0.012
+"""Points over an estimated tube's footprint grown by this much are left out."""
+DISPARITY_SIGMA_PX = 0.25
+"""One-sigma disparity noise of the matcher (sets the height floor of ``sigma``)."""
+FILLED_SIGMA_M = 0.004
+"""Extra height uncertainty of a cell filled from its neighbours."""
+MAX_RANGE_M = 4.0
+"""Stereo points farther than this from the left camera are dropped."""
+
+
+class NotRectifiedError(ValueError):
+    """The two cameras are not a rectified pair (same orientation, offset along x)."""
+
+
+OBSTACLE_TOP_Z_M = 0.25
+"""The disparity search reaches down to points this high (world z) at the bottom of the
+image; nothing nearer is looked for."""
+
+
+@dataclass(frozen=True)
+class StereoSettings:
+    """``StereoSGBM`` settings; disparities in pixels (``num_disparities`` 0: the range
+    that spans :data:`MAX_RANGE_M` to the nearest ground in view, see
+    :func:`disparity_range`)."""
+
+    min_disparity: int = -1
+    num_disparities: int = 0
+    block_size: int = 5
+    uniqueness_ratio: int = 5
+    speckle_window: int = 100
+    speckle_range: int = 2
+
+
+def disparity_range(left: CameraModel, baseline: float) -> tuple[int, int]:
+    """(min_disparity, num_disparities) for the pair: from the farthest point kept
+    (:data:`MAX_RANGE_M`) to where the bottom row of the image meets the plane
+    ``z = OBSTACLE_TOP_Z_M``; ``num_disparities`` a multiple of 16 that fits the image."""
+    K, T = left.K, left.T_world_cam
+    f = float(K[0, 0])
+    us = np.array([0.0, left.width / 2, left.width - 1.0])
+    rays_cam = np.stack([(us - K[0, 2]) / K[0, 0], np.full(3, (left.height - 1 - K[1, 2])
+                                                           / K[1, 1]), np.ones(3)], axis=1)
+    rays_world = rays_cam @ T[:3, :3].T
+    dz = rays_world[:, 2]
+    with np.errstate(divide="ignore"):
+        t = (OBSTACLE_TOP_Z_M - T[2, 3]) / dz  # depth along the optical axis (ray z = 1)
+    t = t[(dz < 0) & (t > 0)]
+    z_near = float(t.min()) if t.size else 0.5
+    d_lo = int(np.floor(f * baseline / MAX_RANGE_M))
+    d_hi = f * baseline / max(z_near, 0.05)
+    num = int(np.ceil(max(d_hi - d_lo, 16) / 16)) * 16
+    num = min(num, max(16, (left.width - d_lo - 8) // 16 * 16))
+    return d_lo, num
+
+
+def baseline_m(left: CameraModel, right: CameraModel) -> float:
+    """The pair's baseline; raises :class:`NotRectifiedError` unless ``right`` sits
+    straight along the left camera's +x with the same orientation and intrinsics."""
+    T_left_right = np.linalg.inv(left.T_world_cam) @ right.T_world_cam
+    t = T_left_right[:3, 3]
+    b = float(t[0])
+    if (b <= 0 or np.abs(T_left_right[:3, :3] - np.eye(3)).max() > 1e-6
+            or np.abs(t[1:]).max() > 1e-6 * max(b, 1.0)
+            or not np.allclose(left.K, right.K) or (left.width, left.height)
+            != (right.width, right.height)):
+        raise NotRectifiedError(
+            f"{left.name} and {right.name} are not a rectified pair (right camera at "
+            f"{np.round(t, 4).tolist()} m in the left frame; it must be at (+b, 0, 0) with the "
+            "same orientation, intrinsics and size)")
+    return b
+
+
+def disparity(left: Frame, right: Frame, settings: StereoSettings = StereoSettings()
+              ) -> np.ndarray:
+    """(H, W) float32 disparity of the left image in pixels, NaN where there is no match."""
+    b = baseline_m(left.camera, right.camera)
+    if left.rgb is None or right.rgb is None:
+        raise ValueError("disparity needs the RGB images of both cameras")
+    d_lo, num = disparity_range(left.camera, b)
+    if settings.num_disparities:
+        d_lo, num = settings.min_disparity, settings.num_disparities
+    gl = cv2.cvtColor(left.rgb, cv2.COLOR_RGB2GRAY)
+    gr = cv2.cvtColor(right.rgb, cv2.COLOR_RGB2GRAY)
+    bs = settings.block_size
+    sgbm = cv2.StereoSGBM_create(
+        minDisparity=d_lo, numDisparities=num,
+        blockSize=bs, P1=8 * bs * bs, P2=32 * bs * bs, disp12MaxDiff=1,
+        uniquenessRatio=settings.uniqueness_ratio, speckleWindowSize=settings.speckle_window,
+        speckleRange=settings.speckle_range, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    d = sgbm.compute(gl, gr).astype(np.float32) / 16.0
+    d[d < d_lo] = np.nan
+    return d
+
+
+@dataclass(frozen=True)
+class StereoPoints:
+    """Triangulated stereo points.
+
+    Attributes:
+        p_world: (N, 3) points in the world frame (m).
+        range_m: (N,) distance from the left camera.
+        sigma_z_m: (N,) one-sigma height error of each point from the disparity noise.
+    """
+
+    p_world: np.ndarray
+    range_m: np.ndarray
+    sigma_z_m: np.ndarray
+
+
+def stereo_points(left: Frame, right: Frame, disp: np.ndarray | None = None, *,
+                  max_range_m: float = MAX_RANGE_M, exclude: np.ndarray | None = None
+                  ) -> StereoPoints:
+    """Every valid left pixel of the pair triangulated into the world frame (but the
+    pixels of the (H, W) bool mask ``exclude``)."""
+    cam = left.camera
+    b = baseline_m(cam, right.camera)
+    if disp is None:
+        disp = disparity(left, right)
+    valid = np.isfinite(disp)
+    if exclude is not None:
+        valid &= ~exclude
+    v, u = np.nonzero(valid)
+    d = disp[v, u].astype(float)
+    K = cam.K
+    z = K[0, 0] * b / d
+    p_cam = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=1)
+    rng = np.linalg.norm(p_cam, axis=1)
+    keep = rng <= max_range_m
+    p_cam, rng, d = p_cam[keep], rng[keep], d[keep]
+    R, t = cam.T_world_cam[:3, :3], cam.T_world_cam[:3, 3]
+    p_world = p_cam @ R.T + t
+    # dZ = Z / d * sigma_d along the optical axis; the point moves along its ray.
+    sigma_ray = rng / d * DISPARITY_SIGMA_PX
+    ray_z = np.abs(p_world[:, 2] - t[2]) / np.maximum(rng, 1e-9)
+    return StereoPoints(p_world, rng, sigma_ray * ray_z)
+
+
+@dataclass(frozen=True)
+class TubeFootprint:
+    """Where an estimated tube lies (its points are neither ground nor obstacle)."""
+
+    centre_world: np.ndarray
+    axis_world: np.ndarray
+    half_length_m: float
+    radius_m: float
+
+
+@dataclass(frozen=True)
+class SelfBox:
+    """An oriented box around a part of the rover's own body (its points are no ground).
+
+    Attributes:
+        centre_world: (3,) box centre; R_world_box: (3, 3); half_m: (3,) half sizes.
+    """
+
+    centre_world: np.ndarray
+    R_world_box: np.ndarray
+    half_m: np.ndarray
+
+
+@dataclass(frozen=True)
+class ElevationMap:
+    """A grid over the workspace, row ``i`` at ``y0 + (i + 0.5) cell``, column ``j`` at
+    ``x0 + (j + 0.5) cell`` (world frame, metres).
+
+    Attributes:
+        surface: (rows, cols) top of what the cameras saw (ground and rocks), filled.
+        ground: (rows, cols) the ground with the obstacles taken out, filled.
+        sigma: (rows, cols) one-sigma height uncertainty of ``surface``.
+        observed: (rows, cols) bool, cells with enough stereo points of their own.
+        obstacle: (rows, cols) bool, rock cells.
+        excluded: (rows, cols) bool, cells left out as tube.
+    """
+
+    x0: float
+    y0: float
+    cell_m: float
+    surface: np.ndarray
+    ground: np.ndarray
+    sigma: np.ndarray
+    observed: np.ndarray
+    obstacle: np.ndarray
+    excluded: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.surface.shape
+
+    def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """(rows, cols) world x and y of every cell centre."""
+        rows, cols = self.shape
+        xs = self.x0 + (np.arange(cols) + 0.5) * self.cell_m
+        ys = self.y0 + (np.arange(rows) + 0.5) * self.cell_m
+        return np.meshgrid(xs, ys)
+
+    def _sample(self, grid: np.ndarray, x, y) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        rows, cols = grid.shape
+        fx = np.clip((x - self.x0) / self.cell_m - 0.5, 0, cols - 1 - 1e-9)
+        fy = np.clip((y - self.y0) / self.cell_m - 0.5, 0, rows - 1 - 1e-9)
+        j, i = np.floor(fx).astype(int), np.floor(fy).astype(int)
+        tx, ty = fx - j, fy - i
+        return ((1 - tx) * (1 - ty) * grid[i, j] + tx * (1 - ty) * grid[i, j + 1]
+                + (1 - tx) * ty * grid[i + 1, j] + tx * ty * grid[i + 1, j + 1])
+
+    def ground_at(self, x, y) -> np.ndarray:
+        """Ground height (bilinear) at world (x, y); clamped at the map's edge."""
+        return self._sample(self.ground, x, y)
+
+    def surface_at(self, x, y) -> np.ndarray:
+        """Height of the top of the ground and rocks (bilinear) at world (x, y)."""
+        return self._sample(self.surface, x, y)
+
+    def sigma_at(self, x, y) -> np.ndarray:
+        return self._sample(self.sigma, x, y)
+
+    def without(self, tubes: list[TubeFootprint], *, rest_on: bool = False) -> ElevationMap:
+        """The map with the cells under ``tubes`` re-filled from the ground around them.
+
+        ``rest_on``: the tubes lie on the ground, so around each (within its length) no
+        unseen cell's ground is higher than the tube's underside.
+        """
+        rows, cols = self.shape
+        bounds = MapBounds(self.x0, self.x0 + cols * self.cell_m, self.y0,
+                           self.y0 + rows * self.cell_m)
+        cut = _tube_cells(bounds, rows, cols, self.cell_m, tubes)
+        if not cut.any():
+            return self
+        surface = _fill_smooth(np.where(cut, np.nan, self.surface))
+        ground = _fill_smooth(np.where(cut, np.nan, self.ground))
+        if rest_on:
+            X, Y = self.cell_centres()
+            for t in tubes:
+                along, across = _footprint_coords(X, Y, t)
+                near = (~self.observed & (np.abs(along) <= t.half_length_m + TUBE_MARGIN_M)
+                        & (across <= 0.06))
+                under = float(t.centre_world[2]) - t.radius_m
+                ground[near] = np.minimum(ground[near], under)
+                surface[near & cut] = np.minimum(surface[near & cut], under)
+        return replace(self, surface=surface, ground=ground, observed=self.observed & ~cut,
+                       obstacle=self.obstacle & ~cut, excluded=self.excluded | cut)
+
+    def contains(self, x, y) -> np.ndarray:
+        rows, cols = self.shape
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        return ((x >= self.x0) & (x <= self.x0 + cols * self.cell_m)
+                & (y >= self.y0) & (y <= self.y0 + rows * self.cell_m))
+
+
+@dataclass(frozen=True)
+class MapBounds:
+    """The world rectangle the map covers (the arm's workspace in front of the rover)."""
+
+    x_min: float = 0.30
+    x_max: float = 2.30
+    y_min: float = -1.20
+    y_max: float = 1.20
+
+
+def elevation_map(points: StereoPoints, *, bounds: MapBounds = MapBounds(),
+                  tubes: list[TubeFootprint] = (), view: RangeView | None = None,
+                  cell_m: float = CELL_M) -> ElevationMap:
+    """Bins stereo points into an :class:`ElevationMap` (see the module docstring);
+    points near ``tubes`` are left out; ``view`` (the left camera's depth) bounds the
+    cells it could not see (without it they take the ground's height)."""
+    cols = int(round((bounds.x_max - bounds.x_min) / cell_m))
+    rows = int(round((bounds.y_max - bounds.y_min) / cell_m))
+    p = points.p_world
+    j = np.floor((p[:, 0] - bounds.x_min) / cell_m).astype(int)
+    i = np.floor((p[:, 1] - bounds.y_min) / cell_m).astype(int)
+    inside = (j >= 0) & (j < cols) & (i >= 0) & (i < rows)
+    keep = inside & ~_near_tubes(p, tubes)
+    idx = i[keep] * cols + j[keep]
+    z = p[keep, 2]
+    n_cells = rows * cols
+    # Robust mean: a first mean and spread, then the points within 2.5 sigma of it.
+    n = np.bincount(idx, minlength=n_cells).astype(float)
+    s1 = np.bincount(idx, z, n_cells)
+    s2 = np.bincount(idx, z * z, n_cells)
+    mean = s1 / np.maximum(n, 1)
+    sd = np.sqrt(np.maximum(s2 / np.maximum(n, 1) - mean**2, 0.0))
+    good = np.abs(z - mean[idx]) <= 2.5 * sd[idx] + 1e-4
+    idx, z = idx[good], z[good]
+    sig_pt = points.sigma_z_m[keep][good]
+    n = np.bincount(idx, minlength=n_cells).astype(float)
+    s1 = np.bincount(idx, z, n_cells)
+    s2 = np.bincount(idx, z * z, n_cells)
+    sp = np.bincount(idx, sig_pt**2, n_cells)
+    mean = s1 / np.maximum(n, 1)
+    var = np.maximum(s2 / np.maximum(n, 1) - mean**2, 0.0)
+    observed = (n >= MIN_POINTS).reshape(rows, cols)
+    height = np.where(observed, mean.reshape(rows, cols), np.nan)
+    # The standard error of the cell's mean, and the matcher's noise, which its points
+    # share (a disparity bias moves them together), so it does not average out.
+    sigma = np.sqrt((var + sp) / np.maximum(n, 1)).reshape(rows, cols)
+
+    excluded = _tube_cells(bounds, rows, cols, cell_m, tubes) & ~observed
+    # The ground: the seen cells that are no rock, filled smoothly (under the rocks, the
+    # tubes and the shadows).
+    coarse = _coarse_median(_fill_smooth(height), GROUND_WINDOW_M / cell_m)
+    rock = observed & ((height - coarse) > OBSTACLE_M)
+    ground = _fill_smooth(np.where(observed & ~rock, height, np.nan))
+    # The surface: what was seen; a tube's cells, the ground; cells no ray reached (rock
+    # shadows), as high as the rays that passed over them allow.
+    surface = np.where(observed, height, ground)
+    unseen = ~observed & ~excluded
+    if view is not None and unseen.any():
+        X, Y = np.meshgrid(bounds.x_min + (np.arange(cols) + 0.5) * cell_m,
+                           bounds.y_min + (np.arange(rows) + 0.5) * cell_m)
+        surface[unseen] = np.maximum(
+            ground[unseen], _ray_bound(view, X[unseen], Y[unseen], ground[unseen]))
+    obstacle = (surface - ground) > OBSTACLE_M
+    sigma = np.where(observed, sigma, np.nan)
+    sigma = _fill_smooth(sigma) + np.where(observed, 0.0, FILLED_SIGMA_M)
+    return ElevationMap(bounds.x_min, bounds.y_min, cell_m, surface, ground, sigma,
+                        observed, obstacle, excluded)
+
+
+@dataclass(frozen=True)
+class RangeView:
+    """What one camera measured: its model and the (H, W) depth along its optical axis
+    (m, NaN where nothing was matched), for free-space tests."""
+
+    camera: CameraModel
+    depth_m: np.ndarray
+
+
+SHADOW_TOP_M = 0.30
+"""Free-space tests look this far above the ground for the top of a shadowed cell."""
+FREE_MARGIN_M = 0.01
+"""A point is seen through when the measured depth lies this much beyond it."""
+
+
+def _ray_bound(view: RangeView, x: np.ndarray, y: np.ndarray, z0: np.ndarray) -> np.ndarray:
+    """The highest the surface can be at unseen cells (x, y): the lowest height above
+    which every point lies in front of what the camera measured through it (the rays
+    passed over it). Cells out of the image, or seen through nowhere, get ``z0 +``
+    :data:`SHADOW_TOP_M` (nothing is known of them)."""
+    levels = np.arange(0.0, SHADOW_TOP_M + 1e-9, 0.01)
+    cam = view.camera
+    T = cam.T_cam_world
+    H, W = view.depth_m.shape
+    P = np.stack([np.repeat(x[:, None], len(levels), 1), np.repeat(y[:, None], len(levels), 1),
+                  z0[:, None] + levels[None, :]], axis=-1)  # (cells, levels, 3)
+    pc = P @ T[:3, :3].T + T[:3, 3]
+    zc = pc[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.round(pc[..., 0] / zc * cam.K[0, 0] + cam.K[0, 2]).astype(np.int64)
+        v = np.round(pc[..., 1] / zc * cam.K[1, 1] + cam.K[1, 2]).astype(np.int64)
+    inside = (zc > 0.05) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    measured = np.full(zc.shape, np.nan)
+    measured[inside] = view.depth_m[v[inside], u[inside]]
+    free = measured > zc + FREE_MARGIN_M  # NaN compares False: not known to be free
+    # Free from the top down to the first level that is not.
+    free_above = np.flip(np.cumprod(np.flip(free, axis=1), axis=1), axis=1).astype(bool)
+    # Seen through nowhere: hidden by something in the scene (a tall rock) counts as
+    # high; out of the image, or behind the rover's own body (the ground it stands
+    # on), as the ground around.
+    hidden = (measured[:, 0] < zc[:, 0] - FREE_MARGIN_M)
+    lowest = np.where(free_above.any(axis=1), np.argmax(free_above, axis=1),
+                      np.where(hidden, len(levels) - 1, 0))
+    return z0 + levels[lowest]
+
+
+def _near_tubes(p: np.ndarray, tubes) -> np.ndarray:
+    """Points over an estimated tube's footprint (seen from above: the estimate's height
+    may be off, its place on the ground much less)."""
+    out = np.zeros(len(p), bool)
+    for t in tubes:
+        along, across = _footprint_coords(p[:, 0], p[:, 1], t)
+        out |= (np.abs(along) <= t.half_length_m + TUBE_MARGIN_M) & \
+               (across <= t.radius_m + TUBE_MARGIN_M)
+    return out
+
+
+def _footprint_coords(x: np.ndarray, y: np.ndarray, t: TubeFootprint
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Distances along and across a tube's horizontal axis from its centre."""
+    a = np.asarray(t.axis_world, float)[:2]
+    if np.linalg.norm(a) < 1e-6:  # standing upright
+        a = np.array([1.0, 0.0])
+    a = a / np.linalg.norm(a)
+    rx, ry = x - t.centre_world[0], y - t.centre_world[1]
+    return rx * a[0] + ry * a[1], np.abs(-rx * a[1] + ry * a[0])
+
+
+def self_mask(camera: CameraModel, boxes: list[SelfBox], grow_px: int = 6) -> np.ndarray:
+    """(H, W) bool: the pixels where ``camera`` sees the rover's own boxes (each box's
+    projected corners filled, grown by ``grow_px`` for the matcher's edge blur)."""
+    mask = np.zeros((camera.height, camera.width), np.uint8)
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    T = camera.T_cam_world
+    eye = camera.T_world_cam[:3, 3]
+    for b in boxes:
+        if (np.abs((eye - b.centre_world) @ np.asarray(b.R_world_box))
+                <= np.asarray(b.half_m)).all():
+            continue  # the camera's own housing: it frames the image, hides no ground
+        corners = np.asarray(b.centre_world) + (signs * np.asarray(b.half_m)) @ np.asarray(
+            b.R_world_box).T
+        p_cam = _clip_near(corners @ T[:3, :3].T + T[:3, 3])
+        if len(p_cam) < 3:
+            continue
+        uv = (p_cam[:, :2] / p_cam[:, 2:3]) * [camera.K[0, 0], camera.K[1, 1]] + \
+            [camera.K[0, 2], camera.K[1, 2]]
+        uv = np.clip(uv, -4 * camera.width, 5 * camera.width)  # near-plane points can be far out
+        hull = cv2.convexHull(np.round(uv).astype(np.int32))
+        cv2.fillConvexPoly(mask, hull, 1)
+    if grow_px:
+        mask = cv2.dilate(mask, np.ones((2 * grow_px + 1, 2 * grow_px + 1), np.uint8))
+    return mask.astype(bool)
+
+
+_NEAR_M = 0.02
+_BOX_EDGES = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
+
+
+def _clip_near(p_cam: np.ndarray) -> np.ndarray:
+    """A box's 8 corners (camera frame, in the corner order of :func:`self_mask`) clipped
+    by the plane ``z = _NEAR_M``: the corners in front and where the edges cross it (the
+    clipped box is convex, so the hull of their projections is its silhouette)."""
+    front = p_cam[:, 2] >= _NEAR_M
+    pts = list(p_cam[front])
+    for a, b in _BOX_EDGES:
+        if front[a] != front[b]:
+            t = (_NEAR_M - p_cam[a, 2]) / (p_cam[b, 2] - p_cam[a, 2])
+            pts.append(p_cam[a] + t * (p_cam[b] - p_cam[a]))
+    return np.array(pts).reshape(-1, 3)
+
+
+def _tube_cells(bounds: MapBounds, rows: int, cols: int, cell_m: float, tubes) -> np.ndarray:
+    """Cells whose centre lies under an estimated tube (its footprint plus the margin)."""
+    mask = np.zeros((rows, cols), bool)
+    if not tubes:
+        return mask
+    xs = bounds.x_min + (np.arange(cols) + 0.5) * cell_m
+    ys = bounds.y_min + (np.arange(rows) + 0.5) * cell_m
+    X, Y = np.meshgrid(xs, ys)
+    for t in tubes:
+        along, across = _footprint_coords(X, Y, t)
+        mask |= (np.abs(along) <= t.half_length_m + TUBE_MARGIN_M) & \
+                (across <= t.radius_m + TUBE_MARGIN_M)
+    return mask
+
+
+def _fill_smooth(grid: np.ndarray, max_iter: int = 64) -> np.ndarray:
+    """NaN cells filled by normalised convolution, growing outward from known cells."""
+    out = grid.astype(float).copy()
+    known = np.isfinite(out)
+    if known.all():
+        return out
+    if not known.any():
+        return np.zeros_like(out)
+    for _ in range(max_iter):
+        vals = np.where(known, out, 0.0).astype(np.float32)
+        num = cv2.boxFilter(vals, -1, (5, 5), normalize=False, borderType=cv2.BORDER_REPLICATE)
+        den = cv2.boxFilter(known.astype(np.float32), -1, (5, 5), normalize=False,
+                            borderType=cv2.BORDER_REPLICATE)
+        new = ~known & (den > 0)
+        out[new] = num[new] / den[new]
+        known = known | new
+        if known.all():
+            return out
+    # What no known cell reached (far from any view): the median of what was seen.
+    out[~known] = float(np.median(out[known]))
+    return out
+
+
+def _coarse_median(grid: np.ndarray, window_cells: float) -> np.ndarray:
+    """A median over about ``window_cells`` cells, taken on a grid coarsened 3x (the
+    rocks it takes out are many cells across) and brought back bilinearly."""
+    f = 3
+    rows, cols = grid.shape
+    pr, pc = (-rows) % f, (-cols) % f
+    padded = np.pad(grid, ((0, pr), (0, pc)), mode="edge")
+    small = padded.reshape(padded.shape[0] // f, f, padded.shape[1] // f, f).mean(axis=(1, 3))
+    size = 2 * int(round(window_cells / f / 2)) + 1
+    med = ndimage.median_filter(small, size=size, mode="nearest")
+    up = cv2.resize(med.astype(np.float32), (padded.shape[1], padded.shape[0]),
+                    interpolation=cv2.INTER_LINEAR)
+    return up[:rows, :cols].astype(float)
+
+
+def perceive_ground(left: Frame, right: Frame, tubes: list[TubeFootprint] = (), *,
+                    rover: list[SelfBox] = (), bounds: MapBounds = MapBounds()
+                    ) -> ElevationMap:
+    """The elevation map of a rectified NavCam pair, leaving the given tubes and the
+    rover's own body out."""
+    exclude = self_mask(left.camera, list(rover)) if rover else None
+    disp = disparity(left, right)
+    b = baseline_m(left.camera, right.camera)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = (left.camera.K[0, 0] * b / disp).astype(np.float32)
+    if exclude is not None:
+        # Rays that end on the rover's own body see nothing beyond it (and so free none).
+        depth[exclude] = np.nan
+    return elevation_map(stereo_points(left, right, disp, exclude=exclude), bounds=bounds,
+                         tubes=list(tubes), view=RangeView(left.camera, depth))

@@ -1,0 +1,129 @@
+"""The perceived elevation map: geometry on synthetic points, the pair check, the self mask."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from perception.ground import (
+    MapBounds,
+    NotRectifiedError,
+    RangeView,
+    SelfBox,
+    StereoPoints,
+    TubeFootprint,
+    _ray_bound,
+    baseline_m,
+    elevation_map,
+    self_mask,
+)
+from sim.camera import CameraModel, intrinsics_from_fovy
+from sim.transforms import make_T
+
+BOUNDS = MapBounds(0.5, 1.5, -0.5, 0.5)
+
+
+def _plane(x, y):
+    return 0.01 + 0.02 * x - 0.01 * y
+
+
+def _points(rock: bool = True, tube: bool = False, seed: int = 0) -> StereoPoints:
+    """A sloped plane sampled densely with 1 mm noise, a 6 cm tall box rock at (1.2, 0.2),
+    and optionally a tube-sized bump at (0.9, -0.1)."""
+    rng = np.random.default_rng(seed)
+    n = 400_000
+    x = rng.uniform(BOUNDS.x_min, BOUNDS.x_max, n)
+    y = rng.uniform(BOUNDS.y_min, BOUNDS.y_max, n)
+    z = _plane(x, y) + rng.normal(0, 0.001, n)
+    if rock:
+        on = (np.abs(x - 1.2) < 0.05) & (np.abs(y - 0.2) < 0.05)
+        z[on] += 0.06
+    if tube:
+        on = (np.abs(x - 0.9) < 0.075) & (np.abs(y + 0.1) < 0.008)
+        z[on] += 0.016
+    p = np.stack([x, y, z], axis=1)
+    return StereoPoints(p, np.full(n, 1.5), np.full(n, 0.001))
+
+
+def test_ground_follows_the_plane_and_takes_the_rock_out():
+    m = elevation_map(_points(), bounds=BOUNDS)
+    X, Y = m.cell_centres()
+    err = m.ground - _plane(X, Y)
+    assert np.percentile(np.abs(err), 99) < 0.002
+    # The rock is an obstacle in the surface, not in the ground.
+    assert m.obstacle[int((0.2 + 0.5) / m.cell_m), int((1.2 - 0.5) / m.cell_m)]
+    assert m.surface_at(1.2, 0.2) == pytest.approx(_plane(1.2, 0.2) + 0.06, abs=0.003)
+    assert m.ground_at(1.2, 0.2) == pytest.approx(_plane(1.2, 0.2), abs=0.003)
+    assert m.obstacle.sum() == pytest.approx(100, rel=0.4)  # the 10 x 10 cm rock
+    assert (m.sigma > 0).all() and np.median(m.sigma) < 0.002
+
+
+def test_a_tube_footprint_is_cut_out_and_refilled_from_the_ground():
+    pts = _points(rock=False, tube=True)
+    bump = elevation_map(pts, bounds=BOUNDS)
+    assert bump.surface_at(0.9, -0.1) > _plane(0.9, -0.1) + 0.01
+    fp = TubeFootprint(np.array([0.9, -0.1, 0.02]), np.array([1.0, 0.0, 0.0]), 0.075, 0.008)
+    for m in (elevation_map(pts, bounds=BOUNDS, tubes=[fp]), bump.without([fp])):
+        assert m.surface_at(0.9, -0.1) == pytest.approx(_plane(0.9, -0.1), abs=0.002)
+        assert m.excluded.any() and not m.obstacle.any()
+
+
+def test_unseen_cells_are_bounded_by_the_rays_that_passed_over_them():
+    # A camera 1 m up looking along +x, tilted down; the ground is z = 0 with a thin
+    # 10 cm tall wall across x = 1.0. The ray grazing its top, from (0, 1) over (1.0, 0.1),
+    # is 5.5 cm up at x = 1.05, 8.2 cm at 1.02, and meets the ground at 1.111.
+    tilt = np.radians(35)
+    R = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float)
+    Rx = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
+    cam = CameraModel("navcam_left", intrinsics_from_fovy(50.0, 320, 240),
+                      make_T(R @ Rx.T, np.array([0.0, 0.0, 1.0])), 320, 240)
+    v, u = np.mgrid[0:240, 0:320]
+    rays = np.stack([(u - cam.K[0, 2]) / cam.K[0, 0], (v - cam.K[1, 2]) / cam.K[1, 1],
+                     np.ones_like(u, float)], -1) @ cam.T_world_cam[:3, :3].T
+    t_ground = -1.0 / rays[..., 2]
+    t_wall = (1.0 - 0.0) / rays[..., 0]
+    hits_wall = (1.0 + rays[..., 2] * t_wall) <= 0.1
+    t = np.where(hits_wall & (t_wall > 0), t_wall, t_ground)  # depth along z_cam = t
+    view = RangeView(cam, t.astype(np.float32))
+    x = np.array([1.05, 1.02, 1.30])
+    bound = _ray_bound(view, x, np.zeros(3), np.zeros(3))
+    assert bound[0] == pytest.approx(0.055, abs=0.012)  # in the shadow: under the ray
+    assert bound[1] == pytest.approx(0.082, abs=0.012)
+    assert bound[2] == pytest.approx(0.0, abs=0.011)  # seen ground: nothing above it
+
+
+def _cam(name: str, T_world_cam: np.ndarray) -> CameraModel:
+    return CameraModel(name, intrinsics_from_fovy(45.0, 640, 480), T_world_cam, 640, 480)
+
+
+def _looking_forward(x: float, y: float, z: float) -> np.ndarray:
+    R = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float)  # OpenCV axes: z = world +x
+    return make_T(R, np.array([x, y, z]))
+
+
+def test_the_pair_must_be_rectified():
+    left = _cam("navcam_left", _looking_forward(0, 0.1, 1.0))
+    right = _cam("navcam_right", _looking_forward(0, -0.1, 1.0))
+    assert baseline_m(left, right) == pytest.approx(0.2)
+    with pytest.raises(NotRectifiedError,
+                       match="navcam_right and navcam_left are not a rectified pair"):
+        baseline_m(right, left)  # swapped: the right camera at -x
+    T = _looking_forward(0, -0.1, 1.0)
+    T[:3, :3] = T[:3, :3] @ np.array([[1, 0, 0], [0, np.cos(0.05), -np.sin(0.05)],
+                                      [0, np.sin(0.05), np.cos(0.05)]])
+    with pytest.raises(NotRectifiedError):
+        baseline_m(left, _cam("navcam_right", T))
+
+
+def test_self_mask_covers_the_rover_body_but_not_the_camera_housing():
+    cam = _cam("navcam_left", _looking_forward(0, 0, 1.0))
+    body = SelfBox(np.array([1.0, 0.0, 0.8]), np.eye(3), np.array([0.1, 0.1, 0.1]))
+    housing = SelfBox(np.array([0.0, 0.0, 1.0]), np.eye(3), np.array([0.05, 0.2, 0.05]))
+    mask = self_mask(cam, [body, housing], grow_px=0)
+    uv, _ = cam.project(np.array([[1.0, 0.0, 0.8], [1.0, 0.3, 0.9]]))
+    assert mask[int(uv[0, 1]), int(uv[0, 0])]
+    assert not mask[int(uv[1, 1]), int(uv[1, 0])]
+    assert 0.02 < mask.mean() < 0.5
+    # A box reaching behind the camera (the rover deck) is clipped, not skipped.
+    deck = SelfBox(np.array([0.3, 0.0, 0.7]), np.eye(3), np.array([0.6, 0.4, 0.05]))
+    assert self_mask(cam, [deck], grow_px=0)[-1].any()
