@@ -14,7 +14,8 @@ import numpy as np
 from perception.estimate import Observation, TubeEstimate
 from sim.scene import World
 
-DIRECTIONS = ("random", "across", "along")
+DIRECTIONS = ("random", "across", "along", "up", "down")
+VERTICAL_DIRECTIONS = ("up", "down")
 
 
 @dataclass(frozen=True)
@@ -24,8 +25,12 @@ class OracleNoise:
     Attributes:
         position_mm: size of the centre error (exactly this long, not a spread).
         axis_deg: angle between the reported and the true axis.
-        direction: 'random' (horizontal, uniform), 'across' (horizontal, across the
-            axis: the way the jaws close) or 'along' (along the axis).
+        direction: where the centre error points. 'random' (horizontal, uniform),
+            'across' (horizontal, across the axis: the way the jaws close), 'along'
+            (horizontal, along the axis), 'up' or 'down' (world +Z or -Z: the
+            estimated centre above or below the true one). For every direction but
+            'random' the axis error turns about world Z made perpendicular to the
+            axis: a yaw for a tube lying flat.
     """
 
     position_mm: float = 0.0
@@ -68,7 +73,11 @@ class OracleEstimator:
 
 def perturb(centre: np.ndarray, axis: np.ndarray, noise: OracleNoise,
             rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Centre moved by exactly ``position_mm`` and axis turned by exactly ``axis_deg``."""
+    """Centre moved by exactly ``position_mm`` and axis turned by exactly ``axis_deg``.
+
+    Every direction draws the same sign first (so 'up' and 'down' consume the stream
+    as 'across' and 'along' do, and the older directions' draws are unchanged).
+    """
     centre = np.asarray(centre, dtype=float).copy()
     axis = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
     a_h = np.array([axis[0], axis[1], 0.0])
@@ -82,13 +91,17 @@ def perturb(centre: np.ndarray, axis: np.ndarray, noise: OracleNoise,
             d = sign * across
         elif noise.direction == "along":
             d = sign * a_h
+        elif noise.direction == "up":
+            d = np.array([0.0, 0.0, 1.0])
+        elif noise.direction == "down":
+            d = np.array([0.0, 0.0, -1.0])
         else:
             phi = rng.uniform(0, 2 * np.pi)
             d = np.array([np.cos(phi), np.sin(phi), 0.0])
         centre += noise.position_mm / 1000.0 * d
     if noise.axis_deg > 0:
-        # Turn about the vertical for 'across'/'along' (the yaw error the jaws feel);
-        # about a random perpendicular for 'random'.
+        # Turn about the vertical for 'across'/'along'/'up'/'down' (the yaw error the
+        # jaws feel); about a random perpendicular for 'random'.
         if noise.direction == "random":
             perp = np.cross(axis, rng.standard_normal(3))
             perp /= np.linalg.norm(perp)
@@ -104,4 +117,4 @@ def perturb(centre: np.ndarray, axis: np.ndarray, noise: OracleNoise,
     return centre, axis / np.linalg.norm(axis)
 
 
-__all__ = ["DIRECTIONS", "OracleEstimator", "OracleNoise", "perturb"]
+__all__ = ["DIRECTIONS", "VERTICAL_DIRECTIONS", "OracleEstimator", "OracleNoise", "perturb"]
