@@ -1,10 +1,11 @@
 """The grasp tolerance map: pick success against oracle position and axis error.
 
-For each error direction ('across' the tube, the way the jaws close, and
-'along' it), position error (mm) and axis error (deg) are swept on a grid;
-each cell runs the same seeds, so cells differ only in the error. A world is
-built once per seed and reset between attempts (a reset world behaves exactly
-like a freshly built one).
+For each horizontal error direction ('across' the tube, the way the jaws close,
+and 'along' it), position error (mm) and axis error (deg) are swept on a grid.
+The z row sweeps the height error ('up': the estimated centre above the true
+one, 'down': below it), by default with no axis error. Each cell runs the same
+seeds, so cells differ only in the error. A world is built once per seed and
+reset between attempts (a reset world behaves exactly like a freshly built one).
 """
 
 from __future__ import annotations
@@ -21,16 +22,45 @@ import numpy as np
 from tqdm import tqdm
 
 from fetch_tasks.episode import EstimatorConfig, run_episode
+from fetch_tasks.oracle import VERTICAL_DIRECTIONS
 from fetch_tasks.runner import wilson_interval
 from sim.scenario import Scenario
 from sim.scene import build_scene
 
+HORIZONTAL_DIRECTIONS = ("across", "along")
+DIRECTIONS = HORIZONTAL_DIRECTIONS + VERTICAL_DIRECTIONS  # the map's ('random' is not)
+
 
 @dataclass(frozen=True)
 class ToleranceGrid:
+    """The cells of the map.
+
+    Attributes:
+        position_mm: centre errors of the horizontal directions ('across', 'along').
+        axis_deg: axis errors swept against ``position_mm``.
+        directions: the directions swept, from :data:`DIRECTIONS`.
+        height_mm: centre errors of the vertical directions ('up', 'down').
+        height_axis_deg: axis errors swept against ``height_mm``; only 0 by default,
+            which keeps the z row at 14 attempts a seed against the heat maps' 112.
+    """
+
     position_mm: tuple[float, ...] = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0)
     axis_deg: tuple[float, ...] = (0.0, 5.0, 10.0, 15.0, 20.0, 30.0, 40.0)
-    directions: tuple[str, ...] = ("across", "along")
+    directions: tuple[str, ...] = DIRECTIONS
+    height_mm: tuple[float, ...] = (0.0, 2.0, 5.0, 10.0, 15.0, 20.0, 30.0)
+    height_axis_deg: tuple[float, ...] = (0.0,)
+
+    def __post_init__(self) -> None:
+        unknown = [d for d in self.directions if d not in DIRECTIONS]
+        if unknown or not self.directions or len(set(self.directions)) != len(self.directions):
+            raise ValueError(f"tolerance directions {self.directions!r}: give each at most "
+                             f"once, at least one; allowed: {', '.join(DIRECTIONS)}")
+
+    def errors(self, direction: str) -> list[tuple[float, float]]:
+        """The (position error mm, axis error deg) cells of one direction."""
+        if direction in VERTICAL_DIRECTIONS:
+            return [(p, a) for p in self.height_mm for a in self.height_axis_deg]
+        return [(p, a) for p in self.position_mm for a in self.axis_deg]
 
 
 def _seed_task(scenario: Scenario, seed: int, grid: ToleranceGrid) -> list[dict]:
@@ -38,18 +68,20 @@ def _seed_task(scenario: Scenario, seed: int, grid: ToleranceGrid) -> list[dict]
     world = build_scene(scenario, seed)
     rows = []
     for direction in grid.directions:
-        for pos in grid.position_mm:
-            for ax in grid.axis_deg:
-                cfg = EstimatorConfig("oracle", pos, ax, direction)
-                o = run_episode(scenario, seed, cfg, world=world)
-                rows.append({"direction": direction, "position_mm": pos, "axis_deg": ax,
-                             "seed": seed, "success": o.success, "failure": o.failure})
+        for pos, ax in grid.errors(direction):
+            cfg = EstimatorConfig("oracle", pos, ax, direction)
+            o = run_episode(scenario, seed, cfg, world=world)
+            rows.append({"direction": direction, "position_mm": pos, "axis_deg": ax,
+                         "seed": seed, "success": o.success, "failure": o.failure})
     return rows
 
 
 def sweep(scenario: Scenario, seeds: list[int], grid: ToleranceGrid, *, workers: int = 1,
           progress: bool = True) -> list[dict]:
-    """Every (direction, position error, axis error, seed) attempt as a row."""
+    """Every (direction, position error, axis error, seed) attempt as a row.
+
+    For 'up' and 'down' the row's ``position_mm`` is the height error.
+    """
     rows: list[dict] = []
     bar = tqdm(total=len(seeds), desc="seeds", unit="seed", disable=not progress)
     if workers <= 1:
@@ -99,36 +131,81 @@ def write_outputs(out_dir: Path, rows: list[dict], grid: ToleranceGrid, meta: di
 
 
 def plot(table: list[dict], grid: ToleranceGrid, path: Path, title: str = "") -> None:
+    """A heat map per horizontal direction, then the z row: success against height error."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(grid.directions), figsize=(6.0 * len(grid.directions), 4.6),
-                             squeeze=False)
-    for ax_plot, direction in zip(axes[0], grid.directions, strict=True):
-        M = np.full((len(grid.axis_deg), len(grid.position_mm)), np.nan)
-        n = 0
-        for c in table:
-            if c["direction"] != direction:
-                continue
-            i = grid.axis_deg.index(c["axis_deg"])
-            j = grid.position_mm.index(c["position_mm"])
-            M[i, j] = 100 * c["success_rate"]
-            n = c["episodes"]
-        im = ax_plot.imshow(M, origin="lower", cmap="RdYlGn", vmin=0, vmax=100, aspect="auto")
-        for i in range(M.shape[0]):
-            for j in range(M.shape[1]):
-                if np.isfinite(M[i, j]):
-                    ax_plot.text(j, i, f"{M[i, j]:.0f}", ha="center", va="center", fontsize=9)
-        ax_plot.set_xticks(range(len(grid.position_mm)), [f"{p:g}" for p in grid.position_mm])
-        ax_plot.set_yticks(range(len(grid.axis_deg)), [f"{a:g}" for a in grid.axis_deg])
-        ax_plot.set_xlabel(f"position error {direction} the tube (mm)")
-        ax_plot.set_ylabel("axis error, yaw (deg)")
-        ax_plot.set_title(f"centre error {direction} the tube\n({n} episodes per cell)",
-                          fontsize=10)
-    fig.colorbar(im, ax=axes[0].tolist(), label="pick success (%)")
+    horizontal = [d for d in grid.directions if d not in VERTICAL_DIRECTIONS]
+    vertical = [d for d in grid.directions if d in VERTICAL_DIRECTIONS]
+    widths = [6.0] * len(horizontal) + [5.0] * bool(vertical)
+    fig, axes = plt.subplots(1, len(widths), figsize=(sum(widths), 4.6), squeeze=False,
+                             gridspec_kw={"width_ratios": widths})
+    heat_axes = list(axes[0][:len(horizontal)])
+    for ax_plot, direction in zip(heat_axes, horizontal, strict=True):
+        im = _heat_map(ax_plot, [c for c in table if c["direction"] == direction], grid,
+                       direction)
+    if heat_axes:
+        fig.colorbar(im, ax=heat_axes, label="pick success (%)")
+    if vertical:
+        _z_row(axes[0][-1], [c for c in table if c["direction"] in vertical], grid, vertical)
     if title:
         fig.suptitle(title, y=1.04)
     fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
+
+
+def _heat_map(ax_plot, table: list[dict], grid: ToleranceGrid, direction: str):
+    M = np.full((len(grid.axis_deg), len(grid.position_mm)), np.nan)
+    n = 0
+    for c in table:
+        i = grid.axis_deg.index(c["axis_deg"])
+        j = grid.position_mm.index(c["position_mm"])
+        M[i, j] = 100 * c["success_rate"]
+        n = c["episodes"]
+    im = ax_plot.imshow(M, origin="lower", cmap="RdYlGn", vmin=0, vmax=100, aspect="auto")
+    for i in range(M.shape[0]):
+        for j in range(M.shape[1]):
+            if np.isfinite(M[i, j]):
+                ax_plot.text(j, i, f"{M[i, j]:.0f}", ha="center", va="center", fontsize=9)
+    ax_plot.set_xticks(range(len(grid.position_mm)), [f"{p:g}" for p in grid.position_mm])
+    ax_plot.set_yticks(range(len(grid.axis_deg)), [f"{a:g}" for a in grid.axis_deg])
+    ax_plot.set_xlabel(f"position error {direction} the tube (mm)")
+    ax_plot.set_ylabel("axis error, yaw (deg)")
+    ax_plot.set_title(f"centre error {direction} the tube\n({n} episodes per cell)",
+                      fontsize=10)
+    return im
+
+
+def _z_row(ax_plot, table: list[dict], grid: ToleranceGrid, vertical: list[str]) -> None:
+    """Success (95 % interval) against height error, a line per direction and axis error."""
+    n = 0
+    many_axes = len(grid.height_axis_deg) > 1
+    for k, direction in enumerate(vertical):
+        for m, ax_deg in enumerate(grid.height_axis_deg):
+            line = sorted((c for c in table if c["direction"] == direction
+                           and c["axis_deg"] == ax_deg), key=lambda c: c["position_mm"])
+            if not line:
+                continue
+            x = np.array([c["position_mm"] for c in line])
+            # a small sideways offset keeps equal up and down intervals apart
+            x = x + (k - (len(vertical) - 1) / 2) * 0.4
+            y = np.array([100 * c["success_rate"] for c in line])
+            err = np.array([[100 * (c["success_rate"] - c["ci95_low"]) for c in line],
+                            [100 * (c["ci95_high"] - c["success_rate"]) for c in line]])
+            label = f"{direction} ({'above' if direction == 'up' else 'below'} the truth)"
+            if many_axes:
+                label += f", {ax_deg:g}° yaw"
+            ax_plot.errorbar(x, y, yerr=err, marker="o^"[k % 2], capsize=3,
+                             label=label, linestyle="-" if m == 0 else ":")
+            n = line[0]["episodes"]
+    ax_plot.set_xticks(grid.height_mm, [f"{h:g}" for h in grid.height_mm])
+    ax_plot.set_ylim(-5, 105)
+    ax_plot.set_xlabel("height error of the centre (mm)")
+    ax_plot.set_ylabel("pick success (%), 95 % interval")
+    yaw = "" if many_axes else f", axis error {grid.height_axis_deg[0]:g}°"
+    ax_plot.set_title(f"z row: centre too high or too low\n({n} episodes per point{yaw})",
+                      fontsize=10)
+    ax_plot.grid(alpha=0.3)
+    ax_plot.legend(fontsize=8, loc="lower left")

@@ -104,6 +104,12 @@ def test_scenarios_lists_and_shows():
     (["render", "--seed", "1.5"], "expected a non-negative integer (got '1.5')"),
     (["tolerance", "--position-mm", "0,x"], "--position-mm: expected comma-separated numbers"),
     (["tolerance", "--axis-deg", "5,5"], "--axis-deg: values must be distinct and >= 0"),
+    (["tolerance", "--directions", "across,sideways"], "--directions: unknown direction "
+                                                       "'sideways'; allowed: across, along, "
+                                                       "up, down"),
+    (["tolerance", "--directions", "random"], "unknown direction 'random'"),
+    (["tolerance", "--directions", "up,up"], "--directions: each direction at most once"),
+    (["tolerance", "--height-mm", "-5"], "--height-mm: values must be distinct and >= 0"),
     (["launch"], "invalid choice: 'launch'"),
 ])
 def test_bad_options_are_one_sentence_and_status_2(argv, message, capsys, tmp_path):

@@ -126,10 +126,32 @@ def test_run_refuses_to_overwrite_and_checks_options(tmp_path, capsys):
 def test_tolerance_map_files_and_trend(tmp_path):
     out = tmp_path / "tol"
     assert main(["tolerance", "--scenario", "nominal", "--episodes", "2", "--seed", "800",
-                 "--position-mm", "0,45", "--axis-deg", "0", "--out", str(out)]) == 0
+                 "--directions", "up,across", "--position-mm", "0,45", "--axis-deg", "10",
+                 "--height-mm", "0,30", "--out", str(out)]) == 0
     rows = list(csv.DictReader(open(out / "tolerance.csv")))
-    assert len(rows) == 4  # 2 directions x 2 position errors x 1 axis error
-    rate = {(r["direction"], float(r["position_mm"])): float(r["success_rate"]) for r in rows}
+    # across: 2 position errors x 1 axis error; up: 2 height errors x axis 0 only
+    cells = {(r["direction"], float(r["position_mm"]), float(r["axis_deg"])): r for r in rows}
+    assert sorted(cells) == [("across", 0.0, 10.0), ("across", 45.0, 10.0),
+                             ("up", 0.0, 0.0), ("up", 30.0, 0.0)]
+    assert all(r["episodes"] == "2" for r in rows)
+    rate = {k[:2]: float(r["success_rate"]) for k, r in cells.items()}
     assert rate[("across", 0.0)] == 1.0
     assert rate[("across", 45.0)] == 0.0  # beyond the open jaws
+    assert rate[("up", 0.0)] == 1.0
+    assert rate[("up", 30.0)] == 0.0  # the pads close above a 16 mm tube
+    attempts = [json.loads(line) for line in open(out / "attempts.jsonl")]
+    assert {(a["direction"], a["seed"]) for a in attempts if a["position_mm"] == 30.0} == \
+        {("up", 800), ("up", 801)}
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["directions"] == ["up", "across"] and meta["height_mm"] == [0.0, 30.0]
     assert (out / "tolerance.png").stat().st_size > 10_000
+
+
+def test_tolerance_z_row_alone_draws_its_figure(tmp_path):
+    out = tmp_path / "tol"
+    assert main(["tolerance", "--episodes", "1", "--seed", "800", "--directions", "down",
+                 "--height-mm", "0", "--height-axis-deg", "0,10", "--out", str(out)]) == 0
+    rows = list(csv.DictReader(open(out / "tolerance.csv")))
+    assert [(r["direction"], r["position_mm"], r["axis_deg"]) for r in rows] == \
+        [("down", "0.0", "0.0"), ("down", "0.0", "10.0")]
+    assert (out / "tolerance.png").stat().st_size > 5_000
