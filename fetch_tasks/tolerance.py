@@ -208,4 +208,4 @@ def _z_row(ax_plot, table: list[dict], grid: ToleranceGrid, vertical: list[str])
     ax_plot.set_title(f"z row: centre too high or too low\n({n} episodes per point{yaw})",
                       fontsize=10)
     ax_plot.grid(alpha=0.3)
-    ax_plot.legend(fontsize=8, loc="lower left")
+    ax_plot.legend(fontsize=8, loc="best")
