@@ -502,9 +502,11 @@ def _add_tolerance(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=_seed, default=REPORT_SEED,
                    help=f"first seed (default: {REPORT_SEED}, the report seeds)")
     p.add_argument("--position-mm", default="0,5,10,15,20,25,30,40",
-                   help="position errors, comma-separated (default: 0,5,10,15,20,25,30,40)")
+                   help="horizontal (across, along) position errors, comma-separated "
+                   "(default: 0,5,10,15,20,25,30,40)")
     p.add_argument("--axis-deg", default="0,5,10,15,20,30,40",
-                   help="axis errors, comma-separated (default: 0,5,10,15,20,30,40)")
+                   help="axis errors swept against --position-mm, comma-separated "
+                   "(default: 0,5,10,15,20,30,40)")
     p.add_argument("--directions", default="across,along,up,down",
                    help="error directions, comma-separated: across, along (the heat maps), "
                    "up, down (the z row) (default: across,along,up,down)")
