@@ -418,16 +418,97 @@ def mssd_m(T_est: np.ndarray, T_true: np.ndarray, pts: np.ndarray, n_sym: int = 
     return best
 
 
-def pose_errors(T_est: np.ndarray, T_true: np.ndarray, pts: np.ndarray) -> dict[str, float]:
-    """position_error_mm, axis_error_deg, flipped, add_s_mm, mssd_mm."""
-    return {
+def mspd_px(T_cam_est: np.ndarray, T_cam_true: np.ndarray, pts: np.ndarray, K: np.ndarray,
+            n_sym: int = 36) -> float:
+    """BOP's MSPD with the continuous symmetry about Z declared: min over symmetry rotations
+    S of max over points of the pixel distance between ``K T_est p`` and ``K T_true S p``.
+
+    Both poses are in the camera frame of ``K``. The distance is in that image's pixels;
+    BOP scales it by 640 / image width before its thresholds (:func:`bop_recalls`).
+    """
+    uv_est = project_cam(K, transform_points(T_cam_est, pts))
+    best = np.inf
+    for a in np.linspace(0, 2 * np.pi, n_sym, endpoint=False):
+        c, s = np.cos(a), np.sin(a)
+        S = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+        uv_true = project_cam(K, pts @ (T_cam_true[:3, :3] @ S).T + T_cam_true[:3, 3])
+        d = np.linalg.norm(uv_est - uv_true, axis=1)
+        best = min(best, float(np.max(d)) if np.isfinite(d).all() else np.inf)
+    return best
+
+
+def model_diameter_m(pts: np.ndarray) -> float:
+    """Largest distance between two model points (BOP's object diameter)."""
+    from scipy.spatial.distance import pdist
+
+    return float(pdist(np.asarray(pts, float)).max())
+
+
+ADD_S_THRESHOLD = 0.1
+"""ADD-S counts a pose correct under this fraction of the diameter (Hinterstoisser's 0.1 d)."""
+MSSD_THRESHOLDS = tuple(np.round(np.arange(0.05, 0.51, 0.05), 2).tolist())
+"""BOP 2019's MSSD thresholds, fractions of the object diameter."""
+MSPD_THRESHOLDS_PX = tuple(float(t) for t in range(5, 51, 5))
+"""BOP 2019's MSPD thresholds in pixels of a 640-px-wide image."""
+
+
+def pose_errors(T_est: np.ndarray, T_true: np.ndarray, pts: np.ndarray, *,
+                K: np.ndarray | None = None, image_width: int | None = None,
+                diameter_m: float | None = None) -> dict[str, float]:
+    """position_error_mm, axis_error_deg, flipped, add_s_mm, mssd_mm; with ``K`` (both
+    poses then in its camera's frame) also mspd_px; with ``image_width`` mspd_640px (BOP's
+    width-normalised MSPD); with ``diameter_m`` add_s_d and mssd_d (fractions of it)."""
+    out = {
         "position_error_mm": float(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3]) * 1000),
         "axis_error_deg": axis_angle_deg(T_est[:3, 2], T_true[:3, 2]),
         "flipped": is_flipped(T_est[:3, 2], T_true[:3, 2]),
         "add_s_mm": add_s_m(T_est, T_true, pts) * 1000,
         "mssd_mm": mssd_m(T_est, T_true, pts) * 1000,
     }
+    if K is not None:
+        out["mspd_px"] = mspd_px(T_est, T_true, pts, K)
+        if image_width:
+            out["mspd_640px"] = out["mspd_px"] * 640.0 / image_width
+    if diameter_m:
+        out["add_s_d"] = out["add_s_mm"] / 1000 / diameter_m
+        out["mssd_d"] = out["mssd_mm"] / 1000 / diameter_m
+    return out
+
+
+def bop_recalls(errors: list[dict | None]) -> dict[str, float | None]:
+    """BOP-style recalls over targets, each a :func:`pose_errors` dict (with ``K``,
+    ``image_width`` and ``diameter_m``) or None when it got no pose (a miss).
+
+    ``add_s_recall``: share with ADD-S under :data:`ADD_S_THRESHOLD` d; ``ar_mssd`` and
+    ``ar_mspd``: BOP's average recalls over :data:`MSSD_THRESHOLDS` and
+    :data:`MSPD_THRESHOLDS_PX`; ``ar``: their mean (BOP's AR also averages VSD, which
+    needs a depth renderer of the model and is not computed here).
+    """
+    n = len(errors)
+    if n == 0:
+        return {"add_s_recall": None, "ar_mssd": None, "ar_mspd": None, "ar": None}
+
+    def values(key: str) -> np.ndarray:
+        return np.array([np.inf if e is None or e.get(key) is None else e[key]
+                         for e in errors], float)
+
+    add_s, mssd, mspd = values("add_s_d"), values("mssd_d"), values("mspd_640px")
+    ar_mssd = float(np.mean([np.mean(mssd < t) for t in MSSD_THRESHOLDS]))
+    ar_mspd = float(np.mean([np.mean(mspd < t) for t in MSPD_THRESHOLDS_PX]))
+    return {"add_s_recall": round(float(np.mean(add_s < ADD_S_THRESHOLD)), 4),
+            "ar_mssd": round(ar_mssd, 4), "ar_mspd": round(ar_mspd, 4),
+            "ar": round((ar_mssd + ar_mspd) / 2, 4)}
+
+
+def recall_curves(errors: list[dict | None]) -> dict[str, list[float]]:
+    """Recall at each of BOP's MSSD and MSPD thresholds (for a figure)."""
+    def curve(key: str, ths) -> list[float]:
+        v = np.array([np.inf if e is None or e.get(key) is None else e[key] for e in errors])
+        return [round(float(np.mean(v < t)), 4) if len(v) else 0.0 for t in ths]
+
+    return {"mssd": curve("mssd_d", MSSD_THRESHOLDS),
+            "mspd": curve("mspd_640px", MSPD_THRESHOLDS_PX)}
 
 
 __all__ = ["PNP_SOLVERS", "PoseEstimate", "solve_pnp", "solve_stereo", "triangulate",
-           "pose_errors"]
+           "pose_errors", "mspd_px", "bop_recalls"]

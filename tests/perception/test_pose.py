@@ -9,7 +9,9 @@ from scipy.spatial.transform import Rotation
 from perception.crops import crop_affine, make_crop
 from perception.pose import (
     PNP_SOLVERS,
+    bop_recalls,
     canonical_T_cam_tube,
+    model_diameter_m,
     model_points,
     mssd_m,
     pose_errors,
@@ -145,6 +147,32 @@ def test_pose_metrics_respect_the_symmetry():
     shifted[0, 3] += 0.003
     assert pose_errors(shifted, T, pts)["position_error_mm"] == pytest.approx(3.0)
     assert invert_T(T) @ T == pytest.approx(np.eye(4))
+
+
+def test_mspd_and_the_bop_recalls():
+    pts = model_points(G)
+    d = model_diameter_m(pts)
+    assert G.length_m < d < np.hypot(G.length_m, G.cap_diameter_m)  # tip to cap rim
+    T = make_T(Rotation.from_euler("y", 90, degrees=True).as_matrix(), [0.0, 0.0, 0.5])
+    rolled = T @ make_T(Rotation.from_euler("z", 40, degrees=True).as_matrix(), np.zeros(3))
+    e = pose_errors(rolled, T, pts, K=K_WRIST, image_width=640, diameter_m=d)
+    assert e["mspd_px"] < 1.0  # roll about the axis is free (36 symmetry steps)
+    shifted = T.copy()
+    shifted[0, 3] += 0.002  # 2 mm across, at 0.5 m: fx * 0.002 / 0.5 pixels
+    e = pose_errors(shifted, T, pts, K=K_WRIST, image_width=1280, diameter_m=d)
+    assert e["mspd_px"] == pytest.approx(K_WRIST[0, 0] * 0.002 / 0.5, rel=0.02)
+    assert e["mspd_640px"] == pytest.approx(e["mspd_px"] / 2)
+    assert e["mssd_d"] == pytest.approx(0.002 / d, rel=1e-3)
+    flipped = T @ make_T(Rotation.from_euler("x", 180, degrees=True).as_matrix(), np.zeros(3))
+    e_flip = pose_errors(flipped, T, pts, K=K_WRIST, image_width=640, diameter_m=d)
+    assert e_flip["mssd_d"] > 0.5 and e_flip["mspd_640px"] > 50  # the ends differ
+    # Recall: a pose under every threshold, a flip under none of MSSD's and MSPD's, a miss
+    # (None) under none. ADD-S (closest points) cannot see the flip: the ends differ by
+    # millimetres only.
+    r = bop_recalls([e, e_flip, None, e])
+    assert r["ar_mssd"] == 0.5 and r["ar_mspd"] == 0.5 and r["add_s_recall"] == 0.75
+    assert r["ar"] == 0.5
+    assert bop_recalls([])["ar"] is None
 
 
 def test_degenerate_keypoints_give_no_pose_instead_of_an_exception():
