@@ -4,12 +4,15 @@ Everything the estimator sees is a crop and its intrinsics (and, for stereo,
 the two NavCam camera models); the truth stored with each crop is used only
 to score. Keypoint errors are in crop pixels (128 px crops) and in frame
 pixels (crop error over the crop's scale). Pose metrics follow DESIGN.md:
-position error (mm), axis angle (deg, sign-free), end flip rate, ADD-S and
-BOP's MSSD with the continuous symmetry about the axis declared.
+position error (mm), axis angle (deg, sign-free), end flip rate, ADD-S, and
+BOP's MSSD and MSPD with the continuous symmetry about the axis declared, with
+BOP's recalls over all crops (a crop without a pose is a miss): ADD-S under
+0.1 d and the average recalls over BOP 2019's MSSD and MSPD thresholds.
 
 ``by_camera``: ``wrist`` (one view, PnP), ``navcam`` (the stereo pair: both
 views' keypoints triangulated and refined together), ``navcam_mono`` (each
-NavCam view alone). ``by_scenario`` holds the same per scenario.
+NavCam view alone), ``other`` (a camera of an external data set, e.g. a BOP
+folder's). ``by_scenario`` holds the same per scenario.
 """
 
 from __future__ import annotations
@@ -21,7 +24,15 @@ import numpy as np
 
 from perception.dataset import CAMERA_CODES, CropSet
 from perception.keypoints import KeypointModel
-from perception.pose import model_points, pose_errors, solve_pnp, solve_stereo
+from perception.pose import (
+    bop_recalls,
+    model_diameter_m,
+    model_points,
+    pose_errors,
+    recall_curves,
+    solve_pnp,
+    solve_stereo,
+)
 from sim.camera import CameraModel
 
 PCK_THRESHOLDS_PX = (2.0, 5.0)
@@ -59,6 +70,7 @@ def evaluate(model: KeypointModel, crops: CropSet, *, progress: bool = False,
     scheme = model.config.scheme
     pts = model_points(model.geometry)
     preds = predict_all(model, crops, progress=progress) if preds is None else preds
+    diameter = model_diameter_m(pts)
     inv_codes = {v: k for k, v in CAMERA_CODES.items()}
     a = crops.arrays
     results: list[CropResult] = []
@@ -69,19 +81,21 @@ def evaluate(model: KeypointModel, crops: CropSet, *, progress: bool = False,
         S = model.config.input_size
         est = solve_pnp(pred.keypoints_uv, a["K"][i], model.p_tube, pred.confidence,
                         image_size=(S, S))
-        pose = pose_errors(est.T_cam_tube, a["T_cam_tube"][i], pts) if est is not None else None
+        pose = pose_errors(est.T_cam_tube, a["T_cam_tube"][i], pts, K=a["K_frame"][i],
+                           image_width=frame_width(crops, i), diameter_m=diameter) \
+            if est is not None else None
         A = a["A"][i]
         uv_frame = (pred.keypoints_uv - A[:, 2]) / A[0, 0]
         results.append(CropResult(str(a["scenario"][i]), int(a["seed"][i]),
                                   inv_codes[int(a["camera"][i])], int(a["tube"][i]),
                                   int(a["view"][i]), int(a["jitter"][i]), err, err / scale,
                                   pose, uv_frame, pred.confidence))
-    stereo = _stereo_results(results, crops, model, pts)
+    stereo = _stereo_results(results, crops, model, pts, diameter)
     groups: dict[str, dict[str, list]] = {"by_camera": defaultdict(list),
                                           "by_scenario": defaultdict(list)}
     per_scn_cam: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
     for r in results:
-        cam = "wrist" if r.camera == "wrist" else "navcam_mono"
+        cam = "navcam_mono" if r.camera.startswith("navcam") else r.camera
         groups["by_camera"][cam].append((r.kp_err_px, r.kp_err_frame_px, r.pose))
         per_scn_cam[r.scenario][cam].append((r.kp_err_px, r.kp_err_frame_px, r.pose))
         groups["by_scenario"][r.scenario].append((r.kp_err_px, r.kp_err_frame_px, r.pose))
@@ -95,12 +109,26 @@ def evaluate(model: KeypointModel, crops: CropSet, *, progress: bool = False,
         m = _metrics(rows)
         m["by_camera"] = {k: _metrics(v) for k, v in sorted(per_scn_cam[name].items())}
         out["by_scenario"][name] = m
-    out["all"] = _metrics([x for v in groups["by_scenario"].values() for x in v])
+    every = [x for v in groups["by_scenario"].values() for x in v]
+    out["all"] = _metrics(every)
+    out["recall_curves"] = {"all": recall_curves([r[2] for r in every]),
+                            **{k: recall_curves([r[2] for r in v])
+                               for k, v in sorted(groups["by_camera"].items())}}
     return out
 
 
+def frame_width(crops: CropSet, i: int) -> int:
+    """Width of crop ``i``'s frame: stored when known (``frame_width``), else the one a
+    fetchbench camera has for its ``K`` (principal point at (W - 1) / 2)."""
+    if "frame_width" in crops.arrays:
+        return int(crops.arrays["frame_width"][i])
+    return int(round(2 * float(crops.arrays["K_frame"][i][0, 2]) + 1))
+
+
 def _stereo_results(results: list[CropResult], crops: CropSet, model: KeypointModel,
-                    pts: np.ndarray) -> list[tuple[str, np.ndarray, np.ndarray, dict | None]]:
+                    pts: np.ndarray, diameter: float
+                    ) -> list[tuple[str, np.ndarray, np.ndarray, dict | None]]:
+    """Stereo poses of the NavCam pairs; the MSPD is the left image's."""
     a = crops.arrays
     index = {}
     for i, r in enumerate(results):
@@ -119,7 +147,13 @@ def _stereo_results(results: list[CropResult], crops: CropSet, model: KeypointMo
         sol = solve_stereo(results[i].uv_frame, results[j].uv_frame, cams[0], cams[1],
                            model.p_tube, results[i].conf, results[j].conf)
         T_true = a["T_world_cam"][i] @ a["T_cam_tube"][i]
-        pose = pose_errors(sol[0], T_true, pts) if sol is not None else None
+        if sol is None:
+            pose = None
+        else:  # in the left camera's frame, where MSPD is measured
+            T_cam_world = cams[0].T_cam_world
+            pose = pose_errors(T_cam_world @ sol[0], T_cam_world @ T_true, pts,
+                               K=a["K_frame"][i], image_width=frame_width(crops, i),
+                               diameter_m=diameter)
         out.append((scn, np.concatenate([results[i].kp_err_px, results[j].kp_err_px]),
                     np.concatenate([results[i].kp_err_frame_px, results[j].kp_err_frame_px]),
                     pose))
@@ -142,19 +176,22 @@ def _metrics(rows: list[tuple[np.ndarray, np.ndarray, dict | None]]) -> dict:
     for t in PCK_THRESHOLDS_PX:
         m[f"pck_{t:g}px"] = round(float(np.mean(kp <= t)), 4) if len(kp) else None
     m["pose_failure_rate"] = round(1 - len(poses) / len(rows), 4) if rows else None
-    for key in ("position_error_mm", "axis_error_deg", "add_s_mm", "mssd_mm"):
-        vals = [p[key] for p in poses]
+    for key in ("position_error_mm", "axis_error_deg", "add_s_mm", "mssd_mm", "mspd_px"):
+        vals = [p[key] for p in poses if key in p]
         m[f"{key}_median"] = _q(vals, 50)
         m[f"{key}_p90"] = _q(vals, 90)
     m["flip_rate"] = round(float(np.mean([p["flipped"] for p in poses])), 4) if poses else None
+    m.update(bop_recalls([r[2] for r in rows]))
     return m
 
 
 def format_table(report: dict) -> str:
     """A plain-text summary of an evaluation report."""
     cols = ("n", "keypoint_error_px_median", "pck_2px", "position_error_mm_median",
-            "axis_error_deg_median", "flip_rate", "add_s_mm_median", "mssd_mm_median")
-    heads = ("n", "kp px", "PCK@2", "pos mm", "axis deg", "flip", "ADD-S mm", "MSSD mm")
+            "axis_error_deg_median", "flip_rate", "add_s_mm_median", "mssd_mm_median",
+            "mspd_px_median", "add_s_recall", "ar_mssd", "ar_mspd")
+    heads = ("n", "kp px", "PCK@2", "pos mm", "axis deg", "flip", "ADD-S mm", "MSSD mm",
+             "MSPD px", "ADD-S<.1d", "AR MSSD", "AR MSPD")
     lines = [f"{'':24s}" + "".join(f"{h:>10s}" for h in heads)]
 
     def row(name: str, m: dict) -> str:
