@@ -36,7 +36,8 @@ FORMAT_VERSION = 1
 SCENES_PER_SHARD = 4
 MIN_VISIBLE_FRACTION = 0.3
 MIN_BOX_PX = 10
-CAMERA_CODES = {"navcam_left": 0, "navcam_right": 1, "wrist": 2}
+CAMERA_CODES = {"navcam_left": 0, "navcam_right": 1, "wrist": 2, "other": 3}
+"""Camera names as stored in shards; ``other`` is a camera of an external data set."""
 SHARD_ARRAYS = ("rgb", "mask", "K", "A", "K_frame", "T_cam_tube", "T_world_cam",
                 "kp_paper8", "vis_paper8", "kp_axis", "vis_axis", "visible_fraction",
                 "camera", "seed", "scenario", "tube", "view", "jitter", "box")
@@ -88,8 +89,13 @@ def parse_seeds(text: str) -> range:
 # -- generation -------------------------------------------------------------------------
 def render_scene_crops(scenario_name: str, seed: int, renderer, *, wrist_poser: WristPoser | None,
                        n_wrist: int = 4, jitters: int = 2, size: int = CROP_SIZE,
-                       min_visible: float = MIN_VISIBLE_FRACTION) -> list[dict]:
-    """Crops of every sufficiently visible tube in the NavCam pair and ``n_wrist`` wrist views."""
+                       min_visible: float = MIN_VISIBLE_FRACTION,
+                       jitter_boxes: bool = True) -> list[dict]:
+    """Crops of every sufficiently visible tube in the NavCam pair and ``n_wrist`` wrist views.
+
+    ``jitter_boxes=False`` cuts one crop per tube and view around its true visible box
+    (``jitter`` 0), as :func:`perception.bop.crops_from_bop` does from a BOP folder.
+    """
     from sim.scenario import load_scenario
     from sim.scene import build_scene
     from sim.truth import tube_views
@@ -119,8 +125,9 @@ def render_scene_crops(scenario_name: str, seed: int, renderer, *, wrist_poser: 
             if max(x1 - x0, y1 - y0) < MIN_BOX_PX:
                 continue
             T_cam_tube = cam.T_cam_world @ tv.T_world_tube_canonical
-            for j in range(jitters):
-                box = jitter_box(tv.bbox_xyxy, rng)
+            for j in range(jitters if jitter_boxes else 1):
+                box = jitter_box(tv.bbox_xyxy, rng) if jitter_boxes else \
+                    tuple(float(v) for v in tv.bbox_xyxy)
                 crop = make_crop(rgb, cam.K, box, size)
                 mask = cut(tv.mask.astype(np.uint8), crop.A, size, nearest=True) > 0
                 rec = {"rgb": crop.rgb, "mask": mask, "K": crop.K, "A": crop.A,
@@ -227,12 +234,15 @@ def generate_shards(kind: str, scenarios: Sequence[str], seeds: Sequence[int],
                     out_dir: str | Path, *, render: Callable[..., list[dict]],
                     write: Callable[[Path, Chunk, list[dict]], int], options: dict,
                     settings: dict, hint: str, workers: int = 1, progress: bool = True,
-                    command: str = "", unit: str = "records") -> dict:
+                    command: str = "", unit: str = "records",
+                    prepare: Callable[[Path, list[Chunk]], dict] | None = None) -> dict:
     """Renders (or resumes) a sharded dataset: ``render(scenario, seed, renderer, **options)``
     gives one scene's records, ``write`` stores one chunk's.
 
     ``settings`` go to ``dataset.json`` and must agree when resuming or adding
-    seeds (``hint`` names the options that set them). Returns ``dataset.json``'s
+    seeds (``hint`` names the options that set them). ``prepare(out, chunks)``, when
+    given, runs once the folder is accepted and before any rendering, with every chunk
+    of the request; what it returns joins ``options``. Returns ``dataset.json``'s
     content plus ``n_records``, the records in the manifest.
     """
     from sim.scenario import load_scenario
@@ -260,6 +270,8 @@ def generate_shards(kind: str, scenarios: Sequence[str], seeds: Sequence[int],
     out.mkdir(parents=True, exist_ok=True)
     meta_path.write_text(json.dumps(meta, indent=1))
     all_chunks = plan_chunks(scenarios, seeds)
+    if prepare is not None:
+        options = {**options, **prepare(out, all_chunks)}
     chunks = [c for c in all_chunks if not (out / "shards" / f"{c.name}.npz").exists()]
     total_scenes = sum(len(c.seeds) for c in all_chunks)
     done_scenes = total_scenes - sum(len(c.seeds) for c in chunks)

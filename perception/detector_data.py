@@ -61,12 +61,14 @@ def _hide_tubes(world) -> None:
 def render_scene_frames(scenario_name: str, seed: int, renderer, *,
                         wrist_poser: WristPoser | None, n_wrist: int = 4,
                         negatives: int = 2, cameras: str = "all",
-                        store_scale: float = 0.0) -> list[dict]:
+                        store_scale: float = 0.0, with_masks: bool = False) -> list[dict]:
     """Frames of one scene: NavCam pair, wrist views, tube-free negatives.
 
     Args:
         cameras: 'all', 'navcam' (the pair and its negative only) or 'wrist'.
         store_scale: stored pixels per frame pixel (0: every frame 416 px wide).
+        with_masks: also return ``masks``, each box's visible mask at the stored size
+            (area-resampled, then half-covered pixels kept): what a COCO export needs.
     """
     from sim.scenario import load_scenario
     from sim.scene import build_scene
@@ -100,6 +102,7 @@ def render_scene_frames(scenario_name: str, seed: int, renderer, *,
         ignore = np.zeros(MAX_TUBES, bool)
         fractions = np.zeros(MAX_TUBES, np.float32)
         distances = np.zeros(MAX_TUBES, np.float32)
+        masks = []
         n = 0
         if not negative:
             for tv in tube_views(world, renderer, camera, labels=labels):
@@ -111,11 +114,18 @@ def render_scene_frames(scenario_name: str, seed: int, renderer, *,
                              or max(x1 - x0, y1 - y0) < MIN_BOX_PX)
                 fractions[n] = tv.visible_fraction
                 distances[n] = np.linalg.norm(tv.T_world_tube[:3, 3] - cam.centre_world)
+                if with_masks:
+                    small = cv2.resize(tv.mask.astype(np.float32), size,
+                                       interpolation=cv2.INTER_AREA)
+                    masks.append(small >= 0.5)
                 n += 1
-        records.append({"image": image, "boxes": boxes, "ignore": ignore,
-                        "visible_fraction": fractions, "distance_m": distances, "n_boxes": n,
-                        "scale": scale, "camera": CAMERA_CODES[camera], "seed": seed,
-                        "scenario": scenario_name, "view": view, "negative": negative})
+        rec = {"image": image, "boxes": boxes, "ignore": ignore,
+               "visible_fraction": fractions, "distance_m": distances, "n_boxes": n,
+               "scale": scale, "camera": CAMERA_CODES[camera], "seed": seed,
+               "scenario": scenario_name, "view": view, "negative": negative}
+        if with_masks:
+            rec["masks"] = masks
+        records.append(rec)
     world.reset("stow")
     return records
 

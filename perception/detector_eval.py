@@ -233,6 +233,8 @@ def pick_examples(frames: FrameSet, n: int = 6, seed: int = 0) -> list[int]:
         scen = sorted(set(a["scenario"]))[k % len(set(a["scenario"]))]
         idx = np.flatnonzero(pos & np.isin(a["camera"], cams) & (a["scenario"] == scen))
         idx = np.setdiff1d(idx, out)
+        if not len(idx):  # an external data set's cameras: any positive frame
+            idx = np.setdiff1d(np.flatnonzero(pos), out)
         if len(idx):
             out.append(int(rng.choice(idx)))
     return out

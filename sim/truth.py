@@ -166,6 +166,37 @@ def tube_views(world: World, renderer: Renderer, camera: str,
     return views
 
 
+def silhouettes_alone(world: World, renderer: Renderer, camera: str) -> list[np.ndarray]:
+    """Each tube's whole silhouette in ``camera``, drawn without the other tubes: (H, W) bool
+    per tube, as BOP's object masks are (no occluder counts, not even another tube).
+
+    The other tubes are moved beyond the far clip plane for the render and put back, so
+    the world's state is unchanged afterwards.
+    """
+    import mujoco
+
+    renderer.bind(world)
+    if len(world.tubes) <= 1:
+        seg = renderer.segmentation(camera, tubes_only=True)
+        return [seg == t.label for t in world.tubes]
+    model, data = world.model, world.data
+    qpos = data.qpos.copy()
+    out = []
+    try:
+        for tube in world.tubes:
+            for other in world.tubes:
+                if other.index != tube.index:
+                    adr = model.jnt_qposadr[model.body_jntadr[other.body_id]]
+                    data.qpos[adr:adr + 3] = (0.0, 0.0, -1.0e4)
+            mujoco.mj_forward(model, data)
+            out.append(renderer.segmentation(camera, tubes_only=True) == tube.label)
+            data.qpos[:] = qpos
+    finally:
+        data.qpos[:] = qpos
+        mujoco.mj_forward(model, data)
+    return out
+
+
 def truth_json(world: World, cameras: dict[str, CameraModel],
                views: dict[str, list[TubeView]], arm_pose: dict[str, str]) -> dict:
     """The documented ``truth.json`` object (see ``docs/truth_format.md``)."""
