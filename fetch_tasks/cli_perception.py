@@ -123,6 +123,68 @@ def add_dataset(sub: argparse._SubParsersAction, workers_default: int) -> None:
     d.add_argument("--workers", type=int, default=workers_default,
                    help=f"parallel renderer processes (default {workers_default})")
     d.set_defaults(func=_cmd_dataset_detector)
+    x = kinds.add_parser(
+        "export", help="rendered scenes in the BOP (poses) or COCO (detector) format",
+        description="Renders every (scenario, seed) scene for other tools. --format bop: the "
+        "BOP-scenewise layout (rgb, 16-bit depth, masks, scene_camera/gt/gt_info.json, the "
+        "tube model in mm with its continuous symmetry; the views of `dataset keypoints`). "
+        "--format coco: images and annotations/instances.json (boxes, RLE masks, iscrowd "
+        "for the tubes the detector ignores; the frames of `dataset detector`). Re-running "
+        "the same command resumes; docs/bop_coco.md describes both.")
+    x.add_argument("--format", dest="fmt", choices=("bop", "coco"), required=True,
+                   help="bop (6D poses) or coco (detector boxes and masks)")
+    x.add_argument("--scenarios", type=_scenarios, default=list(DEFAULT_TRAIN_SCENARIOS),
+                   help="scenario names, comma- or space-separated (default: all shipped)")
+    x.add_argument("--seeds", type=_seeds, required=True, help="scene seeds A:B (B exclusive)")
+    x.add_argument("--out", type=Path, required=True, help="export folder (created or resumed)")
+    x.add_argument("--cameras", choices=("all", "navcam", "wrist"), default="all",
+                   help="which cameras' frames (default all)")
+    x.add_argument("--wrist-views", type=int, default=4, help="wrist views per scene (default 4)")
+    x.add_argument("--split", default=None,
+                   help="bop: the split folder (default test)")
+    x.add_argument("--negatives", type=int, default=None, choices=(0, 1, 2),
+                   help="coco: tube-free frames per scene (default 2)")
+    x.add_argument("--store-scale", type=float, default=None,
+                   help="coco: stored pixels per camera pixel (default 1: full resolution; "
+                   "0.65 gives the frames `eval detector` renders for the shipped detector)")
+    x.add_argument("--workers", type=int, default=workers_default,
+                   help=f"parallel renderer processes (default {workers_default})")
+    x.set_defaults(func=_cmd_dataset_export)
+
+
+def _cmd_dataset_export(args: argparse.Namespace) -> int:
+    from fetch_tasks.views import wrist_look_qs
+    from sim.errors import FetchbenchError
+
+    for flag, value, fmt in (("--split", args.split, "bop"),
+                             ("--negatives", args.negatives, "coco"),
+                             ("--store-scale", args.store_scale, "coco")):
+        if value is not None and fmt != args.fmt:
+            raise FetchbenchError(f"{flag} applies to --format {fmt} only")
+    _warn_report_seeds([(args.seeds.start, args.seeds.stop)], "this dataset")
+    common = {"cameras": args.cameras, "wrist_poser": wrist_look_qs,
+              "n_wrist": args.wrist_views, "workers": args.workers,
+              "command": _command_line()}
+    try:
+        if args.fmt == "bop":
+            from perception.bop import export
+
+            meta = export(args.scenarios, list(args.seeds), args.out,
+                          split=args.split or "test", **common)
+            print(f"{args.out}: {meta['n_images']} images in {args.out}/{meta['split']}/ "
+                  f"(BOP; models in {args.out}/models)")
+        else:
+            from perception.coco import ANNOTATIONS, export
+
+            meta = export(args.scenarios, list(args.seeds), args.out,
+                          negatives=2 if args.negatives is None else args.negatives,
+                          store_scale=1.0 if args.store_scale is None else args.store_scale,
+                          **common)
+            print(f"{args.out}: {meta['n_images']} images, {meta['n_annotations']} tubes "
+                  f"({args.out}/{ANNOTATIONS})")
+    except ValueError as exc:
+        raise SystemExit(f"fetchbench dataset export: {exc}") from None
+    return 0
 
 
 def _cmd_dataset_detector(args: argparse.Namespace) -> int:
@@ -334,7 +396,45 @@ def add_eval(sub: argparse._SubParsersAction, workers_default: int) -> None:
     d.add_argument("--json", type=Path, default=None, help="write the report here")
     d.add_argument("--pr", type=Path, default=None,
                    help="precision-recall PNG (default: next to --json, else none)")
+    d.add_argument("--coco", type=Path, default=None, metavar="ANNOTATIONS.json",
+                   help="evaluate on a COCO instances file instead of rendered scenes (a "
+                   "`dataset export --format coco`, or anyone's images; --seed, --n, "
+                   "--scenarios and --data are then unused)")
+    d.add_argument("--images", type=Path, default=None,
+                   help="with --coco: the folder its file names are relative to (default: "
+                   "the images/ folder beside the annotations/ folder)")
+    d.add_argument("--category", default=None,
+                   help="with --coco: the tubes' category id or name (default sample_tube, "
+                   "or the file's only category)")
     d.set_defaults(func=_cmd_eval_detector)
+    q = kinds.add_parser(
+        "pose", help="the pose estimator on a BOP folder: BOP's recalls (MSSD, MSPD, ADD-S)",
+        description="Reads a BOP folder (a `dataset export --format bop`, or anyone's "
+        "images with cam_K and annotated poses) and runs the shipped estimator on its "
+        "images: --boxes detector (default) runs it whole, each image alone or each NavCam "
+        "pair together, and scores every image by BOP's protocol (recall of ADD-S < 0.1 d, "
+        "average recalls over MSSD 0.05-0.5 d and MSPD 5-50 px, with the tube's continuous "
+        "symmetry); --boxes truth crops around the true visible boxes and reports what "
+        "`eval keypoints` does. Prints a table; --json writes the report and a recall-curve "
+        "PNG beside it.")
+    q.add_argument("--bop", type=Path, required=True, metavar="DIR", help="the BOP folder")
+    q.add_argument("--split", default="test", help="its split folder (default test)")
+    q.add_argument("--boxes", choices=("detector", "truth"), default="detector",
+                   help="detector: the whole estimator (default); truth: stage 2 and PnP on "
+                   "crops around the true visible boxes")
+    q.add_argument("--weights", type=Path, default=None,
+                   help="keypoint checkpoint (default: the shipped perception/weights/"
+                   "keypoints.pt)")
+    q.add_argument("--detector-weights", type=Path, default=None,
+                   help="detector checkpoint (default: the shipped one)")
+    q.add_argument("--detector-threshold", type=float, default=None,
+                   help="minimum detection score (default 0.25)")
+    q.add_argument("--no-stereo", action="store_true",
+                   help="run each NavCam image alone, as a single-view BOP method would")
+    q.add_argument("--json", type=Path, default=None, help="write the report here")
+    q.add_argument("--figure", type=Path, default=None,
+                   help="recall-curve PNG (default: next to --json, else none)")
+    q.set_defaults(func=_cmd_eval_pose)
 
 
 def _cmd_eval_keypoints(args: argparse.Namespace) -> int:
@@ -358,18 +458,21 @@ def _cmd_eval_detector(args: argparse.Namespace) -> int:
     from fetch_tasks.views import wrist_look_qs
     from perception.detector import DEFAULT_WEIGHTS, TubeDetector
     from perception.detector_data import generate, load
-    from perception.detector_eval import (
-        evaluate,
-        format_table,
-        pick_examples,
-        plot_examples,
-        plot_pr,
-        write_json,
-    )
+    from perception.detector_eval import evaluate
 
     weights = args.weights or DEFAULT_WEIGHTS
     kwargs = {} if args.threshold is None else {"score_threshold": args.threshold}
     detector = TubeDetector.load(weights, **kwargs)
+    if args.coco is not None:
+        from perception.coco import load_frames, seed_ranges
+
+        images = args.images or args.coco.parent.parent / "images"
+        frames = load_frames(args.coco, images, category=args.category)
+        _warn_overlap_ranges(detector.train_seeds, seed_ranges(frames))
+        report = evaluate(detector, frames, progress=True)
+        report = {"weights": str(weights), "annotations": str(args.coco), **report}
+        _write_detector_report(args, detector, frames, report)
+        return 0
     seeds = range(args.seed, args.seed + args.n)
     _warn_overlap(detector.train_seeds, seeds)
     fs = detector.config.frame_scale
@@ -386,6 +489,20 @@ def _cmd_eval_detector(args: argparse.Namespace) -> int:
     frames = load([f for f, _ in folders], scenarios=args.scenarios)
     report = evaluate(detector, frames, progress=True)
     report = {"weights": str(weights), "seeds": [seeds.start, seeds.stop], **report}
+    _write_detector_report(args, detector, frames, report)
+    return 0
+
+
+def _write_detector_report(args: argparse.Namespace, detector, frames, report: dict) -> None:
+    """The table, --json and the precision-recall and example figures of `eval detector`."""
+    from perception.detector_eval import (
+        format_table,
+        pick_examples,
+        plot_examples,
+        plot_pr,
+        write_json,
+    )
+
     print(format_table(report))
     if args.json:
         write_json(report, args.json)
@@ -396,7 +513,69 @@ def _cmd_eval_detector(args: argparse.Namespace) -> int:
         examples = pr.with_name(pr.stem + "_examples.png")
         plot_examples(detector, frames, pick_examples(frames), examples)
         print(f"wrote {pr} and {examples}")
+
+
+def _cmd_eval_pose(args: argparse.Namespace) -> int:
+    from perception import bop, bop_eval
+    from perception.keypoints import DEFAULT_WEIGHTS, KeypointModel
+
+    images = bop.read_split(args.bop, args.split)
+    kp_weights = args.weights or DEFAULT_WEIGHTS
+    model = KeypointModel.load(kp_weights)
+    _check_model_size(args.bop, model.geometry)
+    seeds = bop.seed_ranges(images)
+    _warn_overlap_ranges(model.train_seeds, seeds)
+    head = {"bop": str(args.bop), "split": args.split, "keypoint_weights": str(kp_weights),
+            "seeds": seeds}
+    if args.boxes == "truth":
+        from perception.evaluate import evaluate, format_table
+
+        crops = bop_eval.crops_from_bop(images, model.geometry)
+        report = {**head, "boxes": "truth", **evaluate(model, crops, progress=True)}
+        table = format_table(report)
+    else:
+        from perception.two_stage import TwoStageConfig, TwoStageEstimator
+
+        try:
+            cfg = TwoStageConfig(detector_weights=str(args.detector_weights or ""),
+                                 keypoint_weights=str(kp_weights),
+                                 **({} if args.detector_threshold is None else
+                                    {"detector_threshold": args.detector_threshold}))
+        except ValueError as exc:
+            raise SystemExit(f"fetchbench eval pose: --detector-threshold: {exc}") from None
+        estimator = TwoStageEstimator.from_config(cfg)
+        _warn_overlap_ranges(estimator.detector.train_seeds, seeds)
+        report = {**head, "detector_weights": str(args.detector_weights or "shipped"),
+                  **bop_eval.evaluate_estimator(estimator, images, geometry=model.geometry,
+                                                stereo=not args.no_stereo, progress=True)}
+        table = bop_eval.format_table(report)
+    print(table)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=1) + "\n")
+        print(f"wrote {args.json}")
+    figure = args.figure or (args.json.with_suffix(".png") if args.json else None)
+    if figure:
+        figure.parent.mkdir(parents=True, exist_ok=True)
+        bop_eval.plot_recalls(report, figure, title=f"{args.bop.name}/{args.split}: tube pose "
+                              f"recall (boxes: {args.boxes}), BOP thresholds")
+        print(f"wrote {figure}")
     return 0
+
+
+def _check_model_size(root: Path, geometry) -> None:
+    """Warns when the folder's object is not the tube the estimator knows (its diameter)."""
+    from perception import bop
+
+    try:
+        d_mm = float(bop.read_model_info(root)["diameter"])
+    except bop.BopError:
+        return  # no models_info.json: scored against fetchbench's tube model
+    ours = bop.models_info(geometry)["diameter"]
+    if abs(d_mm / ours - 1) > 0.01:
+        print(f"warning: {root}'s object {bop.OBJ_ID} is {d_mm:.1f} mm across, fetchbench's "
+              f"tube {ours:.1f} mm; the errors are scored against fetchbench's tube model",
+              file=sys.stderr)
 
 
 def _cmd_eval_compare(args: argparse.Namespace) -> int:
@@ -408,6 +587,11 @@ def _cmd_eval_compare(args: argparse.Namespace) -> int:
     print(table_markdown(reports), end="")
     print(f"wrote {args.out}/comparison.md and {args.out}/fig7_comparison.png")
     return 0
+
+
+def _warn_overlap_ranges(train_seeds: list[list[int]], ranges: list[list[int]]) -> None:
+    for a, b in ranges:
+        _warn_overlap(train_seeds, range(a, b))
 
 
 def _warn_overlap(train_seeds: list[list[int]], seeds: range) -> None:
