@@ -274,3 +274,18 @@ def test_bad_bop_folders_are_explained(tmp_path):
     (tmp_path / "test" / "000000").mkdir(parents=True)
     with pytest.raises(bop.BopError, match="scene_camera.json"):
         bop.read_split(tmp_path)
+
+
+def test_each_tube_alone_leaves_the_world_as_it_was(world_factory, renderer):
+    from sim.truth import silhouettes_alone
+
+    world = world_factory("multi_tube", 41)
+    qpos = world.data.qpos.copy()
+    renderer.bind(world)
+    together = renderer.segmentation("navcam_left", tubes_only=True)
+    alone = silhouettes_alone(world, renderer, "navcam_left")
+    assert np.array_equal(world.data.qpos, qpos)
+    assert len(alone) == len(world.tubes) >= 3
+    for tube, sil in zip(world.tubes, alone, strict=True):
+        assert (sil | ~(together == tube.label)).all()  # alone it is never smaller
+        assert sil.any()
