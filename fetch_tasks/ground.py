@@ -23,7 +23,15 @@ import mujoco
 import numpy as np
 
 from perception.estimate import TubeEstimate
-from perception.ground import ElevationMap, SelfBox, TubeFootprint, perceive_ground
+from perception.ground import (
+    ElevationMap,
+    MapBounds,
+    SelfBox,
+    TubeFootprint,
+    elevation_map,
+    moved_pair_points,
+    perceive_ground,
+)
 from sim.render import Frame
 from sim.tube import TubeGeometry
 
@@ -32,6 +40,11 @@ if TYPE_CHECKING:
     from sim.scene import World
 
 GROUNDS = ("exact", "perceived")
+WRIST_BASELINE_M = 0.05
+"""At the look pose the wrist camera takes a second frame this far to its right: a
+stereo pair that maps the ground around the tube from above."""
+WRIST_MAP_HALF_M = 0.20
+"""Half the side of the square the wrist pair maps around the look pose."""
 PENETRATION_TOL_M = 0.001
 """An arm point this far under the perceived surface is a collision (the exact check's
 contact depth)."""
@@ -123,6 +136,22 @@ class PerceivedGround:
 
     def clearance_at(self, x, y) -> np.ndarray:
         return np.minimum(self.map.sigma_at(x, y), MAX_CLEARANCE_M)
+
+    def refine(self, first: Frame, second: Frame) -> int:
+        """Takes in the ground the wrist camera's pair (two frames from poses
+        :data:`WRIST_BASELINE_M` apart, over the tube): where it saw the ground, its
+        overhead view replaces the NavCams'. Returns the cells it refined."""
+        pts = moved_pair_points(first, second)
+        m = self.map
+        c = first.camera.T_world_cam[:3, 3]
+        x0 = m.x0 + np.floor((c[0] - WRIST_MAP_HALF_M - m.x0) / m.cell_m) * m.cell_m
+        y0 = m.y0 + np.floor((c[1] - WRIST_MAP_HALF_M - m.y0) / m.cell_m) * m.cell_m
+        n = int(round(2 * WRIST_MAP_HALF_M / m.cell_m))
+        local = elevation_map(pts, bounds=MapBounds(x0, x0 + n * m.cell_m, y0,
+                                                    y0 + n * m.cell_m), cell_m=m.cell_m)
+        self.map = m.refined(local)
+        self._targets = {}
+        return int(local.observed.sum())
 
     def for_target(self, estimate: TubeEstimate) -> PerceivedGround:
         key = id(estimate)

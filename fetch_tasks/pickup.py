@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from fetch_tasks.arm import FINGER_OPEN, Arm, Executor, joint_move
+from fetch_tasks.arm import FINGER_OPEN, Arm, Executor, cartesian_line, joint_move
 from fetch_tasks.grasp import GraspPlan, plan_grasp, route
 from fetch_tasks.ground import ExactGround, Ground
 from perception.estimate import TubeEstimate
@@ -172,7 +172,36 @@ class Pickup:
         ex.gripper(self.finger_open_m, 0.3)
         for leg in legs:
             ex.run(leg)
+        if self.stopped_result() is None and hasattr(self.ground, "refine"):
+            self._ground_look()
         return self.stopped_result()
+
+    def _ground_look(self) -> None:
+        """At the look pose, on a perceived ground: a wrist frame, another from
+        ``WRIST_BASELINE_M`` to the camera's right and back (the arm moves, physically),
+        and the pair's view of the ground around the tube into the ground model."""
+        from fetch_tasks.closed_loop import observe
+        from fetch_tasks.ground import WRIST_BASELINE_M
+
+        arm, ex, world = self.arm, self.executor, self.world
+        first = observe(world, ("wrist",)).frames["wrist"]
+        q_look = arm.q()
+        T = arm.tcp_pose(q_look)
+        T[:3, 3] += WRIST_BASELINE_M * first.camera.T_world_cam[:3, 0]
+        there, _ = cartesian_line(arm, q_look, T, speed_mps=0.05)
+        if there is None or arm.path_collisions(there.path, self._open()):
+            return
+        ex.run(there)
+        if self.stopped_result() is not None:
+            return
+        second = observe(world, ("wrist",)).frames["wrist"]
+        back, _ = cartesian_line(arm, arm.q(), arm.tcp_pose(q_look), speed_mps=0.05)
+        if back is not None:
+            ex.run(back)
+        try:
+            self.ground.refine(first, second)
+        except ValueError:  # the pair was not side by side (the arm stopped short)
+            return
 
     def look_from(self, estimate: TubeEstimate) -> bool:
         """Moves the arm (physically) to the look pose over another estimate; False when

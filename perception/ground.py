@@ -43,6 +43,8 @@ CELL_M = 0.01
 """Edge of one elevation cell."""
 MIN_POINTS = 3
 """Fewer stereo points than this leave a cell unknown."""
+MIN_CROWD = 8
+"""A seen cell needs this many seen cells in its 5 x 5 neighbourhood (itself included)."""
 GROUND_WINDOW_M = 0.15
 """Window of the median that takes the rocks out of the surface."""
 OBSTACLE_M = 0.012
@@ -184,6 +186,60 @@ def stereo_points(left: Frame, right: Frame, disp: np.ndarray | None = None, *,
     return StereoPoints(p_world, rng, sigma_ray * ray_z)
 
 
+WRIST_RANGE_M = (0.22, 0.9)
+"""Depths the wrist pair keeps (nearer is the gripper's own fingers)."""
+
+
+def moved_pair_points(first: Frame, second: Frame, *, block_size: int = 5,
+                      depth_range_m: tuple[float, float] = WRIST_RANGE_M) -> StereoPoints:
+    """Stereo points of one camera's two frames from nearby poses (the wrist camera moved
+    sideways by the arm): rectified by OpenCV (``stereoRectify``, from the two camera
+    models), matched by ``StereoSGBM``, back-projected and moved to the world frame.
+
+    ``second`` must lie roughly along ``first``'s +x (it is the right view).
+    """
+    c1, c2 = first.camera, second.camera
+    if first.rgb is None or second.rgb is None:
+        raise ValueError("moved_pair_points needs the RGB images of both frames")
+    T_2_1 = np.linalg.inv(c2.T_world_cam) @ c1.T_world_cam  # p2 = R p1 + t
+    t = T_2_1[:3, 3]
+    if t[0] >= 0 or abs(t[0]) < 2 * max(abs(t[1]), abs(t[2])):
+        raise NotRectifiedError(f"the second frame of {c1.name} is not to the right of the "
+                                f"first (offset {np.round(-t, 4).tolist()} m)")
+    size = (c1.width, c1.height)
+    zero = np.zeros(5)
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(
+        np.ascontiguousarray(c1.K, float), zero, np.ascontiguousarray(c2.K, float), zero, size,
+        np.ascontiguousarray(T_2_1[:3, :3]), t.reshape(3, 1).copy(),
+        flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+    maps = [cv2.initUndistortRectifyMap(K, zero, R, P, size, cv2.CV_32FC1)
+            for K, R, P in ((c1.K, R1, P1), (c2.K, R2, P2))]
+    g = [cv2.remap(cv2.cvtColor(f.rgb, cv2.COLOR_RGB2GRAY), mx, my, cv2.INTER_LINEAR)
+         for f, (mx, my) in zip((first, second), maps, strict=True)]
+    f_px, b = float(P1[0, 0]), float(np.linalg.norm(t))
+    d_lo = int(np.floor(f_px * b / depth_range_m[1]))
+    num = int(np.ceil((f_px * b / depth_range_m[0] - d_lo) / 16)) * 16
+    num = max(16, min(num, (c1.width - d_lo - 8) // 16 * 16))
+    bs = block_size
+    sgbm = cv2.StereoSGBM_create(
+        minDisparity=d_lo, numDisparities=num, blockSize=bs, P1=8 * bs * bs, P2=32 * bs * bs,
+        disp12MaxDiff=1, uniquenessRatio=5, speckleWindowSize=100, speckleRange=2,
+        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    disp = sgbm.compute(g[0], g[1]).astype(np.float32) / 16.0
+    valid = disp > d_lo
+    # Rectification leaves a border with no image: nothing is matched there.
+    valid &= cv2.remap(np.ones(size[::-1], np.uint8), *maps[0], cv2.INTER_NEAREST) > 0
+    p_rect = cv2.reprojectImageTo3D(disp, Q)[valid].astype(float)
+    p_cam1 = p_rect @ R1  # R1 turns camera 1 into the rectified frame: undo it
+    p_world = p_cam1 @ c1.T_world_cam[:3, :3].T + c1.T_world_cam[:3, 3]
+    rng = np.linalg.norm(p_cam1, axis=1)
+    d = disp[valid].astype(float)
+    ray_z = np.abs(p_world[:, 2] - c1.T_world_cam[2, 3]) / np.maximum(rng, 1e-9)
+    keep = (rng >= depth_range_m[0]) & (rng <= depth_range_m[1])
+    return StereoPoints(p_world[keep], rng[keep],
+                        (rng / d * DISPARITY_SIGMA_PX * ray_z)[keep])
+
+
 @dataclass(frozen=True)
 class TubeFootprint:
     """Where an estimated tube lies (its points are neither ground nor obstacle)."""
@@ -264,6 +320,38 @@ class ElevationMap:
     def sigma_at(self, x, y) -> np.ndarray:
         return self._sample(self.sigma, x, y)
 
+    def refined(self, local: ElevationMap) -> ElevationMap:
+        """This map with the cells ``local`` (same grid step, e.g. from the wrist pair over
+        the tube) observed taken from it: a nearer, overhead view wins."""
+        rows, cols = self.shape
+        j0 = int(round((local.x0 - self.x0) / self.cell_m))
+        i0 = int(round((local.y0 - self.y0) / self.cell_m))
+        lr, lc = local.shape
+        # The overlap of the two grids, in each one's indices.
+        a0, a1 = max(i0, 0), min(i0 + lr, rows)
+        b0, b1 = max(j0, 0), min(j0 + lc, cols)
+        if a0 >= a1 or b0 >= b1:
+            return self
+        here = (slice(a0, a1), slice(b0, b1))
+        there = (slice(a0 - i0, a1 - i0), slice(b0 - j0, b1 - j0))
+        seen = local.observed[there]
+        out = {k: getattr(self, k).copy() for k in ("surface", "ground", "sigma", "observed",
+                                                    "obstacle")}
+        for k in out:
+            out[k][here][seen] = getattr(local, k)[there][seen]
+        return replace(self, **out)
+
+    def on_ground(self, cells: np.ndarray) -> ElevationMap:
+        """The map with ``cells`` (bool, e.g. under the rover's own body, which stands on
+        the ground there) taken as bare ground: no obstacle, no shadow."""
+        if not cells.any():
+            return self
+        # What was seen there is the rover itself (whatever the self mask missed).
+        ground = _fill_smooth(np.where(cells, np.nan, self.ground))
+        surface = np.where(cells, ground, self.surface)
+        return replace(self, surface=surface, ground=ground, observed=self.observed & ~cells,
+                       obstacle=self.obstacle & ~cells)
+
     def without(self, tubes: list[TubeFootprint], *, rest_on: bool = False) -> ElevationMap:
         """The map with the cells under ``tubes`` re-filled from the ground around them.
 
@@ -340,6 +428,10 @@ def elevation_map(points: StereoPoints, *, bounds: MapBounds = MapBounds(),
     mean = s1 / np.maximum(n, 1)
     var = np.maximum(s2 / np.maximum(n, 1) - mean**2, 0.0)
     observed = (n >= MIN_POINTS).reshape(rows, cols)
+    # Specks: a few cells of stray matches, far from any other seen cell, are no ground.
+    crowd = cv2.boxFilter(observed.astype(np.float32), -1, (5, 5), normalize=False,
+                          borderType=cv2.BORDER_CONSTANT)
+    observed &= crowd >= MIN_CROWD
     height = np.where(observed, mean.reshape(rows, cols), np.nan)
     # The standard error of the cell's mean, and the matcher's noise, which its points
     # share (a disparity bias moves them together), so it does not average out.
@@ -538,11 +630,41 @@ def perceive_ground(left: Frame, right: Frame, tubes: list[TubeFootprint] = (), 
     rover's own body out."""
     exclude = self_mask(left.camera, list(rover)) if rover else None
     disp = disparity(left, right)
+    if rover:
+        # A left pixel matched onto the rover in the right image is the rover too (the
+        # matcher fattens near objects into the background beside them).
+        right_self = self_mask(right.camera, list(rover))
+        v, u = np.nonzero(np.isfinite(disp))
+        ur = np.round(u - disp[v, u]).astype(int)
+        on_rover = right_self[v, np.clip(ur, 0, right.camera.width - 1)]
+        disp[v[on_rover], u[on_rover]] = np.nan
     b = baseline_m(left.camera, right.camera)
     with np.errstate(divide="ignore", invalid="ignore"):
         depth = (left.camera.K[0, 0] * b / disp).astype(np.float32)
     if exclude is not None:
         # Rays that end on the rover's own body see nothing beyond it (and so free none).
         depth[exclude] = np.nan
-    return elevation_map(stereo_points(left, right, disp, exclude=exclude), bounds=bounds,
+    emap = elevation_map(stereo_points(left, right, disp, exclude=exclude), bounds=bounds,
                          tubes=list(tubes), view=RangeView(left.camera, depth))
+    return emap.on_ground(_under_boxes(emap, list(rover)))
+
+
+ROVER_FOOT_M = 0.10
+"""Cells this close to the rover's own body are the ground it stands on (its body hides
+them from the NavCams)."""
+
+
+def _under_boxes(emap: ElevationMap, boxes: list[SelfBox], margin_m: float = ROVER_FOOT_M
+                 ) -> np.ndarray:
+    """Cells whose centre lies under one of the boxes grown by ``margin_m`` (from above)."""
+    X, Y = emap.cell_centres()
+    out = np.zeros(emap.shape, bool)
+    for b in boxes:
+        R = np.asarray(b.R_world_box)
+        # The box's half extent along world x and y.
+        hx, hy = (np.abs(R[:2, :]) @ np.asarray(b.half_m)) + margin_m
+        c = b.centre_world
+        if not (c[0] + hx >= emap.x0 and c[0] - hx <= emap.x0 + emap.shape[1] * emap.cell_m):
+            continue
+        out |= (np.abs(X - c[0]) <= hx) & (np.abs(Y - c[1]) <= hy)
+    return out

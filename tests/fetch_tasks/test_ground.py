@@ -136,3 +136,30 @@ def test_the_ground_choice_is_checked_labelled_and_recorded(tmp_path):
     record = json.loads((out / "results.jsonl").read_text().splitlines()[0])
     assert record["ground"] == "perceived" and record["grasp_ground_error_mm"] is not None
     assert abs(record["grasp_ground_error_mm"]) < 10
+
+
+def test_the_wrist_pair_maps_the_ground_under_it(world_factory):
+    from fetch_tasks.ground import WRIST_BASELINE_M
+
+    world = world_factory("occluded", DEV_SEED)
+    g = _perceived(world)
+    arm = Arm(world, g)
+    tube = world.tube_pose(0)[:3, 3]
+    T = arm.tcp_pose(arm.home)
+    T[:3, 3] = [tube[0], tube[1], tube[2] + 0.40]
+    first_q = arm.ik(T).q
+    world.set_arm_q(first_q)
+    first = observe(world, ("wrist",)).frames["wrist"]
+    T2 = arm.tcp_pose(first_q)
+    T2[:3, 3] += WRIST_BASELINE_M * first.camera.T_world_cam[:3, 0]
+    world.set_arm_q(arm.ik(T2, first_q).q)
+    second = observe(world, ("wrist",)).frames["wrist"]
+    before = g.map
+    assert g.refine(first, second) > 1000
+    X, Y = g.map.cell_centres()
+    new = g.map.observed & ~before.observed & ~g.map.obstacle
+    assert new.sum() > 100  # it saw ground the NavCams could not
+    err = np.abs(g.map.ground - world.terrain.height_at(X, Y))[new]
+    assert np.median(err) < 0.003
+    with pytest.raises(ValueError, match="not to the right"):
+        g.refine(second, first)

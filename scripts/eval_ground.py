@@ -1,0 +1,70 @@
+"""How far the perceived ground (the NavCam stereo elevation map) is from the true terrain.
+
+    python scripts/eval_ground.py --seed 1000000 --n 5 [--scenarios nominal,occluded,...]
+
+For each scene: the map of :func:`fetch_tasks.ground.perceived_ground`, and over the cells
+within the arm's reach (1.0-1.7 m from the shoulder) that the NavCams saw and that are
+no rock, the error of the map's ground to ``world.terrain`` (scored here, outside the
+planner). Prints the median and p90 per scenario and by distance band, and the share
+of the reach the cameras saw.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+
+import sim  # noqa: E402
+from fetch_tasks.closed_loop import NAVCAMS, observe  # noqa: E402
+from fetch_tasks.ground import perceived_ground  # noqa: E402
+
+DEFAULT = "nominal,low_sun,dusty,occluded,multi_tube,high_mast"
+BANDS = ((1.0, 1.2), (1.2, 1.45), (1.45, 1.7))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seed", type=int, default=100_000, help="first seed (default: dev)")
+    p.add_argument("--n", type=int, default=5, help="scenes per scenario")
+    p.add_argument("--scenarios", default=DEFAULT)
+    a = p.parse_args()
+    rows = []
+    all_err, all_band = [], {b: [] for b in BANDS}
+    for name in a.scenarios.split(","):
+        errs, seen_frac = [], []
+        for seed in range(a.seed, a.seed + a.n):
+            world = sim.build_scene(sim.load_scenario(name), seed)
+            obs = observe(world, NAVCAMS)
+            m = perceived_ground(world.model, world.data, world.geometry,
+                                 obs.frames["navcam_left"], obs.frames["navcam_right"]).map
+            X, Y = m.cell_centres()
+            base = world.data.body("shoulder").xpos[:2]
+            dist = np.hypot(X - base[0], Y - base[1])
+            reach = (dist >= 1.0) & (dist <= 1.7)
+            seen = reach & m.observed & ~m.obstacle
+            e = np.abs(m.ground - world.terrain.height_at(X, Y)) * 1000
+            errs.append(e[seen])
+            seen_frac.append(seen.sum() / reach.sum())
+            for lo, hi in BANDS:
+                all_band[(lo, hi)].append(e[seen & (dist >= lo) & (dist < hi)])
+        e = np.concatenate(errs)
+        all_err.append(e)
+        rows.append((name, np.median(e), np.percentile(e, 90), float(np.mean(seen_frac))))
+    print(f"seeds {a.seed}..{a.seed + a.n - 1} per scenario\n")
+    print("| scenario | median (mm) | p90 (mm) | reach seen |\n|---|---:|---:|---:|")
+    for name, med, p90, frac in rows:
+        print(f"| {name} | {med:.2f} | {p90:.2f} | {frac:.0%} |")
+    e = np.concatenate(all_err)
+    print(f"| **all** | {np.median(e):.2f} | {np.percentile(e, 90):.2f} | |\n")
+    print("| distance from the shoulder | median (mm) | p90 (mm) |\n|---|---:|---:|")
+    for (lo, hi), es in all_band.items():
+        b = np.concatenate(es)
+        print(f"| {lo:.2f}-{hi:.2f} m | {np.median(b):.2f} | {np.percentile(b, 90):.2f} |")
+
+
+if __name__ == "__main__":
+    main()
