@@ -103,9 +103,12 @@ def grasp_height(ground: Ground, T_centre: np.ndarray, centre_z: float,
     heights = ground.ground_at(pts[:, 0], pts[:, 1])
     extra = float(np.max(ground.clearance_at(pts[:, 0], pts[:, 1])))
     ground_z = float(np.max(heights))
-    tip_lo = ground_z + FINGERTIP_CLEARANCE_M + extra
+    tip_lo = ground_z + FINGERTIP_CLEARANCE_M
     tip_hi = centre_z - PAD_REACH_BELOW_CENTRE_M
-    tip = min(max(tip_lo, centre_z - 0.008), tip_hi) if tip_lo <= tip_hi else ground_z
+    if tip_lo <= tip_hi:
+        tip = min(max(min(tip_lo + extra, tip_hi), centre_z - 0.008), tip_hi)
+    else:
+        tip = ground_z
     return tip + TCP_TO_TIP_M, ground_z
 
 

@@ -129,7 +129,7 @@ class PerceivedGround:
         self.self_data = mujoco.MjData(self.self_model)
         self.is_self_geom = own & (model.geom_contype > 0)
         self._samples: dict[int, np.ndarray] = {}
-        self._targets: dict[int, PerceivedGround] = {}
+        self._targets: dict[tuple[bytes, bytes], PerceivedGround] = {}
 
     def ground_at(self, x, y) -> np.ndarray:
         return self.map.ground_at(x, y)
@@ -151,10 +151,10 @@ class PerceivedGround:
                                                     y0 + n * m.cell_m), cell_m=m.cell_m)
         self.map = m.refined(local)
         self._targets = {}
-        return int(local.observed.sum())
+        return int(local.observed.sum())  # cells it saw (those on the map were taken)
 
     def for_target(self, estimate: TubeEstimate) -> PerceivedGround:
-        key = id(estimate)
+        key = (estimate.centre_world.tobytes(), estimate.axis_world.tobytes())
         if key not in self._targets:
             fp = TubeFootprint(estimate.centre_world, estimate.axis_world,
                                self.tube_half_length_m, self.tube_radius_m)
@@ -171,11 +171,8 @@ class PerceivedGround:
         for g in arm.arm_collision_geoms:
             p_local = self._geom_samples(arm.model, int(g))
             R = d.geom_xmat[g].reshape(3, 3)
+            # Beyond the map's edge its edge heights go on (the sampling clamps).
             p = p_local @ R.T + d.geom_xpos[g]
-            near = self.map.contains(p[:, 0], p[:, 1])
-            if not near.any():
-                continue
-            p = p[near]
             depth = self.map.surface_at(p[:, 0], p[:, 1]) - p[:, 2]
             if depth.max() > PENETRATION_TOL_M:
                 k = int(np.argmax(depth))

@@ -134,9 +134,10 @@ class Pickup:
               look_first: bool = True) -> PickupResult | None:
         """Plans the grasp of ``estimate`` and moves the arm to its look pose.
 
-        On a perceived ground with ``look_first`` (a wrist look will follow), the
-        descent is not planned yet: the NavCam estimate it would go down on may be
-        centimetres off, and the look re-plans it (:meth:`finish` plans it in any case).
+        On a perceived ground the descent is not planned yet: at the look pose the
+        wrist camera maps the ground around the tube (:meth:`_ground_look`), and
+        :meth:`finish` plans the descent on that map (so a descent it refuses is refused
+        after the arm has moved). ``look_first`` says a wrist look will follow.
 
         Returns the result when the attempt already ended (the plan is infeasible,
         ``sim_time_s`` 0; a collision or timeout on the way), else None: the arm is at
@@ -147,8 +148,8 @@ class Pickup:
         target = nearest_tube(world, estimate.centre_world)
         rest = world.tubes[target].T_world_tube_rest
         q0 = arm.q()
-        plan = self._make_plan(estimate, arm.home,
-                               descent=not (look_first and self.ground.kind == "perceived"))
+        # On a perceived ground the look pose maps the ground around the tube first.
+        plan = self._make_plan(estimate, arm.home, descent=self.ground.kind != "perceived")
         self._on_plan = on_plan
         if on_plan is not None:
             on_plan(plan)
@@ -172,7 +173,7 @@ class Pickup:
         ex.gripper(self.finger_open_m, 0.3)
         for leg in legs:
             ex.run(leg)
-        if self.stopped_result() is None and hasattr(self.ground, "refine"):
+        if self.stopped_result() is None and self.ground.kind == "perceived":
             self._ground_look()
         return self.stopped_result()
 
@@ -182,6 +183,7 @@ class Pickup:
         and the pair's view of the ground around the tube into the ground model."""
         from fetch_tasks.closed_loop import observe
         from fetch_tasks.ground import WRIST_BASELINE_M
+        from perception.ground import NotRectifiedError
 
         arm, ex, world = self.arm, self.executor, self.world
         first = observe(world, ("wrist",)).frames["wrist"]
@@ -190,6 +192,7 @@ class Pickup:
         T[:3, 3] += WRIST_BASELINE_M * first.camera.T_world_cam[:3, 0]
         there, _ = cartesian_line(arm, q_look, T, speed_mps=0.05)
         if there is None or arm.path_collisions(there.path, self._open()):
+            ex.log.events.append("ground look: no sideways move (the NavCam map stays)")
             return
         ex.run(there)
         if self.stopped_result() is not None:
@@ -199,9 +202,11 @@ class Pickup:
         if back is not None:
             ex.run(back)
         try:
-            self.ground.refine(first, second)
-        except ValueError:  # the pair was not side by side (the arm stopped short)
+            n = self.ground.refine(first, second)
+        except NotRectifiedError:  # the pair was not side by side (the arm stopped short)
+            ex.log.events.append("ground look: the wrist pair was not side by side")
             return
+        ex.log.events.append(f"ground look: the wrist pair saw {n} cells")
 
     def look_from(self, estimate: TubeEstimate) -> bool:
         """Moves the arm (physically) to the look pose over another estimate; False when

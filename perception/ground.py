@@ -15,9 +15,9 @@ simulator's terrain or rocks:
      median over :data:`GROUND_WINDOW_M`), filled smoothly under rocks, tubes and
      shadows;
    - ``surface``: the visible top of everything (ground and rocks); a cell no ray
-     reached (behind a rock) is as high as the rays that passed over it allow (a
-     free-space test against the measured depth), so what the cameras could not see
-     counts as high as it may be;
+     reached behind a rock is as high as the rays that passed over it allow (a
+     free-space test against the measured depth); cells out of the NavCams' view take
+     the ground around them (rocks there are not in the map);
    - ``obstacle``: cells where the surface stands more than :data:`OBSTACLE_M` above
      the ground (rocks);
    - ``sigma``: the one-sigma height uncertainty of each cell (the spread of its
@@ -226,7 +226,7 @@ def moved_pair_points(first: Frame, second: Frame, *, block_size: int = 5,
         disp12MaxDiff=1, uniquenessRatio=5, speckleWindowSize=100, speckleRange=2,
         mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
     disp = sgbm.compute(g[0], g[1]).astype(np.float32) / 16.0
-    valid = disp > d_lo
+    valid = disp >= d_lo  # the matcher marks no match as d_lo - 1
     # Rectification leaves a border with no image: nothing is matched there.
     valid &= cv2.remap(np.ones(size[::-1], np.uint8), *maps[0], cv2.INTER_NEAREST) > 0
     p_rect = cv2.reprojectImageTo3D(disp, Q)[valid].astype(float)
@@ -477,8 +477,10 @@ FREE_MARGIN_M = 0.01
 def _ray_bound(view: RangeView, x: np.ndarray, y: np.ndarray, z0: np.ndarray) -> np.ndarray:
     """The highest the surface can be at unseen cells (x, y): the lowest height above
     which every point lies in front of what the camera measured through it (the rays
-    passed over it). Cells out of the image, or seen through nowhere, get ``z0 +``
-    :data:`SHADOW_TOP_M` (nothing is known of them)."""
+    passed over it). A cell seen through nowhere because something in the scene stands
+    in front of it gets ``z0 +`` :data:`SHADOW_TOP_M`; one out of the image, or behind a
+    stretch the matcher could not match, gets ``z0`` (the ground around: the map cannot
+    tell, and the arm works inside the NavCams' view)."""
     levels = np.arange(0.0, SHADOW_TOP_M + 1e-9, 0.01)
     cam = view.camera
     T = cam.T_cam_world
@@ -664,7 +666,8 @@ def _under_boxes(emap: ElevationMap, boxes: list[SelfBox], margin_m: float = ROV
         # The box's half extent along world x and y.
         hx, hy = (np.abs(R[:2, :]) @ np.asarray(b.half_m)) + margin_m
         c = b.centre_world
-        if not (c[0] + hx >= emap.x0 and c[0] - hx <= emap.x0 + emap.shape[1] * emap.cell_m):
-            continue
-        out |= (np.abs(X - c[0]) <= hx) & (np.abs(Y - c[1]) <= hy)
+        body = (np.abs(X - c[0]) <= hx - margin_m) & (np.abs(Y - c[1]) <= hy - margin_m)
+        foot = (np.abs(X - c[0]) <= hx) & (np.abs(Y - c[1]) <= hy)
+        # Under the body: whatever was seen is the rover; around it, what was not seen.
+        out |= body | (foot & ~emap.observed)
     return out

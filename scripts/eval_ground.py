@@ -33,9 +33,9 @@ def main() -> None:
     p.add_argument("--scenarios", default=DEFAULT)
     a = p.parse_args()
     rows = []
-    all_err, all_band = [], {b: [] for b in BANDS}
+    all_err, all_view, all_band = [], [], {b: [] for b in BANDS}
     for name in a.scenarios.split(","):
-        errs, seen_frac = [], []
+        errs, seen_frac, view_errs = [], [], []
         for seed in range(a.seed, a.seed + a.n):
             world = sim.build_scene(sim.load_scenario(name), seed)
             obs = observe(world, NAVCAMS)
@@ -48,18 +48,29 @@ def main() -> None:
             seen = reach & m.observed & ~m.obstacle
             e = np.abs(m.ground - world.terrain.height_at(X, Y)) * 1000
             errs.append(e[seen])
+            cam = obs.frames["navcam_left"].camera
+            uv, depth = cam.project(np.stack([X.ravel(), Y.ravel(), m.ground.ravel()], 1))
+            in_view = ((depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0)
+                       & (uv[:, 1] < cam.height)).reshape(X.shape)
+            view_errs.append(e[reach & in_view])
             seen_frac.append(seen.sum() / reach.sum())
             for lo, hi in BANDS:
                 all_band[(lo, hi)].append(e[seen & (dist >= lo) & (dist < hi)])
         e = np.concatenate(errs)
         all_err.append(e)
-        rows.append((name, np.median(e), np.percentile(e, 90), float(np.mean(seen_frac))))
+        v = np.concatenate(view_errs)
+        all_view.append(v)
+        rows.append((name, np.median(e), np.percentile(e, 90), float(np.mean(seen_frac)),
+                     np.median(v), np.percentile(v, 90)))
     print(f"seeds {a.seed}..{a.seed + a.n - 1} per scenario\n")
-    print("| scenario | median (mm) | p90 (mm) | reach seen |\n|---|---:|---:|---:|")
-    for name, med, p90, frac in rows:
-        print(f"| {name} | {med:.2f} | {p90:.2f} | {frac:.0%} |")
-    e = np.concatenate(all_err)
-    print(f"| **all** | {np.median(e):.2f} | {np.percentile(e, 90):.2f} | |\n")
+    print("| scenario | seen ground: median (mm) | p90 (mm) | share of the reach seen | "
+          "all the reach in view (filled too): median (mm) | p90 (mm) |\n"
+          "|---|---:|---:|---:|---:|---:|")
+    for name, med, p90, frac, vmed, vp90 in rows:
+        print(f"| {name} | {med:.2f} | {p90:.2f} | {frac:.0%} | {vmed:.2f} | {vp90:.2f} |")
+    e, v = np.concatenate(all_err), np.concatenate(all_view)
+    print(f"| **all** | {np.median(e):.2f} | {np.percentile(e, 90):.2f} | | "
+          f"{np.median(v):.2f} | {np.percentile(v, 90):.2f} |\n")
     print("| distance from the shoulder | median (mm) | p90 (mm) |\n|---|---:|---:|")
     for (lo, hi), es in all_band.items():
         b = np.concatenate(es)

@@ -56,7 +56,10 @@ def test_the_perceived_check_finds_the_ground_and_the_rover_but_not_the_tubes(wo
     g = _perceived(world)
     arm = Arm(world, g)
     assert arm.collisions(arm.home) == []
-    assert not g.self_model.geom_contype[~g.is_self_geom].any()  # only the rover collides
+    own = g.self_model.body_rootid[g.self_model.geom_bodyid] == g.self_model.body("rover").id
+    assert not g.self_model.geom_contype[~own].any()  # only the rover collides
+    assert not g.self_model.geom_conaffinity[~own].any()
+    assert world.model.geom_contype[~own].any()  # (the scene's model is untouched)
     # The tcp pushed 4 cm under the ground in front of the rover.
     T = arm.tcp_pose(arm.home)
     T[:3, 3] = [1.3, 0.0, float(world.terrain.height_at(1.3, 0.0)) - 0.04]
@@ -136,6 +139,8 @@ def test_the_ground_choice_is_checked_labelled_and_recorded(tmp_path):
     record = json.loads((out / "results.jsonl").read_text().splitlines()[0])
     assert record["ground"] == "perceived" and record["grasp_ground_error_mm"] is not None
     assert abs(record["grasp_ground_error_mm"]) < 10
+    # No wrist look (the oracle): the ground look still maps the ground, then the grasp.
+    assert record["success"], record["detail"]
 
 
 def test_the_wrist_pair_maps_the_ground_under_it(world_factory):

@@ -127,3 +127,16 @@ def test_self_mask_covers_the_rover_body_but_not_the_camera_housing():
     # A box reaching behind the camera (the rover deck) is clipped, not skipped.
     deck = SelfBox(np.array([0.3, 0.0, 0.7]), np.eye(3), np.array([0.6, 0.4, 0.05]))
     assert self_mask(cam, [deck], grow_px=0)[-1].any()
+
+
+def test_a_local_map_refines_the_cells_it_saw_where_the_grids_overlap():
+    big = elevation_map(_points(rock=False), bounds=BOUNDS)
+    pts = _points(rock=False, seed=1)
+    lifted = StereoPoints(pts.p_world + [0, 0, 0.05], pts.range_m, pts.sigma_z_m)
+    # A local map hanging over the big one's corner (x 1.3..1.7, y -0.7..-0.3).
+    local = elevation_map(lifted, bounds=MapBounds(1.3, 1.7, -0.7, -0.3))
+    m = big.refined(local)
+    assert m.ground_at(1.4, -0.4) == pytest.approx(_plane(1.4, -0.4) + 0.05, abs=0.003)
+    assert m.ground_at(0.8, 0.2) == pytest.approx(_plane(0.8, 0.2), abs=0.003)
+    assert m.shape == big.shape
+    assert big.refined(elevation_map(lifted, bounds=MapBounds(3.0, 3.2, 0.0, 0.2))) is big
