@@ -261,10 +261,27 @@ def rover_boxes(model: mujoco.MjModel, data: mujoco.MjData) -> list[SelfBox]:
     return boxes
 
 
+def wheel_plane(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[float, float, float]:
+    """``(a, b, c)`` of the plane ``z = a x + b y + c`` through the lowest points of the
+    rover's wheels: the ground it stands on, as the rover knows it."""
+    wheels = [g for g in range(model.ngeom) if (model.geom(g).name or "").startswith("wheel_")]
+    pts = []
+    for g in wheels:
+        axis = data.geom_xmat[g].reshape(3, 3)[:, 2]  # a cylinder's axis
+        down = np.array([0.0, 0.0, -1.0]) - axis * -axis[2]
+        down /= max(np.linalg.norm(down), 1e-9)
+        pts.append(data.geom_xpos[g] + model.geom_size[g, 0] * down)
+    P = np.array(pts)
+    A = np.c_[P[:, 0], P[:, 1], np.ones(len(P))]
+    a, b, c = np.linalg.lstsq(A, P[:, 2], rcond=None)[0]
+    return float(a), float(b), float(c)
+
+
 def perceived_ground(model: mujoco.MjModel, data: mujoco.MjData, tube: TubeGeometry,
                      left: Frame, right: Frame) -> PerceivedGround:
     """The perceived ground of a rectified NavCam pair's frames (taken in the rover's
     state ``data``), for a tube model."""
-    emap = perceive_ground(left, right, rover=rover_boxes(model, data))
+    emap = perceive_ground(left, right, rover=rover_boxes(model, data),
+                           rover_plane=wheel_plane(model, data))
     return PerceivedGround(emap, model, tube_radius_m=tube.radius_m,
                            tube_half_length_m=tube.length_m / 2)

@@ -341,13 +341,20 @@ class ElevationMap:
             out[k][here][seen] = getattr(local, k)[there][seen]
         return replace(self, **out)
 
-    def on_ground(self, cells: np.ndarray) -> ElevationMap:
+    def on_ground(self, cells: np.ndarray,
+                  plane: tuple[float, float, float] | None = None) -> ElevationMap:
         """The map with ``cells`` (bool, e.g. under the rover's own body, which stands on
-        the ground there) taken as bare ground: no obstacle, no shadow."""
+        the ground there) taken as bare ground: no obstacle, no shadow; at the height of
+        ``plane`` (``z = a x + b y + c``: where the wheels touch) when given, else filled
+        from the ground around."""
         if not cells.any():
             return self
         # What was seen there is the rover itself (whatever the self mask missed).
-        ground = _fill_smooth(np.where(cells, np.nan, self.ground))
+        if plane is not None:
+            X, Y = self.cell_centres()
+            ground = np.where(cells, plane[0] * X + plane[1] * Y + plane[2], self.ground)
+        else:
+            ground = _fill_smooth(np.where(cells, np.nan, self.ground))
         surface = np.where(cells, ground, self.surface)
         return replace(self, surface=surface, ground=ground, observed=self.observed & ~cells,
                        obstacle=self.obstacle & ~cells)
@@ -626,10 +633,10 @@ def _coarse_median(grid: np.ndarray, window_cells: float) -> np.ndarray:
 
 
 def perceive_ground(left: Frame, right: Frame, tubes: list[TubeFootprint] = (), *,
-                    rover: list[SelfBox] = (), bounds: MapBounds = MapBounds()
-                    ) -> ElevationMap:
+                    rover: list[SelfBox] = (), rover_plane: tuple[float, float, float]
+                    | None = None, bounds: MapBounds = MapBounds()) -> ElevationMap:
     """The elevation map of a rectified NavCam pair, leaving the given tubes and the
-    rover's own body out."""
+    rover's own body out; the ground under the rover on ``rover_plane`` (its wheels')."""
     exclude = self_mask(left.camera, list(rover)) if rover else None
     disp = disparity(left, right)
     if rover:
@@ -648,7 +655,7 @@ def perceive_ground(left: Frame, right: Frame, tubes: list[TubeFootprint] = (), 
         depth[exclude] = np.nan
     emap = elevation_map(stereo_points(left, right, disp, exclude=exclude), bounds=bounds,
                          tubes=list(tubes), view=RangeView(left.camera, depth))
-    return emap.on_ground(_under_boxes(emap, list(rover)))
+    return emap.on_ground(_under_boxes(emap, list(rover)), rover_plane)
 
 
 ROVER_FOOT_M = 0.10

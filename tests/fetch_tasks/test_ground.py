@@ -47,8 +47,10 @@ def test_the_perceived_ground_is_within_millimetres_of_the_terrain(world_factory
     assert seen.sum() > 5000
     err = np.abs(m.ground - world.terrain.height_at(X, Y))[seen]
     assert np.median(err) < 0.003 and np.percentile(err, 90) < 0.010
-    # The rover's own body is not ground: nothing in front of it stands up like a deck.
+    # The rover's own body is not ground: nothing in front of it stands up like a deck,
+    # and under its arm lies the ground its wheels stand on.
     assert np.percentile(m.surface[reach], 99) < 0.15
+    assert abs(float(m.surface_at(*base))) < 0.02
 
 
 def test_the_perceived_check_finds_the_ground_and_the_rover_but_not_the_tubes(world_factory):
@@ -93,7 +95,8 @@ def test_surface_samples_lie_on_the_geom(geom_type):
     assert len(p) > 20
 
 
-@pytest.mark.parametrize("scenario", ["nominal", "occluded"])
+@pytest.mark.parametrize("scenario", ["nominal",
+                                      pytest.param("occluded", marks=pytest.mark.slow)])
 def test_a_learned_episode_on_the_perceived_ground_never_reads_the_terrain_or_rocks(
         scenario, monkeypatch):
     world = sim.build_scene(sim.load_scenario(scenario), DEV_SEED)
