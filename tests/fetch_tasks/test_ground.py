@@ -95,8 +95,7 @@ def test_surface_samples_lie_on_the_geom(geom_type):
     assert len(p) > 20
 
 
-@pytest.mark.parametrize("scenario", ["nominal",
-                                      pytest.param("occluded", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("scenario", ["nominal", "occluded"])
 def test_a_learned_episode_on_the_perceived_ground_never_reads_the_terrain_or_rocks(
         scenario, monkeypatch):
     world = sim.build_scene(sim.load_scenario(scenario), DEV_SEED)
