@@ -9,6 +9,7 @@ paths are stable:
 ======================================  ==============================================
 ``world``                               z-up world frame (MuJoCo's)
 ``world/terrain``                       textured ground mesh
+``world/perceived_ground``               the planner's elevation map (``--ground perceived``)
 ``world/rocks``                         every rock, one mesh
 ``world/robot/<body>``                  rover, mast and arm links; moving ones per tick
 ``world/tubes/<name>``                  true tube pose (per tick) and its mesh

@@ -170,3 +170,20 @@ def test_the_wrist_pair_maps_the_ground_under_it(world_factory):
     assert np.median(err) < 0.003
     with pytest.raises(ValueError, match="not to the right"):
         g.refine(second, first)
+
+
+def test_a_recording_shows_the_perceived_ground_and_changes_nothing(tmp_path):
+    from fetch_tasks.episode import run_episode
+    from tests.fetch_tasks.test_recording import read_recordings
+
+    scenario = sim.load_scenario("nominal")
+    cfg = EstimatorConfig("oracle", ground="perceived")
+    plain = run_episode(scenario, DEV_SEED, cfg).to_json()
+    path = tmp_path / "episode.rrd"
+    recorded = run_episode(scenario, DEV_SEED, cfg, record_to=path).to_json()
+    plain.pop("timings")
+    recorded.pop("timings")
+    assert recorded == plain
+    rows = read_recordings(path)[f"nominal-{DEV_SEED}"]
+    assert rows["/world/perceived_ground"] >= 1
+    assert rows["/metrics/perceived_ground_error_mm/median"] >= 1
