@@ -149,24 +149,20 @@ def plan_grasp(arm: Arm, estimate: TubeEstimate, *, finger_open_m: float,
     if not ik_pre.ok:
         return GraspPlan(**plan, failure="unreachable" if ik_pre.pos_err_m > 0.01 else "ik_failed",
                          detail=f"pre-grasp: IK error {ik_pre.pos_err_m * 1000:.1f} mm")
-    if not descent:
-        hits = arm.path_collisions(joint_move(ik_look.q, ik_pre.q).path,
-                                   np.array([finger_open_m, finger_open_m]))
-        if hits:
-            return GraspPlan(**plan, q_look=ik_look.q, q_pregrasp=ik_pre.q, failure="collision",
-                             detail=f"look -> pre-grasp would hit {hits[0]}")
-        return GraspPlan(**plan, q_look=ik_look.q, q_pregrasp=ik_pre.q)
-    descend, why = cartesian_line(arm, ik_pre.q, T_grasp, speed_mps=0.06)
-    if descend is None:
-        return GraspPlan(**plan, q_look=ik_look.q, q_pregrasp=ik_pre.q, failure="ik_failed",
-                         detail=f"descent: {why}")
-    lift, why = cartesian_line(arm, descend.end, T_lift, speed_mps=0.08)
-    if lift is None:
-        return GraspPlan(**plan, q_look=ik_look.q, q_pregrasp=ik_pre.q, failure="ik_failed",
-                         detail=f"lift: {why}")
+    descend = lift = None
+    moves = [("look -> pre-grasp", joint_move(ik_look.q, ik_pre.q).path)]
+    if descent:
+        descend, why = cartesian_line(arm, ik_pre.q, T_grasp, speed_mps=0.06)
+        if descend is None:
+            return GraspPlan(**plan, q_look=ik_look.q, q_pregrasp=ik_pre.q, failure="ik_failed",
+                             detail=f"descent: {why}")
+        lift, why = cartesian_line(arm, descend.end, T_lift, speed_mps=0.08)
+        if lift is None:
+            return GraspPlan(**plan, q_look=ik_look.q, q_pregrasp=ik_pre.q, failure="ik_failed",
+                             detail=f"lift: {why}")
+        moves.append(("descent", descend.path))
     open_f = np.array([finger_open_m, finger_open_m])
-    for name, path in (("look -> pre-grasp", joint_move(ik_look.q, ik_pre.q).path),
-                       ("descent", descend.path)):
+    for name, path in moves:
         # The last descent points may touch the tube; only obstacles count.
         hits = arm.path_collisions(path, open_f)
         if hits:

@@ -120,8 +120,7 @@ class PerceivedGround:
         self.map = emap
         self.tube_radius_m = tube_radius_m
         self.tube_half_length_m = tube_half_length_m
-        rover_root = model.body("rover").id
-        own = model.body_rootid[model.geom_bodyid] == rover_root
+        own = rover_geoms(model)
         # The rover's own body, nothing else: a model copy in which only it collides.
         self.self_model = copy.deepcopy(model)
         self.self_model.geom_contype[~own] = 0
@@ -248,12 +247,16 @@ SELF_MARGIN_M = 0.02
 """The rover's own boxes are grown by this much before its points are left out."""
 
 
+def rover_geoms(model: mujoco.MjModel) -> np.ndarray:
+    """(ngeom,) bool: the geoms of the rover's own body (its kinematic tree)."""
+    return model.body_rootid[model.geom_bodyid] == model.body("rover").id
+
+
 def rover_boxes(model: mujoco.MjModel, data: mujoco.MjData) -> list[SelfBox]:
     """Boxes around every geom of the rover's own body, in its current state (the rover
     knows its own shape and joint positions; nothing else of the model is read)."""
-    rover_root = model.body("rover").id
     boxes = []
-    for g in np.nonzero(model.body_rootid[model.geom_bodyid] == rover_root)[0]:
+    for g in np.nonzero(rover_geoms(model))[0]:
         R = data.geom_xmat[g].reshape(3, 3)
         centre_local = model.geom_aabb[g, :3]
         boxes.append(SelfBox(data.geom_xpos[g] + R @ centre_local, R.copy(),

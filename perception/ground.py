@@ -82,6 +82,19 @@ class StereoSettings:
     speckle_range: int = 2
 
 
+def _match(left_gray: np.ndarray, right_gray: np.ndarray, d_lo: int, num: int,
+           settings: StereoSettings) -> np.ndarray:
+    """``StereoSGBM`` (three-way mode) disparity of the left image, in pixels (sub-pixel;
+    no match is ``d_lo - 1``)."""
+    bs = settings.block_size
+    sgbm = cv2.StereoSGBM_create(
+        minDisparity=d_lo, numDisparities=num, blockSize=bs, P1=8 * bs * bs, P2=32 * bs * bs,
+        disp12MaxDiff=1, uniquenessRatio=settings.uniqueness_ratio,
+        speckleWindowSize=settings.speckle_window, speckleRange=settings.speckle_range,
+        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    return sgbm.compute(left_gray, right_gray).astype(np.float32) / 16.0
+
+
 def disparity_range(left: CameraModel, baseline: float) -> tuple[int, int]:
     """(min_disparity, num_disparities) for the pair: from the farthest point kept
     (:data:`MAX_RANGE_M`) to where the bottom row of the image meets the plane
@@ -132,13 +145,7 @@ def disparity(left: Frame, right: Frame, settings: StereoSettings = StereoSettin
         d_lo, num = settings.min_disparity, settings.num_disparities
     gl = cv2.cvtColor(left.rgb, cv2.COLOR_RGB2GRAY)
     gr = cv2.cvtColor(right.rgb, cv2.COLOR_RGB2GRAY)
-    bs = settings.block_size
-    sgbm = cv2.StereoSGBM_create(
-        minDisparity=d_lo, numDisparities=num,
-        blockSize=bs, P1=8 * bs * bs, P2=32 * bs * bs, disp12MaxDiff=1,
-        uniquenessRatio=settings.uniqueness_ratio, speckleWindowSize=settings.speckle_window,
-        speckleRange=settings.speckle_range, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-    d = sgbm.compute(gl, gr).astype(np.float32) / 16.0
+    d = _match(gl, gr, d_lo, num, settings)
     d[d < d_lo] = np.nan
     return d
 
@@ -190,7 +197,8 @@ WRIST_RANGE_M = (0.22, 0.9)
 """Depths the wrist pair keeps (nearer is the gripper's own fingers)."""
 
 
-def moved_pair_points(first: Frame, second: Frame, *, block_size: int = 5,
+def moved_pair_points(first: Frame, second: Frame, *,
+                      settings: StereoSettings = StereoSettings(),
                       depth_range_m: tuple[float, float] = WRIST_RANGE_M) -> StereoPoints:
     """Stereo points of one camera's two frames from nearby poses (the wrist camera moved
     sideways by the arm): rectified by OpenCV (``stereoRectify``, from the two camera
@@ -220,12 +228,7 @@ def moved_pair_points(first: Frame, second: Frame, *, block_size: int = 5,
     d_lo = int(np.floor(f_px * b / depth_range_m[1]))
     num = int(np.ceil((f_px * b / depth_range_m[0] - d_lo) / 16)) * 16
     num = max(16, min(num, (c1.width - d_lo - 8) // 16 * 16))
-    bs = block_size
-    sgbm = cv2.StereoSGBM_create(
-        minDisparity=d_lo, numDisparities=num, blockSize=bs, P1=8 * bs * bs, P2=32 * bs * bs,
-        disp12MaxDiff=1, uniquenessRatio=5, speckleWindowSize=100, speckleRange=2,
-        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-    disp = sgbm.compute(g[0], g[1]).astype(np.float32) / 16.0
+    disp = _match(g[0], g[1], d_lo, num, settings)
     valid = disp >= d_lo  # the matcher marks no match as d_lo - 1
     # Rectification leaves a border with no image: nothing is matched there.
     valid &= cv2.remap(np.ones(size[::-1], np.uint8), *maps[0], cv2.INTER_NEAREST) > 0
@@ -293,10 +296,7 @@ class ElevationMap:
 
     def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
         """(rows, cols) world x and y of every cell centre."""
-        rows, cols = self.shape
-        xs = self.x0 + (np.arange(cols) + 0.5) * self.cell_m
-        ys = self.y0 + (np.arange(rows) + 0.5) * self.cell_m
-        return np.meshgrid(xs, ys)
+        return _cell_centres(self.x0, self.y0, self.cell_m, *self.shape)
 
     def _sample(self, grid: np.ndarray, x, y) -> np.ndarray:
         x = np.asarray(x, dtype=float)
@@ -365,16 +365,13 @@ class ElevationMap:
         ``rest_on``: the tubes lie on the ground, so around each (within its length) no
         unseen cell's ground is higher than the tube's underside.
         """
-        rows, cols = self.shape
-        bounds = MapBounds(self.x0, self.x0 + cols * self.cell_m, self.y0,
-                           self.y0 + rows * self.cell_m)
-        cut = _tube_cells(bounds, rows, cols, self.cell_m, tubes)
+        X, Y = self.cell_centres()
+        cut = _over_tubes(X, Y, tubes)
         if not cut.any():
             return self
         surface = _fill_smooth(np.where(cut, np.nan, self.surface))
         ground = _fill_smooth(np.where(cut, np.nan, self.ground))
         if rest_on:
-            X, Y = self.cell_centres()
             for t in tubes:
                 along, across = _footprint_coords(X, Y, t)
                 near = (~self.observed & (np.abs(along) <= t.half_length_m + TUBE_MARGIN_M)
@@ -384,13 +381,6 @@ class ElevationMap:
                 surface[near & cut] = np.minimum(surface[near & cut], under)
         return replace(self, surface=surface, ground=ground, observed=self.observed & ~cut,
                        obstacle=self.obstacle & ~cut, excluded=self.excluded | cut)
-
-    def contains(self, x, y) -> np.ndarray:
-        rows, cols = self.shape
-        x = np.asarray(x, dtype=float)
-        y = np.asarray(y, dtype=float)
-        return ((x >= self.x0) & (x <= self.x0 + cols * self.cell_m)
-                & (y >= self.y0) & (y <= self.y0 + rows * self.cell_m))
 
 
 @dataclass(frozen=True)
@@ -415,7 +405,7 @@ def elevation_map(points: StereoPoints, *, bounds: MapBounds = MapBounds(),
     j = np.floor((p[:, 0] - bounds.x_min) / cell_m).astype(int)
     i = np.floor((p[:, 1] - bounds.y_min) / cell_m).astype(int)
     inside = (j >= 0) & (j < cols) & (i >= 0) & (i < rows)
-    keep = inside & ~_near_tubes(p, tubes)
+    keep = inside & ~_over_tubes(p[:, 0], p[:, 1], tubes)
     idx = i[keep] * cols + j[keep]
     z = p[keep, 2]
     n_cells = rows * cols
@@ -444,7 +434,8 @@ def elevation_map(points: StereoPoints, *, bounds: MapBounds = MapBounds(),
     # share (a disparity bias moves them together), so it does not average out.
     sigma = np.sqrt((var + sp) / np.maximum(n, 1)).reshape(rows, cols)
 
-    excluded = _tube_cells(bounds, rows, cols, cell_m, tubes) & ~observed
+    X, Y = _cell_centres(bounds.x_min, bounds.y_min, cell_m, rows, cols)
+    excluded = _over_tubes(X, Y, tubes) & ~observed
     # The ground: the seen cells that are no rock, filled smoothly (under the rocks, the
     # tubes and the shadows).
     coarse = _coarse_median(_fill_smooth(height), GROUND_WINDOW_M / cell_m)
@@ -455,8 +446,6 @@ def elevation_map(points: StereoPoints, *, bounds: MapBounds = MapBounds(),
     surface = np.where(observed, height, ground)
     unseen = ~observed & ~excluded
     if view is not None and unseen.any():
-        X, Y = np.meshgrid(bounds.x_min + (np.arange(cols) + 0.5) * cell_m,
-                           bounds.y_min + (np.arange(rows) + 0.5) * cell_m)
         surface[unseen] = np.maximum(
             ground[unseen], _ray_bound(view, X[unseen], Y[unseen], ground[unseen]))
     obstacle = (surface - ground) > OBSTACLE_M
@@ -514,12 +503,18 @@ def _ray_bound(view: RangeView, x: np.ndarray, y: np.ndarray, z0: np.ndarray) ->
     return z0 + levels[lowest]
 
 
-def _near_tubes(p: np.ndarray, tubes) -> np.ndarray:
-    """Points over an estimated tube's footprint (seen from above: the estimate's height
-    may be off, its place on the ground much less)."""
-    out = np.zeros(len(p), bool)
+def _cell_centres(x0: float, y0: float, cell_m: float, rows: int, cols: int
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    return np.meshgrid(x0 + (np.arange(cols) + 0.5) * cell_m,
+                       y0 + (np.arange(rows) + 0.5) * cell_m)
+
+
+def _over_tubes(x: np.ndarray, y: np.ndarray, tubes) -> np.ndarray:
+    """Where (x, y) lies over an estimated tube's footprint grown by the margin (seen
+    from above: the estimate's height may be off, its place on the ground much less)."""
+    out = np.zeros(np.shape(x), bool)
     for t in tubes:
-        along, across = _footprint_coords(p[:, 0], p[:, 1], t)
+        along, across = _footprint_coords(x, y, t)
         out |= (np.abs(along) <= t.half_length_m + TUBE_MARGIN_M) & \
                (across <= t.radius_m + TUBE_MARGIN_M)
     return out
@@ -577,21 +572,6 @@ def _clip_near(p_cam: np.ndarray) -> np.ndarray:
             t = (_NEAR_M - p_cam[a, 2]) / (p_cam[b, 2] - p_cam[a, 2])
             pts.append(p_cam[a] + t * (p_cam[b] - p_cam[a]))
     return np.array(pts).reshape(-1, 3)
-
-
-def _tube_cells(bounds: MapBounds, rows: int, cols: int, cell_m: float, tubes) -> np.ndarray:
-    """Cells whose centre lies under an estimated tube (its footprint plus the margin)."""
-    mask = np.zeros((rows, cols), bool)
-    if not tubes:
-        return mask
-    xs = bounds.x_min + (np.arange(cols) + 0.5) * cell_m
-    ys = bounds.y_min + (np.arange(rows) + 0.5) * cell_m
-    X, Y = np.meshgrid(xs, ys)
-    for t in tubes:
-        along, across = _footprint_coords(X, Y, t)
-        mask |= (np.abs(along) <= t.half_length_m + TUBE_MARGIN_M) & \
-                (across <= t.radius_m + TUBE_MARGIN_M)
-    return mask
 
 
 def _fill_smooth(grid: np.ndarray, max_iter: int = 64) -> np.ndarray:
