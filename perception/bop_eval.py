@@ -32,6 +32,7 @@ from perception.bop import OBJ_ID, VISIB_GT_MIN, BopError, BopImage
 from perception.crops import CROP_SIZE, cut, make_crop
 from perception.dataset import CAMERA_CODES, MIN_BOX_PX, MIN_VISIBLE_FRACTION, CropSet
 from perception.estimate import Observation
+from perception.evaluate import metrics_table
 from perception.pose import (
     ADD_S_THRESHOLD,
     MSPD_THRESHOLDS_PX,
@@ -270,23 +271,7 @@ def format_table(report: dict) -> str:
             "add_s_recall", "ar_mssd", "ar_mspd", "ar")
     heads = ("targets", "found", "pos mm", "axis deg", "flip", "ADD-S mm", "MSSD mm",
              "MSPD px", "ADD-S<.1d", "AR MSSD", "AR MSPD", "AR")
-    lines = [f"{'':24s}" + "".join(f"{h:>10s}" for h in heads)]
-
-    def row(name: str, m: dict) -> str:
-        cells = []
-        for c in cols:
-            v = m.get(c)
-            cells.append(f"{'-':>10s}" if v is None else (f"{v:>10d}" if c == "n" else
-                                                          f"{v:>10.3f}"))
-        return f"{name:24s}" + "".join(cells)
-
-    lines.append(row("all", report["all"]))
-    for cam, m in report["by_camera"].items():
-        lines.append(row(f"camera {cam}", m))
-    for scn, m in report["by_scenario"].items():
-        for cam, mc in m.get("by_camera", {}).items():
-            lines.append(row(f"{scn}/{cam}", mc))
-    return "\n".join(lines)
+    return metrics_table(report, cols, heads, digits=3, first=(("all", "all"),))
 
 
 def plot_recalls(report: dict, path: Path, title: str = "") -> None:

@@ -192,6 +192,13 @@ def format_table(report: dict) -> str:
             "mspd_px_median", "add_s_recall", "ar_mssd", "ar_mspd")
     heads = ("n", "kp px", "PCK@2", "pos mm", "axis deg", "flip", "ADD-S mm", "MSSD mm",
              "MSPD px", "ADD-S<.1d", "AR MSSD", "AR MSPD")
+    return metrics_table(report, cols, heads, digits=2)
+
+
+def metrics_table(report: dict, cols: tuple[str, ...], heads: tuple[str, ...], *,
+                  digits: int, first: tuple[tuple[str, str], ...] = ()) -> str:
+    """Rows of ``report``'s metrics ``cols`` under ``heads``: the ``first`` (label, key)
+    rows, then per camera, then per scenario and camera ('-' where a metric is None)."""
     lines = [f"{'':24s}" + "".join(f"{h:>10s}" for h in heads)]
 
     def row(name: str, m: dict) -> str:
@@ -199,9 +206,10 @@ def format_table(report: dict) -> str:
         for c in cols:
             v = m.get(c)
             cells.append(f"{'-':>10s}" if v is None else (f"{v:>10d}" if c == "n" else
-                                                          f"{v:>10.2f}"))
+                                                          f"{v:>10.{digits}f}"))
         return f"{name:24s}" + "".join(cells)
 
+    lines += [row(label, report[key]) for label, key in first]
     for cam, m in report["by_camera"].items():
         lines.append(row(f"camera {cam}", m))
     for scn, m in report["by_scenario"].items():
