@@ -187,8 +187,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ground", choices=["exact", "perceived"], default=None,
                    help="what the planner knows of the ground and rocks: perceived (an "
                    "elevation map from the NavCam stereo pair) or exact (the simulator's); "
-                   "default: exact (docs/ground.md says why the perceived map is not the "
-                   "default yet)")
+                   "default: perceived for the learned estimator, exact for the oracle "
+                   "(docs/ground.md)")
     p.add_argument("--oracle-noise", type=_parse_noise, default=None,
                    metavar="POS_MM,AXIS_DEG",
                    help="oracle errors: centre moved POS_MM in a random horizontal direction, "

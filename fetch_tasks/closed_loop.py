@@ -280,7 +280,7 @@ def wrist_look(perception: LearnedPerception):
 
 
 class LearnedAgent:
-    """The learned estimator as the agent of ``fetchbench/TubeFetch-v0`` with
+    """The learned estimator as the agent of ``fetchbench/TubeFetch-v1`` with
     ``wrist_looks=2``: the same decisions as ``fetchbench run`` (NavCam estimates in
     rank order, a wrist look, a re-look when unsure, the grasp), made from the
     observation's images and the camera models in ``info`` alone.

@@ -1,4 +1,4 @@
-"""``fetchbench/TubeFetch-v0``: pick a sample tube off the Martian ground.
+"""``fetchbench/TubeFetch-v1``: pick a sample tube off the Martian ground.
 
 Task:
     A parked rover looks at sample tubes lying in its arm's workspace. The agent
@@ -61,14 +61,14 @@ Info (deterministic for a given seed and actions):
     look step: ``looked`` (the arm reached the look pose), ``cameras`` (the wrist
     camera where the frame was taken), and ``failure`` / ``detail`` when not.
 
-Arguments (``gymnasium.make("fetchbench/TubeFetch-v0", **kwargs)``):
+Arguments (``gymnasium.make("fetchbench/TubeFetch-v1", **kwargs)``):
     ``scenario`` (str, default "nominal"): shipped name or path to a YAML file.
     ``render_mode`` (None | "rgb_array"): ``render()`` returns the three views side by side.
     ``wrist_looks`` (int, default 0): looks allowed before the grasp.
-    ``ground`` ("exact" | "perceived", default "exact"): what the planner knows of
-    the ground and the rocks: an elevation map from the NavCam pair of the reset
-    observation (:mod:`fetch_tasks.ground`), or the simulator's exact world (what an
-    oracle agent plans on).
+    ``ground`` ("exact" | "perceived"; v1's default "perceived", v0's "exact"): what
+    the planner knows of the ground and the rocks: an elevation map from the NavCam pair
+    of the reset observation (:mod:`fetch_tasks.ground`; what an estimator under test
+    plans on), or the simulator's exact world (what an oracle agent plans on).
 
 Seeding:
     ``reset(seed=S)`` builds world seed ``S`` (the same scene ``fetchbench run``
@@ -77,8 +77,10 @@ Seeding:
 
 Version history:
     v0: initial version; ``wrist_looks`` and the ``cameras`` info added later (the
-    default one-step task is unchanged); then ``ground`` (the default, "exact", is the
+    default one-step task is unchanged); then ``ground`` (v0's default, "exact", is the
     earlier task).
+    v1: the planner plans on the perceived ground by default (``ground="perceived"``),
+    as ``fetchbench run`` does for the learned estimator.
 """
 
 from __future__ import annotations

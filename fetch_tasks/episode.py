@@ -33,10 +33,10 @@ WORKSPACE_CENTRE_XY = np.array([1.35, 0.0])
 
 
 ESTIMATORS = ("learned", "oracle")
-DEFAULT_GROUND = {"learned": "exact", "oracle": "exact"}
-"""The ground each estimator plans on unless told. The learned estimator is meant to
-plan on what the rover perceives; it stays on the exact ground until the perceived map
-stops refusing grasps behind rocks (docs/ground.md: measured, not yet good enough)."""
+DEFAULT_GROUND = {"learned": "perceived", "oracle": "exact"}
+"""The ground each estimator plans on unless told: an estimator under test plans on what
+the rover perceives (docs/ground.md); the oracle, which is no estimator, keeps the exact
+world."""
 DETECTOR_THRESHOLD = 0.25  # perception.detector.SCORE_THRESHOLD (not imported here: torch)
 
 

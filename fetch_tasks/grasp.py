@@ -117,8 +117,10 @@ def plan_grasp(arm: Arm, estimate: TubeEstimate, *, finger_open_m: float,
     """Plans the look, pre-grasp, descent and lift for one estimate (no motion), on the
     arm's ground model (:attr:`Arm.ground`: heights and collision checks).
 
-    ``descent=False`` plans the look and the pre-grasp only (``descend`` and ``lift``
-    None): for a look that will re-plan the grasp from what the wrist camera sees.
+    ``descent=False`` plans the look and the pre-grasp pose only (``descend`` and
+    ``lift`` None; the move from the look pose to the pre-grasp is not checked either):
+    for a look that will re-plan the grasp, and check all of it, from what the wrist
+    camera sees.
     """
     c = estimate.centre_world
     T_centre = grasp_frame(estimate.axis_world, c)
@@ -150,8 +152,9 @@ def plan_grasp(arm: Arm, estimate: TubeEstimate, *, finger_open_m: float,
         return GraspPlan(**plan, failure="unreachable" if ik_pre.pos_err_m > 0.01 else "ik_failed",
                          detail=f"pre-grasp: IK error {ik_pre.pos_err_m * 1000:.1f} mm")
     descend = lift = None
-    moves = [("look -> pre-grasp", joint_move(ik_look.q, ik_pre.q).path)]
+    moves = []
     if descent:
+        moves.append(("look -> pre-grasp", joint_move(ik_look.q, ik_pre.q).path))
         descend, why = cartesian_line(arm, ik_pre.q, T_grasp, speed_mps=0.06)
         if descend is None:
             return GraspPlan(**plan, q_look=ik_look.q, q_pregrasp=ik_pre.q, failure="ik_failed",

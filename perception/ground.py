@@ -45,6 +45,13 @@ MIN_POINTS = 3
 """Fewer stereo points than this leave a cell unknown."""
 MIN_CROWD = 8
 """A seen cell needs this many seen cells in its 5 x 5 neighbourhood (itself included)."""
+SPIKE_M = 0.05
+"""A seen cell this far above the median of its seen 5 x 5 neighbourhood is a spike
+(stray matches) unless :data:`SPIKE_SUPPORT` cells there stand as high (a rock that tall
+is many cells wide: its height is at most 0.8 of its length)."""
+SPIKE_SUPPORT = 4
+"""Seen cells of the 5 x 5 neighbourhood (itself included) within 30 mm of a tall
+cell's height that make it part of a rock."""
 GROUND_WINDOW_M = 0.15
 """Window of the median that takes the rocks out of the surface."""
 OBSTACLE_M = 0.012
@@ -430,6 +437,9 @@ def elevation_map(points: StereoPoints, *, bounds: MapBounds = MapBounds(),
                           borderType=cv2.BORDER_CONSTANT)
     observed &= crowd >= MIN_CROWD
     height = np.where(observed, mean.reshape(rows, cols), np.nan)
+    spikes = _spikes(height)
+    observed &= ~spikes
+    height[spikes] = np.nan
     # The standard error of the cell's mean, and the matcher's noise, which its points
     # share (a disparity bias moves them together), so it does not average out.
     sigma = np.sqrt((var + sp) / np.maximum(n, 1)).reshape(rows, cols)
@@ -453,6 +463,21 @@ def elevation_map(points: StereoPoints, *, bounds: MapBounds = MapBounds(),
     sigma = _fill_smooth(sigma) + np.where(observed, 0.0, FILLED_SIGMA_M)
     return ElevationMap(bounds.x_min, bounds.y_min, cell_m, surface, ground, sigma,
                         observed, obstacle, excluded)
+
+
+def _spikes(height: np.ndarray) -> np.ndarray:
+    """Seen cells (finite ``height``) that stand :data:`SPIKE_M` over the median of their
+    seen 5 x 5 neighbourhood with fewer than :data:`SPIKE_SUPPORT` cells there as high."""
+    rows, cols = height.shape
+    padded = np.pad(height, 2, constant_values=np.nan)
+    window = np.stack([padded[a:a + rows, b:b + cols] for a in range(5) for b in range(5)])
+    tall = np.isfinite(height) & (height - np.nanmedian(window, axis=0) > SPIKE_M)
+    if not tall.any():
+        return tall
+    support = (window[:, tall] >= height[tall] - 0.03).sum(axis=0)
+    out = np.zeros_like(tall)
+    out[tall] = support < SPIKE_SUPPORT
+    return out
 
 
 @dataclass(frozen=True)

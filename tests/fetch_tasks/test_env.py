@@ -39,6 +39,7 @@ def test_make_and_docstring_spec():
                     "Arguments", "Version history"):
         assert section in doc
     assert "fetchbench/TubeFetch-v0" in gym.registry
+    assert gym.spec("fetchbench/TubeFetch-v1").kwargs == {"ground": "perceived"}
 
 
 # The action is a pose in metres in the world frame on purpose, not a normalised box.
@@ -154,7 +155,7 @@ def test_learned_agent_in_the_env_matches_fetchbench_run(scenario, seed):
     from fetch_tasks.closed_loop import LearnedAgent
     from fetch_tasks.episode import EstimatorConfig, run_episode
 
-    env = gym.make("fetchbench/TubeFetch-v0", scenario=scenario, wrist_looks=2)
+    env = gym.make("fetchbench/TubeFetch-v1", scenario=scenario, wrist_looks=2)
     info = LearnedAgent().run(env, seed)
     env.close()
     ref = run_episode(sim.load_scenario(scenario), seed, EstimatorConfig("learned"))

@@ -129,7 +129,11 @@ def test_the_ground_choice_is_checked_labelled_and_recorded(tmp_path):
 
     from fetch_tasks.cli import main
 
-    assert EstimatorConfig("learned").ground == "exact"
+    # An estimator under test plans on what the rover perceives; the oracle on the truth.
+    assert EstimatorConfig("learned").ground == "perceived"
+    assert EstimatorConfig("oracle").ground == "exact"
+    assert EstimatorConfig("learned").label() == "learned"
+    assert EstimatorConfig("learned", ground="exact").label() == "learned[exact ground]"
     assert EstimatorConfig("oracle", ground="perceived").label() == "oracle[perceived ground]"
     with pytest.raises(ValueError, match="allowed: exact, perceived"):
         EstimatorConfig("learned", ground="lidar")

@@ -58,6 +58,23 @@ def test_ground_follows_the_plane_and_takes_the_rock_out():
     assert (m.sigma > 0).all() and np.median(m.sigma) < 0.002
 
 
+def test_a_spike_of_stray_matches_is_dropped_but_a_small_rock_stays():
+    pts = _points(rock=False)
+    x, y, z = pts.p_world.T.copy()
+    # Stray matches: two cells 40 cm up (what the planner's forearm once "hit").
+    spike = (np.abs(x - 1.005) < 0.005) & (np.abs(y - 0.01) < 0.01)
+    z[spike] += 0.40
+    # A real pebble-sized rock, 3 x 3 cm and 4 cm tall (cells 1.03-1.06, 0.20-0.23).
+    pebble = (np.abs(x - 1.045) < 0.015) & (np.abs(y - 0.215) < 0.015)
+    z[pebble] += 0.04
+    m = elevation_map(StereoPoints(np.stack([x, y, z], 1), pts.range_m, pts.sigma_z_m),
+                      bounds=BOUNDS)
+    assert m.surface_at(1.005, 0.01) == pytest.approx(_plane(1.005, 0.01), abs=0.003)
+    assert not m.obstacle[int((0.01 + 0.5) / m.cell_m), int((1.005 - 0.5) / m.cell_m)]
+    assert m.surface_at(1.045, 0.215) == pytest.approx(_plane(1.045, 0.215) + 0.04, abs=0.004)
+    assert m.obstacle[int((0.215 + 0.5) / m.cell_m), int((1.045 - 0.5) / m.cell_m)]
+
+
 def test_a_tube_footprint_is_cut_out_and_refilled_from_the_ground():
     pts = _points(rock=False, tube=True)
     bump = elevation_map(pts, bounds=BOUNDS)
