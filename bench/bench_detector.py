@@ -64,12 +64,13 @@ def onnx_latency(net, canvas_hw: tuple[int, int], reps: int) -> dict:
 
 
 def main() -> None:
-    from perception.detector import DEFAULT_WEIGHTS, TubeDetector
+    from perception.defaults import DETECTOR_WEIGHTS
+    from perception.detector import TubeDetector
     from perception.detector_train import yolo_loss
     from perception.unet import n_parameters
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS)
+    ap.add_argument("--weights", type=Path, default=DETECTOR_WEIGHTS)
     ap.add_argument("--reps", type=int, default=30)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()

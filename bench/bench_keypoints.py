@@ -71,8 +71,9 @@ def compare_solvers(g, scheme: str, n: int = 300, noise_px: float = 1.0) -> dict
 
 
 def main() -> None:
+    from perception.defaults import KEYPOINT_WEIGHTS
     from perception.encodings import REPRESENTATIONS, decode, encode
-    from perception.keypoints import DEFAULT_WEIGHTS, KeypointModel
+    from perception.keypoints import KeypointModel
     from perception.pose import solve_pnp, solve_stereo
     from perception.unet import KeypointUNet, UNetConfig, n_parameters
     from sim.camera import CameraModel, intrinsics_from_fovy, project_cam
@@ -80,7 +81,7 @@ def main() -> None:
     from sim.tube import TubeGeometry
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--weights", type=Path, default=DEFAULT_WEIGHTS)
+    ap.add_argument("--weights", type=Path, default=KEYPOINT_WEIGHTS)
     ap.add_argument("--reps", type=int, default=30)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()

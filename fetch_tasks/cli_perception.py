@@ -12,7 +12,7 @@ DEFAULT_TRAIN_SCENARIOS = ("nominal", "low_sun", "dusty", "occluded", "multi_tub
 
 
 def _seeds(text: str) -> range:
-    from perception.dataset import parse_seeds
+    from perception.shards import parse_seeds
 
     try:
         return parse_seeds(text)
@@ -295,7 +295,7 @@ def add_train(sub: argparse._SubParsersAction) -> None:
 
 
 def _warn_data_seeds(folders: list[Path], what: str) -> None:
-    from perception.dataset import seed_ranges
+    from perception.shards import seed_ranges
 
     _warn_report_seeds([r for f in folders for r in seed_ranges(f)], what)
 
@@ -438,10 +438,11 @@ def add_eval(sub: argparse._SubParsersAction, workers_default: int) -> None:
 
 
 def _cmd_eval_keypoints(args: argparse.Namespace) -> int:
+    from perception.defaults import KEYPOINT_WEIGHTS
     from perception.evaluate import evaluate, format_table
-    from perception.keypoints import DEFAULT_WEIGHTS, KeypointModel
+    from perception.keypoints import KeypointModel
 
-    weights = args.weights or DEFAULT_WEIGHTS
+    weights = args.weights or KEYPOINT_WEIGHTS
     model = KeypointModel.load(weights)
     report = evaluate(model, _heldout_crops(args, [model]), progress=True)
     report["weights"] = str(weights)
@@ -456,11 +457,12 @@ def _cmd_eval_keypoints(args: argparse.Namespace) -> int:
 
 def _cmd_eval_detector(args: argparse.Namespace) -> int:
     from fetch_tasks.views import wrist_look_qs
-    from perception.detector import DEFAULT_WEIGHTS, TubeDetector
+    from perception.defaults import DETECTOR_WEIGHTS
+    from perception.detector import TubeDetector
     from perception.detector_data import generate, load
     from perception.detector_eval import evaluate
 
-    weights = args.weights or DEFAULT_WEIGHTS
+    weights = args.weights or DETECTOR_WEIGHTS
     kwargs = {} if args.threshold is None else {"score_threshold": args.threshold}
     detector = TubeDetector.load(weights, **kwargs)
     if args.coco is not None:
@@ -517,10 +519,11 @@ def _write_detector_report(args: argparse.Namespace, detector, frames, report: d
 
 def _cmd_eval_pose(args: argparse.Namespace) -> int:
     from perception import bop, bop_eval
-    from perception.keypoints import DEFAULT_WEIGHTS, KeypointModel
+    from perception.defaults import KEYPOINT_WEIGHTS
+    from perception.keypoints import KeypointModel
 
     images = bop.read_split(args.bop, args.split)
-    kp_weights = args.weights or DEFAULT_WEIGHTS
+    kp_weights = args.weights or KEYPOINT_WEIGHTS
     model = KeypointModel.load(kp_weights)
     _check_model_size(args.bop, model.geometry)
     seeds = bop.seed_ranges(images)

@@ -60,9 +60,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from perception.dataset import (
-    CAMERA_CODES,
-    INV_CAMERA_CODES,
+from perception.cameras import CAMERA_CODES, CAMERA_GROUPS, INV_CAMERA_CODES
+from perception.shards import (
     Chunk,
     DatasetError,
     WristPoser,
@@ -79,7 +78,6 @@ DEPTH_SCALE_MM = 0.1
 VISIB_GT_MIN = 0.1
 """BOP's smallest visible fraction of a target (test_targets_bop19, its evaluation)."""
 SYMMETRIES_CONTINUOUS = ({"axis": [0, 0, 1], "offset": [0, 0, 0]},)
-CAMERA_GROUPS = ("all", "navcam", "wrist")
 INDEX_ARRAYS = ("scene_id", "im_id", "seed", "scenario", "camera", "view")
 
 
@@ -489,6 +487,6 @@ def read_model_info(root: str | Path, obj_id: int = OBJ_ID) -> dict:
 
 def seed_ranges(images: Sequence[BopImage]) -> list[list[int]]:
     """The fetchbench scene seeds of these images as [start, stop) ranges ([] if none)."""
-    from perception.dataset import _ranges
+    from perception.shards import as_ranges
 
-    return _ranges(im.seed for im in images if im.seed is not None)
+    return as_ranges(im.seed for im in images if im.seed is not None)

@@ -29,8 +29,9 @@ from pathlib import Path
 import numpy as np
 
 from perception.bop import OBJ_ID, VISIB_GT_MIN, BopError, BopImage
+from perception.cameras import CAMERA_CODES
 from perception.crops import CROP_SIZE, cut, make_crop
-from perception.dataset import CAMERA_CODES, MIN_BOX_PX, MIN_VISIBLE_FRACTION, CropSet
+from perception.dataset import CropSet
 from perception.estimate import Observation
 from perception.evaluate import metrics_table
 from perception.pose import (
@@ -42,6 +43,7 @@ from perception.pose import (
     model_points,
     pose_errors,
 )
+from perception.shards import MIN_BOX_PX, MIN_VISIBLE_FRACTION
 from sim.tube import SCHEMES, TubeGeometry
 
 BOXES = ("detector", "truth")

@@ -34,16 +34,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from perception.dataset import (
-    CAMERA_CODES,
-    INV_CAMERA_CODES,
+from perception.cameras import CAMERA_CODES, CAMERA_GROUPS, INV_CAMERA_CODES
+from perception.detector_data import FrameSet, ImageList
+from perception.shards import (
     Chunk,
     DatasetError,
     WristPoser,
     generate_shards,
     write_shard,
 )
-from perception.detector_data import CAMERA_GROUPS, FrameSet, ImageList
 from sim.errors import FetchbenchError
 
 CATEGORY = {"id": 1, "name": "sample_tube", "supercategory": "tube"}
@@ -250,9 +249,9 @@ def _category_id(categories: list[dict], category, path: Path) -> int:
 
 def seed_ranges(frames: FrameSet) -> list[list[int]]:
     """The fetchbench scene seeds of a file's images as [start, stop) ranges ([] if none)."""
-    from perception.dataset import _ranges
+    from perception.shards import as_ranges
 
-    return _ranges(int(s) for s in frames.arrays["seed"] if s >= 0)
+    return as_ranges(int(s) for s in frames.arrays["seed"] if s >= 0)
 
 
 __all__ = ["export", "load_frames", "write_annotations", "CocoError", "DatasetError"]

@@ -23,13 +23,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from perception.keypoints import (
-    WEIGHTS_DIR,
-    WeightsError,
-    checkpoint_train_seeds,
-    first_line,
-    load_checkpoint,
-)
+from perception.checkpoint import WeightsError, checkpoint_train_seeds, first_line, load_checkpoint
+from perception.defaults import DETECTOR_WEIGHTS
 
 PAPER_FILTERS = (16, 32, 64, 128, 256, 512, 1024, 256, 512)
 N_ANCHORS = 6
@@ -38,7 +33,7 @@ STRIDE = 32
 PAD_VALUE = 114
 CHECKPOINT_FORMAT = "fetchbench-detector"
 CHECKPOINT_VERSION = 1
-DEFAULT_WEIGHTS = WEIGHTS_DIR / "detector.pt"
+TRAIN_COMMAND = "`fetchbench train detector`"
 SCORE_THRESHOLD = 0.25
 NMS_IOU = 0.45
 # k-means anchors of the shipped training set are stored in the checkpoint; these
@@ -267,9 +262,8 @@ class TubeDetector:
         self.nms_iou = nms_iou
 
     @classmethod
-    def load(cls, path: str | Path = DEFAULT_WEIGHTS, **kwargs) -> TubeDetector:
-        ckpt = load_checkpoint(path, CHECKPOINT_FORMAT, "detector",
-                               "`fetchbench train detector`")
+    def load(cls, path: str | Path = DETECTOR_WEIGHTS, **kwargs) -> TubeDetector:
+        ckpt = load_checkpoint(path, CHECKPOINT_FORMAT, "detector", TRAIN_COMMAND)
         try:
             net = TinyYolo(DetectorConfig(**{**ckpt["config"],
                                              "anchors": tuple(map(tuple,

@@ -1,6 +1,6 @@
 """Rendered full frames with tube boxes for the stage-1 detector (resumable, parallel).
 
-The folder layout is :mod:`perception.dataset`'s (``dataset.json``, ``shards/``,
+The folder layout is :mod:`perception.shards`' (``dataset.json``, ``shards/``,
 ``manifest.jsonl``) with ``"kind": "detector"``. Each record is one camera frame:
 
 - ``image``: the frame resized (area filter) to ``STORE_SIZE`` (416 x 312 for
@@ -29,9 +29,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from perception.dataset import (
-    CAMERA_CODES,
-    INV_CAMERA_CODES,
+from perception.cameras import CAMERA_CODES, CAMERA_GROUPS, INV_CAMERA_CODES
+from perception.shards import (
     MIN_BOX_PX,
     MIN_VISIBLE_FRACTION,
     Chunk,
@@ -43,7 +42,6 @@ from perception.dataset import (
 
 STORE_SIZE = (416, 312)
 MAX_TUBES = 8
-CAMERA_GROUPS = ("all", "navcam", "wrist")
 FRAME_ARRAYS = ("image", "boxes", "ignore", "visible_fraction", "distance_m", "n_boxes",
                 "scale", "camera", "seed", "scenario", "view", "negative")
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from perception.dataset import INV_CAMERA_CODES
+from perception.cameras import INV_CAMERA_CODES
 from perception.detector import Detection, TubeDetector, box_iou
 from perception.detector_data import FrameSet
 

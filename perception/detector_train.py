@@ -29,7 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from perception.dataset import split_by_scene, training_seeds
+from perception.checkpoint import atomic_save
 from perception.detector import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_VERSION,
@@ -43,7 +43,8 @@ from perception.detector import (
     letterbox,
 )
 from perception.detector_data import FrameSet, load
-from perception.train import _atomic_save, start_run
+from perception.shards import split_by_scene, training_seeds
+from perception.train import start_run
 from perception.unet import n_parameters
 
 ASSIGN_IOU = 0.3
@@ -446,14 +447,14 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
                        "n_train": int(len(train_idx)),
                        "n_val": int(len(val_idx)), "n_parameters": n_parameters(net)}
         if improved:
-            _atomic_save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
+            atomic_save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
                           "state_dict": net.state_dict(), "best_epoch": epoch + 1,
                           **ckpt_common}, out)
         else:  # keep the best weights, update the history
             ckpt = torch.load(out, map_location="cpu", weights_only=True)
             ckpt.update(ckpt_common)
-            _atomic_save(ckpt, out)
-        _atomic_save({"config": config.to_json(), "state_dict": net.state_dict(),
+            atomic_save(ckpt, out)
+        atomic_save({"config": config.to_json(), "state_dict": net.state_dict(),
                       "optimizer": opt.state_dict(), "history": history, "epoch": epoch + 1,
                       "best": best, "options": asdict(options)}, resume_path)
         plot_history(history, out.with_suffix(".png"))

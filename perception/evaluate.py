@@ -22,7 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from perception.dataset import CAMERA_CODES, CropSet
+from perception.cameras import INV_CAMERA_CODES
+from perception.dataset import CropSet
 from perception.keypoints import KeypointModel
 from perception.pose import (
     bop_recalls,
@@ -71,7 +72,6 @@ def evaluate(model: KeypointModel, crops: CropSet, *, progress: bool = False,
     pts = model_points(model.geometry)
     preds = predict_all(model, crops, progress=progress) if preds is None else preds
     diameter = model_diameter_m(pts)
-    inv_codes = {v: k for k, v in CAMERA_CODES.items()}
     a = crops.arrays
     results: list[CropResult] = []
     for i, pred in enumerate(preds):
@@ -87,7 +87,7 @@ def evaluate(model: KeypointModel, crops: CropSet, *, progress: bool = False,
         A = a["A"][i]
         uv_frame = (pred.keypoints_uv - A[:, 2]) / A[0, 0]
         results.append(CropResult(str(a["scenario"][i]), int(a["seed"][i]),
-                                  inv_codes[int(a["camera"][i])], int(a["tube"][i]),
+                                  INV_CAMERA_CODES[int(a["camera"][i])], int(a["tube"][i]),
                                   int(a["view"][i]), int(a["jitter"][i]), err, err / scale,
                                   pose, uv_frame, pred.confidence))
     stereo = _stereo_results(results, crops, model, pts, diameter)

@@ -1,9 +1,7 @@
 """Stage 2 at run time: a trained U-Net checkpoint, crops in, keypoints and masks out.
 
-Checkpoints are plain ``torch.save`` dicts of tensors and JSON-like values,
-loaded with ``weights_only=True`` (loading never executes code):
-``{"format": "fetchbench-keypoints", "version": 1, "config": UNetConfig fields,
-"state_dict": ..., "history": [...], "command": str}``.
+Checkpoints are :mod:`perception.checkpoint`'s format with ``"format":
+"fetchbench-keypoints"`` and ``"config"`` the :class:`UNetConfig` fields.
 """
 
 from __future__ import annotations
@@ -13,20 +11,16 @@ from pathlib import Path
 
 import numpy as np
 
+from perception.checkpoint import WeightsError, checkpoint_train_seeds, first_line, load_checkpoint
+from perception.defaults import KEYPOINT_WEIGHTS
 from perception.encodings import decode, snap_to_outline
 from perception.unet import KeypointUNet, UNetConfig
-from sim.errors import FetchbenchError
 from sim.tube import TubeGeometry
 
 CHECKPOINT_FORMAT = "fetchbench-keypoints"
 CHECKPOINT_VERSION = 1
-WEIGHTS_DIR = Path(__file__).parent / "weights"
-DEFAULT_WEIGHTS = WEIGHTS_DIR / "keypoints.pt"
+TRAIN_COMMAND = "`fetchbench train keypoints`"
 MASK_THRESHOLD = 0.5
-
-
-class WeightsError(FetchbenchError):
-    """A weights file is missing, unreadable or of the wrong kind."""
 
 
 @dataclass(frozen=True)
@@ -44,48 +38,6 @@ class KeypointPrediction:
     confidence: np.ndarray
     mask: np.ndarray
     maps: np.ndarray
-
-
-def load_checkpoint(path: str | Path, fmt: str = CHECKPOINT_FORMAT, what: str = "keypoint",
-                    train_command: str = "`fetchbench train keypoints`") -> dict:
-    """A fetchbench checkpoint of format ``fmt``, loaded without executing any code."""
-    import torch
-
-    p = Path(path)
-    if not p.is_file():
-        raise WeightsError(f"{what} weights {p} not found; train them with "
-                           f"{train_command} or omit --weights for the shipped ones")
-    if p.stat().st_size == 0:  # an interrupted copy or save
-        raise WeightsError(f"{p} is not a readable fetchbench {what} checkpoint (the file is "
-                           "empty)")
-    try:
-        ckpt = torch.load(p, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise WeightsError(f"{p} is not a readable fetchbench {what} checkpoint "
-                           f"({first_line(exc)})") from None
-    if not isinstance(ckpt, dict) or ckpt.get("format") != fmt:
-        raise WeightsError(f"{p} is not a fetchbench {what} checkpoint "
-                           f"(expected format {fmt!r})")
-    return ckpt
-
-
-def first_line(exc: BaseException) -> str:
-    """``Type: first line of the message`` (at most 200 characters; the type alone when
-    the message is empty, as ``torch.load`` of an empty file gives)."""
-    lines = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {lines[0][:200]}" if lines else type(exc).__name__
-
-
-def checkpoint_train_seeds(ckpt: dict) -> list[list[int]]:
-    """The scene seeds a checkpoint was trained on, as [start, stop) ranges: its
-    ``train_seeds``, else (older checkpoints) those of the dataset folders its ``data``
-    names, where they still exist; [] when unknown."""
-    from perception.dataset import training_seeds
-
-    if ckpt.get("train_seeds"):
-        return [[int(a), int(b)] for a, b in ckpt["train_seeds"]]
-    data = ckpt.get("data") or []
-    return training_seeds([str(d) for d in (data if isinstance(data, list) else [data])])
 
 
 class KeypointModel:
@@ -107,8 +59,8 @@ class KeypointModel:
         self.snap_outline = snap_outline
 
     @classmethod
-    def load(cls, path: str | Path = DEFAULT_WEIGHTS) -> KeypointModel:
-        ckpt = load_checkpoint(path)
+    def load(cls, path: str | Path = KEYPOINT_WEIGHTS) -> KeypointModel:
+        ckpt = load_checkpoint(path, CHECKPOINT_FORMAT, "keypoint", TRAIN_COMMAND)
         try:
             config = UNetConfig(**ckpt["config"])
             net = KeypointUNet(config)

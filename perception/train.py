@@ -17,16 +17,17 @@ predictions on a fixed subset. ``CKPT`` gets the latest weights each epoch
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
-from perception.dataset import CropSet, load, split_by_scene, training_seeds
+from perception.checkpoint import atomic_save
+from perception.dataset import CropSet, load
 from perception.encodings import decode, encode_batch
 from perception.keypoints import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
+from perception.shards import split_by_scene, training_seeds
 from perception.unet import KeypointUNet, UNetConfig, n_parameters
 
 MAP_LOSS_WEIGHT = {"heatmap": 1000.0, "color": 10.0, "masked_color": 10.0}
@@ -61,14 +62,6 @@ def start_run(out: str | Path, threads: int) -> tuple[Path, Path]:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     return out, out.with_name(out.stem + ".resume.pt")
-
-
-def _atomic_save(obj, path: Path) -> None:
-    import torch
-
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
 
 
 REGOLITH_RGB = (0.62, 0.45, 0.32)
@@ -289,12 +282,12 @@ def train(data_dir: str | Path | list[str | Path], out: str | Path, options: Tra
                   "n_parameters": n_parameters(net), "options": asdict(options)}
         if options.patience and out.exists() and _best_epoch(history) != epoch + 1:
             kept = torch.load(out, map_location="cpu", weights_only=True)  # the best so far
-            _atomic_save({**common, "state_dict": kept["state_dict"],
+            atomic_save({**common, "state_dict": kept["state_dict"],
                           "best_epoch": _best_epoch(history)}, out)
         else:
-            _atomic_save({**common, "state_dict": net.state_dict(),
+            atomic_save({**common, "state_dict": net.state_dict(),
                           "best_epoch": epoch + 1}, out)
-        _atomic_save({"config": config.to_json(), "state_dict": net.state_dict(),
+        atomic_save({"config": config.to_json(), "state_dict": net.state_dict(),
                       "optimizer": opt.state_dict(), "history": history, "epoch": epoch + 1},
                      resume_path)
         plot_history(history, out.with_suffix(".png"), title=f"{config.representation} / "

@@ -195,8 +195,8 @@ class TwoStageEstimator:
 
     @classmethod
     def from_config(cls, config: TwoStageConfig = TwoStageConfig()) -> TwoStageEstimator:
-        from perception.detector import DEFAULT_WEIGHTS as DET
-        from perception.keypoints import DEFAULT_WEIGHTS as KP
+        from perception.defaults import DETECTOR_WEIGHTS as DET
+        from perception.defaults import KEYPOINT_WEIGHTS as KP
 
         det = TubeDetector.load(Path(config.detector_weights or DET))
         kp_path = Path(config.keypoint_weights or KP)

@@ -39,7 +39,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import sim  # noqa: E402
 from fetch_tasks.episode import EstimatorConfig  # noqa: E402
 from fetch_tasks.runner import EpisodeSpec, match_finished, read_results, run_episodes  # noqa: E402,E501
-from perception.keypoints import DEFAULT_WEIGHTS  # noqa: E402
+from perception.defaults import KEYPOINT_WEIGHTS  # noqa: E402
 from perception.uncertainty import (  # noqa: E402
     AXIS_AGREE_SIGMAS,
     AXIS_FLOOR_RAD,
@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     ap.add_argument("--out-run", type=Path, default=Path("out/calibration-run"))
-    ap.add_argument("--keypoint-weights", type=Path, default=DEFAULT_WEIGHTS)
+    ap.add_argument("--keypoint-weights", type=Path, default=KEYPOINT_WEIGHTS)
     ap.add_argument("--detector-weights", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=CALIBRATION_FILE)
     a = ap.parse_args(argv)

@@ -12,7 +12,17 @@ import pytest
 
 from fetch_tasks.cli import main
 from fetch_tasks.views import wrist_look_qs
-from perception import bop, bop_eval, coco, dataset, detector_data, detector_eval, evaluate
+from perception import (
+    bop,
+    bop_eval,
+    cameras,
+    coco,
+    dataset,
+    detector_data,
+    detector_eval,
+    evaluate,
+    shards,
+)
 from perception.dataset import CropSet
 from perception.detector import TubeDetector
 from perception.keypoints import KeypointModel
@@ -108,12 +118,12 @@ def test_bop_files_follow_the_published_format(bop_dir):
 
 def test_bop_export_resumes_and_refuses_other_options(bop_dir, monkeypatch):
     calls = []
-    real = dataset._do_chunk
-    monkeypatch.setattr(dataset, "_do_chunk", lambda job: calls.append(job) or real(job))
+    real = shards._do_chunk
+    monkeypatch.setattr(shards, "_do_chunk", lambda job: calls.append(job) or real(job))
     meta = bop.export([s for s, _ in BOP_SCENES], [41], bop_dir, wrist_poser=wrist_look_qs,
                       n_wrist=1, progress=False)
     assert calls == [] and meta["n_images"] == 3
-    with pytest.raises(dataset.DatasetError, match="other options"):
+    with pytest.raises(shards.DatasetError, match="other options"):
         bop.export(["nominal"], [41], bop_dir, wrist_poser=wrist_look_qs, n_wrist=2,
                    progress=False)
 
@@ -260,7 +270,7 @@ def test_coco_files_without_fetchbench_fields_still_load(tmp_path):
         "categories": [{"id": 3, "name": "tube"}]}))
     frames = coco.load_frames(ann, images)
     assert frames.boxes(0)[0].tolist() == [[1, 2, 11, 7]]
-    assert frames.arrays["camera"][0] == dataset.CAMERA_CODES["other"]
+    assert frames.arrays["camera"][0] == cameras.CAMERA_CODES["other"]
     assert np.isnan(frames.arrays["visible_fraction"][0, 0])
     with pytest.raises(coco.CocoError, match="no category"):
         coco.load_frames(ann, images, category="rock")

@@ -7,8 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from perception import dataset
-from perception.dataset import DatasetError, load, parse_seeds
+from perception import dataset, shards
+from perception.dataset import load
+from perception.shards import DatasetError, parse_seeds
 
 
 def test_crop_truth_is_consistent(renderer):
@@ -38,15 +39,15 @@ def test_crop_truth_is_consistent(renderer):
 
 
 def test_generation_resumes_and_skips_corrupt_shards(tmp_path, monkeypatch):
-    monkeypatch.setattr(dataset, "SCENES_PER_SHARD", 1)
+    monkeypatch.setattr(shards, "SCENES_PER_SHARD", 1)
     calls = []
-    real = dataset._do_chunk
+    real = shards._do_chunk
 
     def counting(job):
         calls.append(job[0].name)
         return real(job)
 
-    monkeypatch.setattr(dataset, "_do_chunk", counting)
+    monkeypatch.setattr(shards, "_do_chunk", counting)
     out = tmp_path / "ds"
     dataset.generate(["nominal"], [31, 32], out, n_wrist=0, jitters=1, progress=False)
     assert len(calls) == 2

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from perception.checkpoint import WeightsError
 from perception.detector import (
     CHECKPOINT_FORMAT,
     Detection,
@@ -19,7 +20,6 @@ from perception.detector import (
     nms,
 )
 from perception.detector_eval import coco_ap, match
-from perception.keypoints import WeightsError
 
 # The paper's table at 416 x 416: (filters, output side) after each module.
 PAPER_SHAPES = [(16, 208), (32, 104), (64, 52), (128, 26), (256, 13), (512, 13), (1024, 13),

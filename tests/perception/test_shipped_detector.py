@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from perception.detector import DEFAULT_WEIGHTS, TubeDetector
+from perception.defaults import DETECTOR_WEIGHTS
+from perception.detector import TubeDetector
 from perception.detector_eval import match
 
 # Held-out recall at the default threshold is ~0.97 (docs/detector.md); 0.85 leaves room for
@@ -29,7 +30,7 @@ def frames(renderer):
 
 
 def test_default_weights_load_and_are_small():
-    assert DEFAULT_WEIGHTS.is_file() and DEFAULT_WEIGHTS.stat().st_size < 5e6
+    assert DETECTOR_WEIGHTS.is_file() and DETECTOR_WEIGHTS.stat().st_size < 5e6
     det = TubeDetector.load()
     assert det.config.input_size % 32 == 0
 

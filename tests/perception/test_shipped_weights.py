@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from perception.keypoints import DEFAULT_WEIGHTS, KeypointModel
+from perception.defaults import KEYPOINT_WEIGHTS
+from perception.keypoints import KeypointModel
 from perception.pose import model_points, pose_errors, solve_pnp
 
 # Held-out nominal reached 5.3 px and 5.8 mm (docs/keypoints.md); these bounds leave room
@@ -27,8 +28,8 @@ def crops(renderer):
 
 
 def test_default_weights_load_and_are_small():
-    assert DEFAULT_WEIGHTS.is_file()
-    assert DEFAULT_WEIGHTS.stat().st_size < 5e6
+    assert KEYPOINT_WEIGHTS.is_file()
+    assert KEYPOINT_WEIGHTS.stat().st_size < 5e6
     m = KeypointModel.load()
     assert (m.config.representation, m.config.scheme) == ("heatmap", "axis")
 

@@ -55,14 +55,15 @@ def test_init_is_normal_0_02_and_width_scales_filters():
 
 def test_tiny_training_on_rendered_crops_lowers_the_loss(renderer, tmp_path):
     from fetch_tasks.views import wrist_look_qs
-    from perception.dataset import Chunk, _write_shard, load, render_scene_crops
+    from perception.dataset import load, render_scene_crops, write_crop_shard
+    from perception.shards import Chunk
     from perception.train import TrainOptions, train
 
     records = render_scene_crops("nominal", 11, renderer, wrist_poser=wrist_look_qs, n_wrist=3)
     records += render_scene_crops("multi_tube", 12, renderer, wrist_poser=wrist_look_qs,
                                   n_wrist=3)
     assert len(records) >= 12
-    _write_shard(tmp_path, Chunk("mix", (11, 12)), records)
+    write_crop_shard(tmp_path, Chunk("mix", (11, 12)), records)
     (tmp_path / "dataset.json").write_text("{}")
     assert len(load(tmp_path)) == len(records)
     hist = train(tmp_path, tmp_path / "k.pt",
@@ -84,14 +85,15 @@ def test_early_stopping_on_a_dev_set_keeps_the_best_epoch(renderer, tmp_path):
     import torch
 
     from fetch_tasks.views import wrist_look_qs
-    from perception.dataset import Chunk, _write_shard, load, render_scene_crops
+    from perception.dataset import load, render_scene_crops, write_crop_shard
+    from perception.shards import Chunk
     from perception.train import TrainOptions, mars_photometric, train
 
     for name, seed in (("train", 13), ("dev", 100013)):
         folder = tmp_path / name
         recs = render_scene_crops("nominal", seed, renderer, wrist_poser=wrist_look_qs,
                                   n_wrist=2)
-        _write_shard(folder, Chunk("nominal", (seed,)), recs)
+        write_crop_shard(folder, Chunk("nominal", (seed,)), recs)
         (folder / "dataset.json").write_text(
             f'{{"kind": "keypoints", "seed_ranges": [[{seed}, {seed + 1}]]}}')
     opts = TrainOptions(representation="heatmap", epochs=8, batch_size=4, lr=3e-3,

@@ -6,8 +6,9 @@ import pytest
 import torch
 
 from fetch_tasks.cli import main
+from perception.checkpoint import WeightsError
 from perception.detector import TubeDetector
-from perception.keypoints import CHECKPOINT_FORMAT, KeypointModel, WeightsError
+from perception.keypoints import CHECKPOINT_FORMAT, KeypointModel
 from perception.unet import KeypointUNet, UNetConfig
 
 
