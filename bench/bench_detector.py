@@ -67,7 +67,7 @@ def main() -> None:
     from perception.defaults import DETECTOR_WEIGHTS
     from perception.detector import TubeDetector
     from perception.detector_train import yolo_loss
-    from perception.unet import n_parameters
+    from perception.keypoints.unet import n_parameters
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", type=Path, default=DETECTOR_WEIGHTS)

@@ -72,10 +72,10 @@ def compare_solvers(g, scheme: str, n: int = 300, noise_px: float = 1.0) -> dict
 
 def main() -> None:
     from perception.defaults import KEYPOINT_WEIGHTS
-    from perception.encodings import REPRESENTATIONS, decode, encode
-    from perception.keypoints import KeypointModel
+    from perception.keypoints.encodings import REPRESENTATIONS, decode, encode
+    from perception.keypoints.model import KeypointModel
+    from perception.keypoints.unet import KeypointUNet, UNetConfig, n_parameters
     from perception.pose import solve_pnp, solve_stereo
-    from perception.unet import KeypointUNet, UNetConfig, n_parameters
     from sim.camera import CameraModel, intrinsics_from_fovy, project_cam
     from sim.transforms import make_T, transform_points
     from sim.tube import TubeGeometry

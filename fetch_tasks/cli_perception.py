@@ -70,7 +70,7 @@ def _add_heldout_args(p: argparse.ArgumentParser, workers_default: int,
 def _heldout_crops(args: argparse.Namespace, models: list) -> object:
     """Renders (or reuses) the held-out crops of ``args``; warns if they overlap training."""
     from fetch_tasks.views import wrist_look_qs
-    from perception.dataset import generate, load
+    from perception.keypoints.data import generate, load
 
     seeds = range(args.seed, args.seed + args.n)
     for model in models:
@@ -84,7 +84,7 @@ def _heldout_crops(args: argparse.Namespace, models: list) -> object:
 def add_dataset(sub: argparse._SubParsersAction, workers_default: int) -> None:
     kinds = _kinds(sub, "dataset", help="render training data for the estimator's models",
                    description="Renders training data. `dataset keypoints` makes stage-2 "
-                   "crops (see perception/dataset.py for the folder format).")
+                   "crops (see perception/shards.py for the folder format).")
     k = kinds.add_parser(
         "keypoints", help="128x128 tube crops with keypoints, masks and poses",
         description="Renders every (scenario, seed) scene, cuts crops around each tube that "
@@ -202,7 +202,7 @@ def _cmd_dataset_detector(args: argparse.Namespace) -> int:
 
 def _cmd_dataset_keypoints(args: argparse.Namespace) -> int:
     from fetch_tasks.views import wrist_look_qs
-    from perception.dataset import generate
+    from perception.keypoints.data import generate
 
     _warn_report_seeds([(args.seeds.start, args.seeds.stop)], "this dataset")
     meta = generate(args.scenarios, list(args.seeds), args.out, workers=args.workers,
@@ -213,12 +213,12 @@ def _cmd_dataset_keypoints(args: argparse.Namespace) -> int:
 
 
 def add_train(sub: argparse._SubParsersAction) -> None:
-    from perception.encodings import REPRESENTATIONS
+    from perception.keypoints.encodings import REPRESENTATIONS
     from sim.tube import SCHEMES
 
     kinds = _kinds(sub, "train", help="train one of the estimator's models on rendered data",
                    description="Trains a model on the CPU. `train keypoints` trains the "
-                   "paper's U-Net (perception/train.py has the recipe).")
+                   "paper's U-Net (perception/keypoints/train.py has the recipe).")
     k = kinds.add_parser(
         "keypoints", help="the stage-2 keypoint U-Net",
         description="Trains the keypoint U-Net with a progress bar and a validation pass "
@@ -337,7 +337,7 @@ def _cmd_train_detector(args: argparse.Namespace) -> int:
 
 
 def _cmd_train_keypoints(args: argparse.Namespace) -> int:
-    from perception.train import TrainOptions, train
+    from perception.keypoints.train import TrainOptions, train
 
     _refuse_existing(args)
     _warn_data_seeds(args.data, "this training")
@@ -439,8 +439,8 @@ def add_eval(sub: argparse._SubParsersAction, workers_default: int) -> None:
 
 def _cmd_eval_keypoints(args: argparse.Namespace) -> int:
     from perception.defaults import KEYPOINT_WEIGHTS
-    from perception.evaluate import evaluate, format_table
-    from perception.keypoints import KeypointModel
+    from perception.keypoints.evaluate import evaluate, format_table
+    from perception.keypoints.model import KeypointModel
 
     weights = args.weights or KEYPOINT_WEIGHTS
     model = KeypointModel.load(weights)
@@ -520,7 +520,7 @@ def _write_detector_report(args: argparse.Namespace, detector, frames, report: d
 def _cmd_eval_pose(args: argparse.Namespace) -> int:
     from perception import bop, bop_eval
     from perception.defaults import KEYPOINT_WEIGHTS
-    from perception.keypoints import KeypointModel
+    from perception.keypoints.model import KeypointModel
 
     images = bop.read_split(args.bop, args.split)
     kp_weights = args.weights or KEYPOINT_WEIGHTS
@@ -531,7 +531,7 @@ def _cmd_eval_pose(args: argparse.Namespace) -> int:
     head = {"bop": str(args.bop), "split": args.split, "keypoint_weights": str(kp_weights),
             "seeds": seeds}
     if args.boxes == "truth":
-        from perception.evaluate import evaluate, format_table
+        from perception.keypoints.evaluate import evaluate, format_table
 
         crops = bop_eval.crops_from_bop(images, model.geometry)
         report = {**head, "boxes": "truth", **evaluate(model, crops, progress=True)}
@@ -582,8 +582,8 @@ def _check_model_size(root: Path, geometry) -> None:
 
 
 def _cmd_eval_compare(args: argparse.Namespace) -> int:
-    from perception.compare import compare, table_markdown
-    from perception.keypoints import KeypointModel
+    from perception.keypoints.compare import compare, table_markdown
+    from perception.keypoints.model import KeypointModel
 
     models = [KeypointModel.load(w) for w in args.weights]
     reports = compare(models, _heldout_crops(args, models), args.out)

@@ -22,7 +22,7 @@ The format is the BOP toolkit's (``docs/bop_datasets_format.md``, read by its
         scene_fetchbench.json        what BOP has no field for: scenario, seed, each image's
                                      camera and view, fetchbench's visible fraction
     DIR/dataset.json, shards/, manifest.jsonl   the resumable generation's book-keeping
-                                     (:mod:`perception.dataset`; ``"kind": "bop"``)
+                                     (:mod:`perception.keypoints.data`; ``"kind": "bop"``)
 
 Images of a scene: the NavCam pair at its stow pose (0 left, 1 right), then the wrist
 camera at the look poses ``dataset keypoints`` renders for the same seed (drawn with
@@ -190,7 +190,7 @@ def render_scene(scenario_name: str, seed: int, renderer, *, out: str, split: st
     world = build_scene(load_scenario(scenario_name), seed)
     renderer.bind(world)
     scene_id = scene_ids[f"{scenario_name}:{seed}"]
-    # The same stream and draws as perception.dataset.render_scene_crops: the same views.
+    # The same stream and draws as perception.keypoints.data.render_scene_crops: the same views.
     rng = np.random.default_rng(np.random.SeedSequence([seed, 7331]))
     views: list[tuple[str, int, np.ndarray | None]] = [("navcam_left", 0, None),
                                                        ("navcam_right", 0, None)]

@@ -13,7 +13,7 @@ Two modes, as ``fetchbench eval pose --boxes`` names them:
   The errors reported (position, axis, flip, ADD-S, MSSD, MSPD) are each target's
   match at the loosest MSSD threshold.
 - ``truth``: stage 2 and PnP on crops cut around each target's true visible box, the
-  keypoint evaluation of :mod:`perception.evaluate` (``fetchbench eval keypoints``) read
+  keypoint evaluation of :mod:`perception.keypoints.evaluate` (``fetchbench eval keypoints``) read
   from the folder instead of rendered; the NavCam pairs of an export are also solved by
   stereo. Targets are those at least 30 % visible with a 10 px box, as there.
 
@@ -31,9 +31,9 @@ import numpy as np
 from perception.bop import OBJ_ID, VISIB_GT_MIN, BopError, BopImage
 from perception.cameras import CAMERA_CODES
 from perception.crops import CROP_SIZE, cut, make_crop
-from perception.dataset import CropSet
 from perception.estimate import Observation
-from perception.evaluate import metrics_table
+from perception.keypoints.data import CropSet
+from perception.keypoints.evaluate import metrics_table
 from perception.pose import (
     ADD_S_THRESHOLD,
     MSPD_THRESHOLDS_PX,
@@ -53,7 +53,7 @@ BOXES = ("detector", "truth")
 def crops_from_bop(images: Sequence[BopImage], geometry: TubeGeometry | None = None, *,
                    obj_id: int = OBJ_ID, size: int = CROP_SIZE,
                    min_visible: float = MIN_VISIBLE_FRACTION) -> CropSet:
-    """The crops :func:`perception.dataset.render_scene_crops` (``jitter_boxes=False``) cuts,
+    """The crops :func:`perception.keypoints.data.render_scene_crops` (``jitter_boxes=False``) cuts,
     made from a BOP folder: one per target at least ``min_visible`` visible (fetchbench's
     fraction where the folder has it, else BOP's ``visib_fract``) with a box of at least
     ``MIN_BOX_PX``, around the box of its ``mask_visib``."""

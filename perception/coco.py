@@ -6,7 +6,7 @@ read back to evaluate the tube detector on them (ours, or anyone's annotated ima
     DIR/images/NAME.png              the frames (NavCam pair, wrist views, tube-free ones)
     DIR/annotations/instances.json   COCO "instances": images, annotations, categories
     DIR/dataset.json, shards/, manifest.jsonl   the resumable generation's book-keeping
-                                     (:mod:`perception.dataset`; ``"kind": "coco"``)
+                                     (:mod:`perception.keypoints.data`; ``"kind": "coco"``)
 
 The frames are those of ``fetchbench dataset detector`` for the same seeds and options
 (:func:`perception.detector_data.render_scene_frames`): the NavCam pair at its stow

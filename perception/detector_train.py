@@ -43,9 +43,9 @@ from perception.detector import (
     letterbox,
 )
 from perception.detector_data import FrameSet, load
+from perception.keypoints.train import start_run
+from perception.keypoints.unet import n_parameters
 from perception.shards import split_by_scene, training_seeds
-from perception.train import start_run
-from perception.unet import n_parameters
 
 ASSIGN_IOU = 0.3
 IGNORE_IOU = 0.5

@@ -12,20 +12,12 @@ import pytest
 
 from fetch_tasks.cli import main
 from fetch_tasks.views import wrist_look_qs
-from perception import (
-    bop,
-    bop_eval,
-    cameras,
-    coco,
-    dataset,
-    detector_data,
-    detector_eval,
-    evaluate,
-    shards,
-)
-from perception.dataset import CropSet
+from perception import bop, bop_eval, cameras, coco, detector_data, detector_eval, shards
 from perception.detector import TubeDetector
-from perception.keypoints import KeypointModel
+from perception.keypoints import data as dataset
+from perception.keypoints import evaluate
+from perception.keypoints.data import CropSet
+from perception.keypoints.model import KeypointModel
 
 BOP_SCENES = (("multi_tube", 41),)  # train seeds: tests of mechanics; 3-5 tubes
 COCO_SEED = 42

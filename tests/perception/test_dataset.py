@@ -7,8 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from perception import dataset, shards
-from perception.dataset import load
+from perception import shards
+from perception.keypoints import data as dataset
+from perception.keypoints.data import load
 from perception.shards import DatasetError, parse_seeds
 
 

@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from perception.encodings import COLOR_MAX_DIST_PX, REPRESENTATIONS, decode, encode, encode_batch
+from perception.keypoints.encodings import (
+    COLOR_MAX_DIST_PX,
+    REPRESENTATIONS,
+    decode,
+    encode,
+    encode_batch,
+)
 
 
 def _case(seed: int = 0):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from perception.defaults import KEYPOINT_WEIGHTS
-from perception.keypoints import KeypointModel
+from perception.keypoints.model import KeypointModel
 from perception.pose import model_points, pose_errors, solve_pnp
 
 # Held-out nominal reached 5.3 px and 5.8 mm (docs/keypoints.md); these bounds leave room
@@ -18,7 +18,7 @@ WRIST_POS_MEDIAN_MAX_MM = 15.0
 @pytest.fixture(scope="module")
 def crops(renderer):
     from fetch_tasks.views import wrist_look_qs
-    from perception.dataset import render_scene_crops
+    from perception.keypoints.data import render_scene_crops
 
     recs = []
     for seed in (990001, 990002, 990003):

@@ -6,7 +6,7 @@ import pytest
 import torch
 from torch import nn
 
-from perception.unet import KeypointUNet, UNetConfig
+from perception.keypoints.unet import KeypointUNet, UNetConfig
 
 
 def test_layers_match_the_paper():
@@ -55,9 +55,9 @@ def test_init_is_normal_0_02_and_width_scales_filters():
 
 def test_tiny_training_on_rendered_crops_lowers_the_loss(renderer, tmp_path):
     from fetch_tasks.views import wrist_look_qs
-    from perception.dataset import load, render_scene_crops, write_crop_shard
+    from perception.keypoints.data import load, render_scene_crops, write_crop_shard
+    from perception.keypoints.train import TrainOptions, train
     from perception.shards import Chunk
-    from perception.train import TrainOptions, train
 
     records = render_scene_crops("nominal", 11, renderer, wrist_poser=wrist_look_qs, n_wrist=3)
     records += render_scene_crops("multi_tube", 12, renderer, wrist_poser=wrist_look_qs,
@@ -85,9 +85,9 @@ def test_early_stopping_on_a_dev_set_keeps_the_best_epoch(renderer, tmp_path):
     import torch
 
     from fetch_tasks.views import wrist_look_qs
-    from perception.dataset import load, render_scene_crops, write_crop_shard
+    from perception.keypoints.data import load, render_scene_crops, write_crop_shard
+    from perception.keypoints.train import TrainOptions, mars_photometric, train
     from perception.shards import Chunk
-    from perception.train import TrainOptions, mars_photometric, train
 
     for name, seed in (("train", 13), ("dev", 100013)):
         folder = tmp_path / name

@@ -8,8 +8,8 @@ import torch
 from fetch_tasks.cli import main
 from perception.checkpoint import WeightsError
 from perception.detector import TubeDetector
-from perception.keypoints import CHECKPOINT_FORMAT, KeypointModel
-from perception.unet import KeypointUNet, UNetConfig
+from perception.keypoints.model import CHECKPOINT_FORMAT, KeypointModel
+from perception.keypoints.unet import KeypointUNet, UNetConfig
 
 
 def _ckpt(config: UNetConfig, state=None) -> dict:

@@ -13,8 +13,8 @@ import numpy as np
 
 from perception.checkpoint import WeightsError, checkpoint_train_seeds, first_line, load_checkpoint
 from perception.defaults import KEYPOINT_WEIGHTS
-from perception.encodings import decode, snap_to_outline
-from perception.unet import KeypointUNet, UNetConfig
+from perception.keypoints.encodings import decode, snap_to_outline
+from perception.keypoints.unet import KeypointUNet, UNetConfig
 from sim.tube import TubeGeometry
 
 CHECKPOINT_FORMAT = "fetchbench-keypoints"

@@ -24,11 +24,11 @@ from pathlib import Path
 import numpy as np
 
 from perception.checkpoint import atomic_save
-from perception.dataset import CropSet, load
-from perception.encodings import decode, encode_batch
-from perception.keypoints import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
+from perception.keypoints.data import CropSet, load
+from perception.keypoints.encodings import decode, encode_batch
+from perception.keypoints.model import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
+from perception.keypoints.unet import KeypointUNet, UNetConfig, n_parameters
 from perception.shards import split_by_scene, training_seeds
-from perception.unet import KeypointUNet, UNetConfig, n_parameters
 
 MAP_LOSS_WEIGHT = {"heatmap": 1000.0, "color": 10.0, "masked_color": 10.0}
 JITTER_SIZE = 153

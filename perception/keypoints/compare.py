@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from perception.dataset import CropSet
-from perception.encodings import encode, to_display
-from perception.evaluate import evaluate
-from perception.keypoints import KeypointModel
+from perception.keypoints.data import CropSet
+from perception.keypoints.encodings import encode, to_display
+from perception.keypoints.evaluate import evaluate
+from perception.keypoints.model import KeypointModel
 
 TABLE_COLUMNS = (
     ("all", "keypoint_error_px_median", "kp err px (median)", "{:.2f}"),

@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from perception.cameras import INV_CAMERA_CODES
-from perception.dataset import CropSet
-from perception.keypoints import KeypointModel
+from perception.keypoints.data import CropSet
+from perception.keypoints.model import KeypointModel
 from perception.pose import (
     bop_recalls,
     model_diameter_m,

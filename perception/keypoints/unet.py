@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-from perception.encodings import channels_per_keypoint, check_representation
+from perception.keypoints.encodings import channels_per_keypoint, check_representation
 from sim.tube import SCHEMES, TubeGeometry
 
 INPUT_SIZE = 128
