@@ -65,8 +65,8 @@ def onnx_latency(net, canvas_hw: tuple[int, int], reps: int) -> dict:
 
 def main() -> None:
     from perception.defaults import DETECTOR_WEIGHTS
-    from perception.detector import TubeDetector
-    from perception.detector_train import yolo_loss
+    from perception.detector.model import TubeDetector
+    from perception.detector.train import yolo_loss
     from perception.keypoints.unet import n_parameters
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

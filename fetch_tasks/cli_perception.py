@@ -189,7 +189,7 @@ def _cmd_dataset_export(args: argparse.Namespace) -> int:
 
 def _cmd_dataset_detector(args: argparse.Namespace) -> int:
     from fetch_tasks.views import wrist_look_qs
-    from perception.detector_data import generate
+    from perception.detector.data import generate
 
     _warn_report_seeds([(args.seeds.start, args.seeds.stop)], "this dataset")
     meta = generate(args.scenarios, list(args.seeds), args.out, workers=args.workers,
@@ -309,7 +309,7 @@ def _refuse_existing(args: argparse.Namespace) -> None:
 
 
 def _cmd_train_detector(args: argparse.Namespace) -> int:
-    from perception.detector_train import DetectorTrainOptions, train
+    from perception.detector.train import DetectorTrainOptions, train
 
     _refuse_existing(args)
     try:
@@ -318,7 +318,7 @@ def _cmd_train_detector(args: argparse.Namespace) -> int:
                                     patience=args.patience, seed=args.seed, threads=args.threads,
                                     frame_scale=args.frame_scale, mars=args.mars_augment,
                                     time_budget_min=args.time_budget_min)
-        from perception.detector import DetectorConfig
+        from perception.detector.model import DetectorConfig
 
         DetectorConfig(width=args.width, input_size=args.input_size)
     except ValueError as exc:
@@ -458,9 +458,9 @@ def _cmd_eval_keypoints(args: argparse.Namespace) -> int:
 def _cmd_eval_detector(args: argparse.Namespace) -> int:
     from fetch_tasks.views import wrist_look_qs
     from perception.defaults import DETECTOR_WEIGHTS
-    from perception.detector import TubeDetector
-    from perception.detector_data import generate, load
-    from perception.detector_eval import evaluate
+    from perception.detector.data import generate, load
+    from perception.detector.evaluate import evaluate
+    from perception.detector.model import TubeDetector
 
     weights = args.weights or DETECTOR_WEIGHTS
     kwargs = {} if args.threshold is None else {"score_threshold": args.threshold}
@@ -497,7 +497,7 @@ def _cmd_eval_detector(args: argparse.Namespace) -> int:
 
 def _write_detector_report(args: argparse.Namespace, detector, frames, report: dict) -> None:
     """The table, --json and the precision-recall and example figures of `eval detector`."""
-    from perception.detector_eval import (
+    from perception.detector.evaluate import (
         format_table,
         pick_examples,
         plot_examples,

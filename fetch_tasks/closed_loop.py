@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from perception.detector_eval import match
+from perception.detector.evaluate import match
 from perception.estimate import Observation, TubeEstimate
 from perception.two_stage import TwoStageConfig, TwoStageEstimator
 from perception.uncertainty import agree, fuse

@@ -37,7 +37,7 @@ DEFAULT_GROUND = {"learned": "exact", "oracle": "exact"}
 """The ground each estimator plans on unless told. The learned estimator is meant to
 plan on what the rover perceives; it stays on the exact ground until the perceived map
 stops refusing grasps behind rocks (docs/ground.md: measured, not yet good enough)."""
-DETECTOR_THRESHOLD = 0.25  # perception.detector.SCORE_THRESHOLD (not imported here: torch)
+DETECTOR_THRESHOLD = 0.25  # perception.detector.model.SCORE_THRESHOLD (not imported here: torch)
 
 
 @dataclass(frozen=True)

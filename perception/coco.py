@@ -9,7 +9,7 @@ read back to evaluate the tube detector on them (ours, or anyone's annotated ima
                                      (:mod:`perception.keypoints.data`; ``"kind": "coco"``)
 
 The frames are those of ``fetchbench dataset detector`` for the same seeds and options
-(:func:`perception.detector_data.render_scene_frames`): the NavCam pair at its stow
+(:func:`perception.detector.data.render_scene_frames`): the NavCam pair at its stow
 pose, ``n_wrist`` wrist views and ``negatives`` frames with every tube moved away, at
 ``store_scale`` stored pixels per camera pixel (1, the default here: full resolution).
 An annotation is a tube's visible part: ``bbox`` (x, y, w, h) around its visible mask,
@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 
 from perception.cameras import CAMERA_CODES, CAMERA_GROUPS, INV_CAMERA_CODES
-from perception.detector_data import FrameSet, ImageList
+from perception.detector.data import FrameSet, ImageList
 from perception.shards import (
     Chunk,
     DatasetError,
@@ -71,7 +71,7 @@ def render_scene(scenario_name: str, seed: int, renderer, *, out: str,
                  cameras: str = "all", store_scale: float = 1.0) -> list[dict]:
     """Renders one scene's frames into ``out/images/`` and returns one record per frame
     with its COCO image and annotation entries (ids are given when the file is written)."""
-    from perception.detector_data import render_scene_frames
+    from perception.detector.data import render_scene_frames
 
     frames = render_scene_frames(scenario_name, seed, renderer, wrist_poser=wrist_poser,
                                  n_wrist=n_wrist, negatives=negatives, cameras=cameras,

@@ -30,7 +30,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from perception.crops import make_crop
-from perception.detector import SCORE_THRESHOLD, Detection, TubeDetector, box_iou
+from perception.detector.model import SCORE_THRESHOLD, Detection, TubeDetector, box_iou
 from perception.estimate import Observation, TubeEstimate
 from perception.keypoints.model import KeypointModel
 from perception.pose import solve_pnp, solve_stereo

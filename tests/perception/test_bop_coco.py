@@ -12,8 +12,10 @@ import pytest
 
 from fetch_tasks.cli import main
 from fetch_tasks.views import wrist_look_qs
-from perception import bop, bop_eval, cameras, coco, detector_data, detector_eval, shards
-from perception.detector import TubeDetector
+from perception import bop, bop_eval, cameras, coco, shards
+from perception.detector import data as detector_data
+from perception.detector import evaluate as detector_eval
+from perception.detector.model import TubeDetector
 from perception.keypoints import data as dataset
 from perception.keypoints import evaluate
 from perception.keypoints.data import CropSet

@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from perception.checkpoint import WeightsError
-from perception.detector import (
+from perception.detector.evaluate import coco_ap, match
+from perception.detector.model import (
     CHECKPOINT_FORMAT,
     Detection,
     DetectorConfig,
@@ -19,7 +20,6 @@ from perception.detector import (
     letterbox,
     nms,
 )
-from perception.detector_eval import coco_ap, match
 
 # The paper's table at 416 x 416: (filters, output side) after each module.
 PAPER_SHAPES = [(16, 208), (32, 104), (64, 52), (128, 26), (256, 13), (512, 13), (1024, 13),
@@ -142,8 +142,8 @@ def test_bad_detector_weights(tmp_path):
 
 def test_tiny_training_on_rendered_frames_lowers_the_loss(tmp_path):
     from fetch_tasks.views import wrist_look_qs
-    from perception.detector_data import generate, load
-    from perception.detector_train import DetectorTrainOptions, train
+    from perception.detector.data import generate, load
+    from perception.detector.train import DetectorTrainOptions, train
 
     meta = generate(["nominal"], [11], tmp_path / "d", wrist_poser=wrist_look_qs, n_wrist=2,
                     negatives=1, progress=False)
@@ -164,7 +164,7 @@ def test_tiny_training_on_rendered_frames_lowers_the_loss(tmp_path):
 
 
 def test_frame_scale_runs_frames_at_their_own_size():
-    from perception.detector import resize_pad
+    from perception.detector.model import resize_pad
 
     frame = np.zeros((960, 1280, 3), np.uint8)
     canvas, scale, (px, py) = resize_pad(frame, 0.65)
@@ -187,7 +187,7 @@ def test_frame_scale_runs_frames_at_their_own_size():
 
 
 def test_training_windows_keep_boxes_in_place():
-    from perception.detector_train import window
+    from perception.detector.train import window
 
     img = np.zeros((624, 832, 3), np.uint8)
     img[300:320, 600:660] = 255
@@ -205,7 +205,7 @@ def test_training_windows_keep_boxes_in_place():
     w, b, ign = window(img, np.array([[400, 100, 420, 120.]]), np.array([False]), 416, None)
     assert len(b) == 1 and not ign[0] and (b[0, 2:] - b[0, :2]).tolist() == [20, 20]
     # A box cut to a sliver by the window's edge is ignored; one outside is dropped.
-    from perception.detector_train import _clip_boxes
+    from perception.detector.train import _clip_boxes
 
     kept, ign = _clip_boxes(np.array([[410, 0, 440, 20.], [500, 0, 540, 20.]]),
                             np.array([False, False]), 416)

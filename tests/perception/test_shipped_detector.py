@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from perception.defaults import DETECTOR_WEIGHTS
-from perception.detector import TubeDetector
-from perception.detector_eval import match
+from perception.detector.evaluate import match
+from perception.detector.model import TubeDetector
 
 # Held-out recall at the default threshold is ~0.97 (docs/detector.md); 0.85 leaves room for
 # a few scenes' noise and still fails on a broken or untrained model (~0).
@@ -18,7 +18,7 @@ FP_PER_ROCK_FRAME_MAX = 0.5
 @pytest.fixture(scope="module")
 def frames(renderer):
     from fetch_tasks.views import wrist_look_qs
-    from perception.detector_data import render_scene_frames
+    from perception.detector.data import render_scene_frames
 
     recs = []
     for scenario, seed in (("nominal", 990001), ("nominal", 990002), ("multi_tube", 990003),

@@ -7,7 +7,7 @@ import torch
 
 from fetch_tasks.cli import main
 from perception.checkpoint import WeightsError
-from perception.detector import TubeDetector
+from perception.detector.model import TubeDetector
 from perception.keypoints.model import CHECKPOINT_FORMAT, KeypointModel
 from perception.keypoints.unet import KeypointUNet, UNetConfig
 

@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from perception.cameras import INV_CAMERA_CODES
-from perception.detector import Detection, TubeDetector, box_iou
-from perception.detector_data import FrameSet
+from perception.detector.data import FrameSet
+from perception.detector.model import Detection, TubeDetector, box_iou
 
 VISIBLE_BINS = ((0.3, 0.5), (0.5, 0.8), (0.8, 1.01))
 DISTANCE_BINS_M = ((0.0, 0.6), (0.6, 1.7), (1.7, 2.2), (2.2, 9.9))

@@ -30,7 +30,8 @@ import cv2
 import numpy as np
 
 from perception.checkpoint import atomic_save
-from perception.detector import (
+from perception.detector.data import FrameSet, load
+from perception.detector.model import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_VERSION,
     DEFAULT_ANCHORS,
@@ -42,7 +43,6 @@ from perception.detector import (
     kmeans_anchors,
     letterbox,
 )
-from perception.detector_data import FrameSet, load
 from perception.keypoints.train import start_run
 from perception.keypoints.unet import n_parameters
 from perception.shards import split_by_scene, training_seeds
@@ -463,8 +463,8 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
 
 def validate(net: TinyYolo, frames: FrameSet, idx: np.ndarray, batch: int = 16) -> dict:
     """COCO AP of ``net`` on frames ``idx`` (at the stored resolution)."""
-    from perception.detector import TubeDetector
-    from perception.detector_eval import coco_ap
+    from perception.detector.evaluate import coco_ap
+    from perception.detector.model import TubeDetector
 
     det = TubeDetector(net, score_threshold=0.001)
     preds = []
