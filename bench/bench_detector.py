@@ -67,7 +67,7 @@ def main() -> None:
     from perception.defaults import DETECTOR_WEIGHTS
     from perception.detector.model import TubeDetector
     from perception.detector.train import yolo_loss
-    from perception.keypoints.unet import n_parameters
+    from perception.training import n_parameters
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", type=Path, default=DETECTOR_WEIGHTS)

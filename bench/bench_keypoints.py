@@ -74,8 +74,9 @@ def main() -> None:
     from perception.defaults import KEYPOINT_WEIGHTS
     from perception.keypoints.encodings import REPRESENTATIONS, decode, encode
     from perception.keypoints.model import KeypointModel
-    from perception.keypoints.unet import KeypointUNet, UNetConfig, n_parameters
+    from perception.keypoints.unet import KeypointUNet, UNetConfig
     from perception.pose import solve_pnp, solve_stereo
+    from perception.training import n_parameters
     from sim.camera import CameraModel, intrinsics_from_fovy, project_cam
     from sim.transforms import make_T, transform_points
     from sim.tube import TubeGeometry

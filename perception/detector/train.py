@@ -15,13 +15,13 @@ visible to teach or penalise).
 Every epoch ends with COCO AP on held-out scenes; the checkpoint keeps the best
 epoch's weights (``CKPT``), ``CKPT.resume.pt`` the latest state for ``--resume``,
 and training stops early when validation AP@0.5 has not improved for
-``patience`` epochs.
+``patience`` epochs. The loop, resume, schedule and checkpoints are
+:mod:`perception.training`'s, shared with the keypoint U-Net.
 """
 
 from __future__ import annotations
 
 import math
-import time
 import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -29,7 +29,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from perception.checkpoint import atomic_save
 from perception.detector.data import FrameSet, load
 from perception.detector.model import (
     CHECKPOINT_FORMAT,
@@ -43,9 +42,17 @@ from perception.detector.model import (
     kmeans_anchors,
     letterbox,
 )
-from perception.keypoints.train import start_run
-from perception.keypoints.unet import n_parameters
 from perception.shards import split_by_scene, training_seeds
+from perception.training import (
+    EpochStats,
+    budget_spent,
+    fit,
+    lr_schedule,
+    n_parameters,
+    read_resume,
+    restore,
+    start_run,
+)
 
 ASSIGN_IOU = 0.3
 IGNORE_IOU = 0.5
@@ -354,9 +361,8 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
     if options.max_train_frames:
         train_idx = train_idx[:options.max_train_frames]
     S = options.input_size
-    state = None
-    if resume and resume_path.exists():
-        state = torch.load(resume_path, map_location="cpu", weights_only=True)
+    state = read_resume(resume_path, resume)
+    if state is not None:
         if _fixed(state.get("options", {})) != _fixed(asdict(options)):
             raise ValueError(f"{resume_path} was trained with other options "
                              f"({state.get('options')}); drop --resume or change --out")
@@ -371,94 +377,68 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
     opt = torch.optim.Adam(net.parameters(), lr=options.lr, weight_decay=5e-5)
     history: list[dict] = []
     start_epoch = 0
-    best = {"ap50": -1.0}
     if state is not None:
-        net.load_state_dict(state["state_dict"])
-        opt.load_state_dict(state["optimizer"])
-        history = list(state["history"])
-        start_epoch = int(state["epoch"])
-        best = dict(state["best"])
+        history, start_epoch = restore(state, net, opt)
     steps = math.ceil(len(train_idx) / options.batch_size)
-    total = steps * options.epochs
-    warmup = min(steps, 300)
+    lr_at = lr_schedule(options.lr, steps * options.epochs, cosine=True, floor=0.02,
+                        warmup_steps=min(steps, 300))
 
-    def lr_at(step: int) -> float:
-        if step < warmup:
-            return options.lr * (step + 1) / warmup
-        return options.lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * step / total)))
+    def batch_loss(b: np.ndarray, rng: np.random.Generator):
+        x, targets = make_batch(frames, b, S, rng if options.augment else None,
+                                mars=options.mars)
+        return yolo_loss(net(x), net.anchors, targets)
 
-    rng = np.random.default_rng([options.seed, start_epoch])
-    for epoch in range(start_epoch, options.epochs):
-        if history and epoch - best.get("epoch", 0) >= options.patience:
-            if progress:
-                tqdm.write(f"early stop: no better validation AP@0.5 since epoch "
-                           f"{best['epoch']}")
-            break
-        if options.time_budget_min and \
-                sum(h["train_s"] for h in history) >= 60.0 * options.time_budget_min:
-            if progress:
-                tqdm.write(f"stop: the training-time budget of {options.time_budget_min:g} "
-                           "min is spent")
-            break
-        net.train()
-        t0 = time.perf_counter()
-        order = rng.permutation(train_idx)
-        sums = {"loss": 0.0, "box": 0.0, "obj": 0.0, "cls": 0.0}
-        n = 0
-        bar = tqdm(range(steps), desc=f"epoch {epoch + 1}/{options.epochs}", unit="batch",
-                   disable=not progress, leave=False)
-        for s in bar:
-            b = order[s * options.batch_size:(s + 1) * options.batch_size]
-            x, targets = make_batch(frames, b, S, rng if options.augment else None,
-                                    mars=options.mars)
-            for group in opt.param_groups:
-                group["lr"] = lr_at(epoch * steps + s)
-            loss, parts = yolo_loss(net(x), net.anchors, targets)
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
-            opt.step()
-            sums["loss"] += loss.item() * len(b)
-            for k, v in parts.items():
-                sums[k] += v * len(b)
-            n += len(b)
-            bar.set_postfix(loss=f"{sums['loss'] / n:.3f}")
-        train_s = time.perf_counter() - t0
+    def validate_epoch(epoch: int, stats: EpochStats) -> dict:
         val = validate(net, frames, val_idx) if len(val_idx) else {"ap50": float("nan"),
                                                                     "ap50_95": float("nan")}
-        rec = {"epoch": epoch + 1, "train_loss": sums["loss"] / max(n, 1),
-               **{f"train_{k}": sums[k] / max(n, 1) for k in ("box", "obj", "cls")},
-               "val_ap50": val["ap50"],
-               "val_ap50_95": val["ap50_95"], "train_s": round(train_s, 1),
-               "frames_per_s": round(n / train_s, 2)}
-        history.append(rec)
-        improved = not (rec["val_ap50"] <= best["ap50"])  # nan (no validation) counts
-        if improved:
+        return {"epoch": epoch + 1, "train_loss": stats.means["loss"],
+                **{f"train_{k}": stats.means[k] for k in ("box", "obj", "cls")},
+                "val_ap50": val["ap50"],
+                "val_ap50_95": val["ap50_95"], "train_s": round(stats.train_s, 1),
+                "frames_per_s": round(stats.n / stats.train_s, 2)}
+
+    def report(rec: dict, best: bool) -> str:
+        return (f"epoch {rec['epoch']}: train loss {rec['train_loss']:.3f}  val AP@0.5 "
+                f"{rec['val_ap50']:.3f}  AP@[.5:.95] {rec['val_ap50_95']:.3f}  "
+                f"({rec['frames_per_s']:.1f} frames/s){'  best' if best else ''}")
+
+    def stop(history: list[dict]) -> str | None:
+        if history and history[-1]["epoch"] - _best(history)["epoch"] >= options.patience:
+            return f"early stop: no better validation AP@0.5 since epoch {_best(history)['epoch']}"
+        if budget_spent(history, options.time_budget_min):
+            return (f"stop: the training-time budget of {options.time_budget_min:g} min is "
+                    "spent")
+        return None
+
+    def metadata(history: list[dict]) -> dict:
+        return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
+                "config": config.to_json(), "history": history, "command": command,
+                "data": [str(d) for d in dirs], "train_seeds": training_seeds(dirs),
+                "val_data": [str(d) for d in val_dirs],
+                "val_seeds": training_seeds(val_dirs) if val_dirs else [],
+                "n_train": int(len(train_idx)),
+                "n_val": int(len(val_idx)), "n_parameters": n_parameters(net)}
+
+    return fit(net, opt, train_idx, out=out, resume_path=resume_path, epochs=options.epochs,
+               batch_size=options.batch_size, seed=options.seed, lr_at=lr_at,
+               batch_loss=batch_loss, validate=validate_epoch,
+               best_epoch=lambda history: _best(history)["epoch"], stop=stop,
+               metadata=metadata, plot=plot_history, report=report,
+               resume_extra=lambda history: {"best": _best(history),
+                                             "options": asdict(options)},
+               history=history, start_epoch=start_epoch, clip_grad_norm=10.0,
+               parts=("box", "obj", "cls"), loss_digits=3, progress=progress)
+
+
+def _best(history: list[dict]) -> dict:
+    """The best epoch so far and its validation AP@0.5: the first with the highest; an
+    epoch without validation (AP nan) counts as better than any before it."""
+    best = {"ap50": -1.0}
+    for rec in history:
+        if not (rec["val_ap50"] <= best["ap50"]):  # nan counts
             best = {"ap50": rec["val_ap50"] if rec["val_ap50"] == rec["val_ap50"] else -1.0,
-                    "epoch": epoch + 1}
-        if progress:
-            tqdm.write(f"epoch {epoch + 1}: train loss {rec['train_loss']:.3f}  val AP@0.5 "
-                       f"{rec['val_ap50']:.3f}  AP@[.5:.95] {rec['val_ap50_95']:.3f}  "
-                       f"({rec['frames_per_s']:.1f} frames/s){'  best' if improved else ''}")
-        ckpt_common = {"config": config.to_json(), "history": history, "command": command,
-                       "data": [str(d) for d in dirs], "train_seeds": training_seeds(dirs),
-                       "val_data": [str(d) for d in val_dirs],
-                       "val_seeds": training_seeds(val_dirs) if val_dirs else [],
-                       "n_train": int(len(train_idx)),
-                       "n_val": int(len(val_idx)), "n_parameters": n_parameters(net)}
-        if improved:
-            atomic_save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
-                          "state_dict": net.state_dict(), "best_epoch": epoch + 1,
-                          **ckpt_common}, out)
-        else:  # keep the best weights, update the history
-            ckpt = torch.load(out, map_location="cpu", weights_only=True)
-            ckpt.update(ckpt_common)
-            atomic_save(ckpt, out)
-        atomic_save({"config": config.to_json(), "state_dict": net.state_dict(),
-                      "optimizer": opt.state_dict(), "history": history, "epoch": epoch + 1,
-                      "best": best, "options": asdict(options)}, resume_path)
-        plot_history(history, out.with_suffix(".png"))
-    return history
+                    "epoch": rec["epoch"]}
+    return best
 
 
 def validate(net: TinyYolo, frames: FrameSet, idx: np.ndarray, batch: int = 16) -> dict:

@@ -10,25 +10,34 @@ crop, so heatmaps need a large weight or the net learns to output zeros.
 Every epoch ends with a validation pass (whole scenes held out, no leakage
 between views of one scene): loss, and the median keypoint error of decoded
 predictions on a fixed subset. ``CKPT`` gets the latest weights each epoch
-(small: weights and history only); ``CKPT.resume.pt`` holds the optimizer for
-``--resume``.
+(small: weights and history only; with ``patience``, the best epoch's);
+``CKPT.resume.pt`` holds the optimizer for ``--resume``. The loop, resume, schedule
+and checkpoints are :mod:`perception.training`'s, shared with the detector.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
-from perception.checkpoint import atomic_save
 from perception.keypoints.data import CropSet, load
 from perception.keypoints.encodings import decode, encode_batch
 from perception.keypoints.model import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
-from perception.keypoints.unet import KeypointUNet, UNetConfig, n_parameters
+from perception.keypoints.unet import KeypointUNet, UNetConfig
 from perception.shards import split_by_scene, training_seeds
+from perception.training import (
+    EpochStats,
+    budget_spent,
+    fit,
+    lr_schedule,
+    n_parameters,
+    read_resume,
+    restore,
+    start_run,
+)
 
 MAP_LOSS_WEIGHT = {"heatmap": 1000.0, "color": 10.0, "masked_color": 10.0}
 JITTER_SIZE = 153
@@ -51,17 +60,6 @@ class TrainOptions:
     patience: int = 0  # stop after this many epochs without a better validation error (0: off)
     time_budget_min: float = 0.0  # stop after the epoch that passes this much training time
     photometric: str = "mild"  # or "mars": dust films, low-sun shadows and gamma as well
-
-
-def start_run(out: str | Path, threads: int) -> tuple[Path, Path]:
-    """Torch threads, the checkpoint's folder; returns (CKPT, CKPT.resume.pt)."""
-    import torch
-
-    if threads:
-        torch.set_num_threads(threads)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    return out, out.with_name(out.stem + ".resume.pt")
 
 
 REGOLITH_RGB = (0.62, 0.45, 0.32)
@@ -193,7 +191,6 @@ def train(data_dir: str | Path | list[str | Path], out: str | Path, options: Tra
             ``out`` keeps the best epoch's weights (``best_epoch``).
     """
     import torch
-    from tqdm import tqdm
 
     out, resume_path = start_run(out, options.threads)
     dirs = [data_dir] if isinstance(data_dir, str | Path) else list(data_dir)
@@ -214,85 +211,62 @@ def train(data_dir: str | Path | list[str | Path], out: str | Path, options: Tra
     opt = torch.optim.Adam(net.parameters(), lr=options.lr, betas=(0.5, 0.999))
     history: list[dict] = []
     start_epoch = 0
-    if resume and resume_path.exists():
-        state = torch.load(resume_path, map_location="cpu", weights_only=True)
+    state = read_resume(resume_path, resume)
+    if state is not None:
         if state.get("config") != config.to_json():
             raise ValueError(f"{resume_path} was trained with {state.get('config')}, "
                              f"not {config.to_json()}; drop --resume or change --out")
-        net.load_state_dict(state["state_dict"])
-        opt.load_state_dict(state["optimizer"])
-        history = list(state["history"])
-        start_epoch = int(state["epoch"])
+        history, start_epoch = restore(state, net, opt)
     steps = math.ceil(len(train_idx) / options.batch_size)
-    total_steps = steps * options.epochs
-
-    def lr_at(step: int) -> float:
-        if options.schedule == "cosine":
-            return options.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * step / total_steps)))
-        return options.lr
-
-    rng = np.random.default_rng([options.seed, start_epoch])
+    lr_at = lr_schedule(options.lr, steps * options.epochs, cosine=options.schedule == "cosine",
+                        floor=0.01)
     n_decode = len(val_idx) if val_data is not None else min(VAL_DECODE_CROPS, len(val_idx))
     val_decode = val_idx[np.linspace(0, len(val_idx) - 1, n_decode).astype(int)] \
         if len(val_idx) else val_idx
-    trained_s = sum(h.get("train_s", 0.0) for h in history)
-    for epoch in range(start_epoch, options.epochs):
-        if _should_stop(history, options, trained_s):
-            break
-        net.train()
-        t0 = time.perf_counter()
-        order = rng.permutation(train_idx)
-        tot = n = 0.0
-        bar = tqdm(range(steps), desc=f"epoch {epoch + 1}/{options.epochs}", unit="batch",
-                   disable=not progress, leave=False)
-        for s in bar:
-            b = order[s * options.batch_size:(s + 1) * options.batch_size]
-            rgb, mask, kp = _batch(crops, b, options.scheme)
-            rgb, mask, kp = augment(rgb, mask, kp, rng,
-                                    photometric="mars" if options.photometric == "mars"
-                                    else True)
-            for group in opt.param_groups:
-                group["lr"] = lr_at(epoch * steps + s)
-            loss, _, _ = loss_fn(net(rgb), mask, kp, options.representation)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            tot += loss.detach().item() * len(b)
-            n += len(b)
-            bar.set_postfix(loss=f"{tot / n:.4f}")
-        train_s = time.perf_counter() - t0
-        trained_s += train_s
+    photometric = "mars" if options.photometric == "mars" else True
+
+    def batch_loss(b: np.ndarray, rng: np.random.Generator):
+        rgb, mask, kp = _batch(crops, b, options.scheme)
+        rgb, mask, kp = augment(rgb, mask, kp, rng, photometric=photometric)
+        loss, _, _ = loss_fn(net(rgb), mask, kp, options.representation)
+        return loss, {}
+
+    def validate(epoch: int, stats: EpochStats) -> dict:
         val_loss = _val_loss(net, crops, val_idx, options)
         errs = keypoint_errors_px(net, crops, val_decode, options.scheme)
-        rec = {"epoch": epoch + 1, "train_loss": tot / max(n, 1), "val_loss": val_loss,
-               "val_keypoint_error_px_median": float(np.median(errs)) if len(errs) else None,
-               "train_s": round(train_s, 1), "crops_per_s": round(n / train_s, 1)}
-        history.append(rec)
-        if progress:
-            tqdm.write(f"epoch {epoch + 1}: train {rec['train_loss']:.4f}  val {val_loss:.4f}  "
-                       f"val keypoint error {rec['val_keypoint_error_px_median']:.2f} px  "
-                       f"({rec['crops_per_s']:.0f} crops/s)")
-        common = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
-                  "config": config.to_json(), "history": history, "command": command,
-                  "data": [str(d) for d in dirs] if len(dirs) > 1 else str(dirs[0]),
-                  "val_data": str(val_data) if val_data is not None else None,
-                  "train_seeds": training_seeds(dirs),
-                  "val_seeds": training_seeds(val_data) if val_data is not None else [],
-                  "n_train": int(len(train_idx)), "n_val": int(len(val_idx)),
-                  "n_parameters": n_parameters(net), "options": asdict(options)}
-        if options.patience and out.exists() and _best_epoch(history) != epoch + 1:
-            kept = torch.load(out, map_location="cpu", weights_only=True)  # the best so far
-            atomic_save({**common, "state_dict": kept["state_dict"],
-                          "best_epoch": _best_epoch(history)}, out)
-        else:
-            atomic_save({**common, "state_dict": net.state_dict(),
-                          "best_epoch": epoch + 1}, out)
-        atomic_save({"config": config.to_json(), "state_dict": net.state_dict(),
-                      "optimizer": opt.state_dict(), "history": history, "epoch": epoch + 1},
-                     resume_path)
-        plot_history(history, out.with_suffix(".png"), title=f"{config.representation} / "
-                     f"{config.scheme}")
-    return history
+        return {"epoch": epoch + 1, "train_loss": stats.means["loss"], "val_loss": val_loss,
+                "val_keypoint_error_px_median": float(np.median(errs)) if len(errs) else None,
+                "train_s": round(stats.train_s, 1),
+                "crops_per_s": round(stats.n / stats.train_s, 1)}
+
+    def report(rec: dict, best: bool) -> str:
+        return (f"epoch {rec['epoch']}: train {rec['train_loss']:.4f}  val {rec['val_loss']:.4f}"
+                f"  val keypoint error {rec['val_keypoint_error_px_median']:.2f} px  "
+                f"({rec['crops_per_s']:.0f} crops/s)")
+
+    def metadata(history: list[dict]) -> dict:
+        return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
+                "config": config.to_json(), "history": history, "command": command,
+                "data": [str(d) for d in dirs] if len(dirs) > 1 else str(dirs[0]),
+                "val_data": str(val_data) if val_data is not None else None,
+                "train_seeds": training_seeds(dirs),
+                "val_seeds": training_seeds(val_data) if val_data is not None else [],
+                "n_train": int(len(train_idx)), "n_val": int(len(val_idx)),
+                "n_parameters": n_parameters(net), "options": asdict(options)}
+
+    def best_epoch(history: list[dict]) -> int | None:
+        # Without early stopping CKPT holds the latest epoch.
+        return _best_epoch(history) if options.patience else history[-1]["epoch"]
+
+    def plot(history: list[dict], path: Path) -> None:
+        plot_history(history, path, title=f"{config.representation} / {config.scheme}")
+
+    return fit(net, opt, train_idx, out=out, resume_path=resume_path, epochs=options.epochs,
+               batch_size=options.batch_size, seed=options.seed, lr_at=lr_at,
+               batch_loss=batch_loss, validate=validate, best_epoch=best_epoch,
+               stop=lambda history: "" if _should_stop(history, options) else None,
+               metadata=metadata, plot=plot, report=report, history=history,
+               start_epoch=start_epoch, loss_digits=4, progress=progress)
 
 
 def _best_epoch(history: list[dict]) -> int | None:
@@ -302,10 +276,10 @@ def _best_epoch(history: list[dict]) -> int | None:
         if scored else None
 
 
-def _should_stop(history: list[dict], options: TrainOptions, trained_s: float) -> bool:
+def _should_stop(history: list[dict], options: TrainOptions) -> bool:
     """Early stopping (``patience`` epochs without a better validation error) or the
     training-time budget spent."""
-    if options.time_budget_min and trained_s >= 60.0 * options.time_budget_min:
+    if budget_spent(history, options.time_budget_min):
         return True
     best = _best_epoch(history)
     return bool(options.patience and best is not None and
