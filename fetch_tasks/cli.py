@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from perception.defaults import DETECTOR_THRESHOLD  # noqa: E402
 from sim.seeds import REPORT_SEED  # noqa: E402 (after MUJOCO_GL: sim imports mujoco)
 
 if TYPE_CHECKING:
@@ -177,7 +178,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--keypoint-weights", type=Path, default=None,
                    help="learned: keypoint U-Net checkpoint (default: the shipped one)")
     p.add_argument("--detector-threshold", type=float, default=None,
-                   help="learned: minimum detection score (default 0.25)")
+                   help=f"learned: minimum detection score (default {DETECTOR_THRESHOLD:g})")
     p.add_argument("--min-pose-confidence", type=float, default=None,
                    help="learned: drop pose estimates less confident than this (0-1; "
                    "default 0: keep all, ranked by confidence)")
@@ -334,7 +335,7 @@ def _recording_options(args: argparse.Namespace, out: Path, *, append: bool = Fa
 def _estimator_config(args: argparse.Namespace):
     """The episode's estimator from the options; weights are checked before any episode."""
     import sim
-    from fetch_tasks.episode import DETECTOR_THRESHOLD, EstimatorConfig
+    from fetch_tasks.episode import EstimatorConfig
 
     learned = {"detector_weights": args.detector_weights, "keypoint_weights":
                args.keypoint_weights, "detector_threshold": args.detector_threshold,

@@ -8,6 +8,8 @@ import shlex
 import sys
 from pathlib import Path
 
+from perception.defaults import DETECTOR_THRESHOLD, DETECTOR_WIDTH, KEYPOINT_EPOCHS
+
 DEFAULT_TRAIN_SCENARIOS = ("nominal", "low_sun", "dusty", "occluded", "multi_tube", "high_mast")
 
 
@@ -243,7 +245,8 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     k.add_argument("--scheme", choices=SCHEMES, default="axis",
                    help="keypoint scheme (default: axis)")
     k.add_argument("--out", type=Path, required=True, help="checkpoint path (.pt)")
-    k.add_argument("--epochs", type=int, default=12, help="epochs (default 12)")
+    k.add_argument("--epochs", type=int, default=KEYPOINT_EPOCHS,
+                   help=f"epochs (default {KEYPOINT_EPOCHS})")
     k.add_argument("--batch-size", type=int, default=32, help="batch size (default 32)")
     k.add_argument("--width", type=float, default=1.0,
                    help="filter multiplier (default 1.0 = the paper's U-Net)")
@@ -273,8 +276,8 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--patience", type=int, default=8,
                    help="early stop after this many epochs without a better AP@0.5 (default 8)")
     d.add_argument("--batch-size", type=int, default=16, help="batch size (default 16)")
-    d.add_argument("--width", type=float, default=0.25,
-                   help="filter multiplier (default 0.25; 1.0 = the paper's)")
+    d.add_argument("--width", type=float, default=DETECTOR_WIDTH,
+                   help=f"filter multiplier (default {DETECTOR_WIDTH:g}; 1.0 = the paper's)")
     d.add_argument("--input-size", type=int, default=416,
                    help="network input side in px, a multiple of 32 (default 416, the paper's)")
     d.add_argument("--frame-scale", type=float, default=0.0,
@@ -392,7 +395,7 @@ def add_eval(sub: argparse._SubParsersAction, workers_default: int) -> None:
     _add_heldout_args(d, workers_default, "detector")
     d.add_argument("--threshold", type=float, default=None,
                    help="operating score threshold for recall / false positives "
-                   "(default: the detector's, 0.25)")
+                   f"(default: the detector's, {DETECTOR_THRESHOLD:g})")
     d.add_argument("--json", type=Path, default=None, help="write the report here")
     d.add_argument("--pr", type=Path, default=None,
                    help="precision-recall PNG (default: next to --json, else none)")
@@ -428,7 +431,7 @@ def add_eval(sub: argparse._SubParsersAction, workers_default: int) -> None:
     q.add_argument("--detector-weights", type=Path, default=None,
                    help="detector checkpoint (default: the shipped one)")
     q.add_argument("--detector-threshold", type=float, default=None,
-                   help="minimum detection score (default 0.25)")
+                   help=f"minimum detection score (default {DETECTOR_THRESHOLD:g})")
     q.add_argument("--no-stereo", action="store_true",
                    help="run each NavCam image alone, as a single-view BOP method would")
     q.add_argument("--json", type=Path, default=None, help="write the report here")

@@ -23,6 +23,7 @@ from fetch_tasks.grasp import finger_sweep_points
 from fetch_tasks.ground import GROUNDS, ExactGround, perceived_ground
 from fetch_tasks.oracle import OracleEstimator, OracleNoise
 from fetch_tasks.pickup import Pickup, PickupResult
+from perception.defaults import DETECTOR_THRESHOLD
 from perception.estimate import TubeEstimate
 from sim.physics import check_physics
 from sim.scenario import Scenario
@@ -37,7 +38,6 @@ DEFAULT_GROUND = {"learned": "exact", "oracle": "exact"}
 """The ground each estimator plans on unless told. The learned estimator is meant to
 plan on what the rover perceives; it stays on the exact ground until the perceived map
 stops refusing grasps behind rocks (docs/ground.md: measured, not yet good enough)."""
-DETECTOR_THRESHOLD = 0.25  # perception.detector.model.SCORE_THRESHOLD (not imported here: torch)
 
 
 @dataclass(frozen=True)

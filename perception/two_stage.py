@@ -30,7 +30,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from perception.crops import make_crop
-from perception.detector.model import SCORE_THRESHOLD, Detection, TubeDetector, box_iou
+from perception.defaults import DETECTOR_THRESHOLD
+from perception.detector.model import Detection, TubeDetector, box_iou
 from perception.estimate import Observation, TubeEstimate
 from perception.keypoints.model import KeypointModel
 from perception.pose import solve_pnp, solve_stereo
@@ -133,7 +134,7 @@ class TwoStageConfig:
 
     detector_weights: str = ""
     keypoint_weights: str = ""
-    detector_threshold: float = SCORE_THRESHOLD
+    detector_threshold: float = DETECTOR_THRESHOLD
     stereo: bool = True
     min_pose_confidence: float = 0.0
     calibrated: bool = True

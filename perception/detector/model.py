@@ -24,7 +24,7 @@ import torch
 from torch import nn
 
 from perception.checkpoint import WeightsError, checkpoint_train_seeds, first_line, load_checkpoint
-from perception.defaults import DETECTOR_WEIGHTS
+from perception.defaults import DETECTOR_THRESHOLD, DETECTOR_WEIGHTS, DETECTOR_WIDTH
 
 PAPER_FILTERS = (16, 32, 64, 128, 256, 512, 1024, 256, 512)
 N_ANCHORS = 6
@@ -34,7 +34,6 @@ PAD_VALUE = 114
 CHECKPOINT_FORMAT = "fetchbench-detector"
 CHECKPOINT_VERSION = 1
 TRAIN_COMMAND = "`fetchbench train detector`"
-SCORE_THRESHOLD = 0.25
 NMS_IOU = 0.45
 # k-means anchors of the shipped training set are stored in the checkpoint; these
 # (input pixels at 416) only seed an untrained network.
@@ -58,7 +57,7 @@ class DetectorConfig:
             convolutional, and a 640 x 480 wrist frame still runs at 416.
     """
 
-    width: float = 0.5
+    width: float = DETECTOR_WIDTH
     input_size: int = 416
     anchors: tuple[tuple[float, float], ...] = field(default=DEFAULT_ANCHORS)
     frame_scale: float = 0.0
@@ -165,7 +164,7 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return inter / np.maximum(area_a[:, None] + area_b[None, :] - inter, 1e-12)
 
 
-def nms(boxes: np.ndarray, scores: np.ndarray, *, score_threshold: float = SCORE_THRESHOLD,
+def nms(boxes: np.ndarray, scores: np.ndarray, *, score_threshold: float = DETECTOR_THRESHOLD,
         iou_threshold: float = NMS_IOU, max_detections: int = 100) -> np.ndarray:
     """Indices kept by OpenCV's non-maximum suppression, best score first."""
     if len(boxes) == 0:
@@ -251,7 +250,7 @@ class TubeDetector:
     """A loaded detector: frames in, :class:`Detection` lists out."""
 
     def __init__(self, net: TinyYolo, *, path: Path | None = None, train_data: str = "",
-                 score_threshold: float = SCORE_THRESHOLD, nms_iou: float = NMS_IOU,
+                 score_threshold: float = DETECTOR_THRESHOLD, nms_iou: float = NMS_IOU,
                  train_seeds: list[list[int]] | None = None) -> None:
         self.net = net.eval()
         self.config: DetectorConfig = net.config

@@ -29,6 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from perception.defaults import DETECTOR_WIDTH
 from perception.detector.data import FrameSet, load
 from perception.detector.model import (
     CHECKPOINT_FORMAT,
@@ -62,7 +63,7 @@ MIN_AUG_BOX_PX = 2.0
 
 @dataclass(frozen=True)
 class DetectorTrainOptions:
-    width: float = 0.25
+    width: float = DETECTOR_WIDTH
     input_size: int = 416
     epochs: int = 30
     batch_size: int = 16

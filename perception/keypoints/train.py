@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from perception.defaults import KEYPOINT_EPOCHS
 from perception.keypoints.data import CropSet, load
 from perception.keypoints.encodings import decode, encode_batch
 from perception.keypoints.model import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
@@ -49,7 +50,7 @@ class TrainOptions:
     representation: str = "color"
     scheme: str = "axis"
     width: float = 1.0
-    epochs: int = 10
+    epochs: int = KEYPOINT_EPOCHS
     batch_size: int = 32
     lr: float = 2e-4
     val_fraction: float = 0.1
