@@ -8,11 +8,13 @@ import shlex
 import sys
 from pathlib import Path
 
+from perception.defaults import DETECTOR_THRESHOLD, DETECTOR_WIDTH, KEYPOINT_EPOCHS
+
 DEFAULT_TRAIN_SCENARIOS = ("nominal", "low_sun", "dusty", "occluded", "multi_tube", "high_mast")
 
 
 def _seeds(text: str) -> range:
-    from perception.dataset import parse_seeds
+    from perception.shards import parse_seeds
 
     try:
         return parse_seeds(text)
@@ -70,7 +72,7 @@ def _add_heldout_args(p: argparse.ArgumentParser, workers_default: int,
 def _heldout_crops(args: argparse.Namespace, models: list) -> object:
     """Renders (or reuses) the held-out crops of ``args``; warns if they overlap training."""
     from fetch_tasks.views import wrist_look_qs
-    from perception.dataset import generate, load
+    from perception.keypoints.data import generate, load
 
     seeds = range(args.seed, args.seed + args.n)
     for model in models:
@@ -84,7 +86,7 @@ def _heldout_crops(args: argparse.Namespace, models: list) -> object:
 def add_dataset(sub: argparse._SubParsersAction, workers_default: int) -> None:
     kinds = _kinds(sub, "dataset", help="render training data for the estimator's models",
                    description="Renders training data. `dataset keypoints` makes stage-2 "
-                   "crops (see perception/dataset.py for the folder format).")
+                   "crops (see perception/shards.py for the folder format).")
     k = kinds.add_parser(
         "keypoints", help="128x128 tube crops with keypoints, masks and poses",
         description="Renders every (scenario, seed) scene, cuts crops around each tube that "
@@ -189,7 +191,7 @@ def _cmd_dataset_export(args: argparse.Namespace) -> int:
 
 def _cmd_dataset_detector(args: argparse.Namespace) -> int:
     from fetch_tasks.views import wrist_look_qs
-    from perception.detector_data import generate
+    from perception.detector.data import generate
 
     _warn_report_seeds([(args.seeds.start, args.seeds.stop)], "this dataset")
     meta = generate(args.scenarios, list(args.seeds), args.out, workers=args.workers,
@@ -202,7 +204,7 @@ def _cmd_dataset_detector(args: argparse.Namespace) -> int:
 
 def _cmd_dataset_keypoints(args: argparse.Namespace) -> int:
     from fetch_tasks.views import wrist_look_qs
-    from perception.dataset import generate
+    from perception.keypoints.data import generate
 
     _warn_report_seeds([(args.seeds.start, args.seeds.stop)], "this dataset")
     meta = generate(args.scenarios, list(args.seeds), args.out, workers=args.workers,
@@ -213,12 +215,12 @@ def _cmd_dataset_keypoints(args: argparse.Namespace) -> int:
 
 
 def add_train(sub: argparse._SubParsersAction) -> None:
-    from perception.encodings import REPRESENTATIONS
+    from perception.keypoints.encodings import REPRESENTATIONS
     from sim.tube import SCHEMES
 
     kinds = _kinds(sub, "train", help="train one of the estimator's models on rendered data",
                    description="Trains a model on the CPU. `train keypoints` trains the "
-                   "paper's U-Net (perception/train.py has the recipe).")
+                   "paper's U-Net (perception/keypoints/train.py has the recipe).")
     k = kinds.add_parser(
         "keypoints", help="the stage-2 keypoint U-Net",
         description="Trains the keypoint U-Net with a progress bar and a validation pass "
@@ -243,7 +245,8 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     k.add_argument("--scheme", choices=SCHEMES, default="axis",
                    help="keypoint scheme (default: axis)")
     k.add_argument("--out", type=Path, required=True, help="checkpoint path (.pt)")
-    k.add_argument("--epochs", type=int, default=12, help="epochs (default 12)")
+    k.add_argument("--epochs", type=int, default=KEYPOINT_EPOCHS,
+                   help=f"epochs (default {KEYPOINT_EPOCHS})")
     k.add_argument("--batch-size", type=int, default=32, help="batch size (default 32)")
     k.add_argument("--width", type=float, default=1.0,
                    help="filter multiplier (default 1.0 = the paper's U-Net)")
@@ -273,8 +276,8 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--patience", type=int, default=8,
                    help="early stop after this many epochs without a better AP@0.5 (default 8)")
     d.add_argument("--batch-size", type=int, default=16, help="batch size (default 16)")
-    d.add_argument("--width", type=float, default=0.25,
-                   help="filter multiplier (default 0.25; 1.0 = the paper's)")
+    d.add_argument("--width", type=float, default=DETECTOR_WIDTH,
+                   help=f"filter multiplier (default {DETECTOR_WIDTH:g}; 1.0 = the paper's)")
     d.add_argument("--input-size", type=int, default=416,
                    help="network input side in px, a multiple of 32 (default 416, the paper's)")
     d.add_argument("--frame-scale", type=float, default=0.0,
@@ -295,7 +298,7 @@ def add_train(sub: argparse._SubParsersAction) -> None:
 
 
 def _warn_data_seeds(folders: list[Path], what: str) -> None:
-    from perception.dataset import seed_ranges
+    from perception.shards import seed_ranges
 
     _warn_report_seeds([r for f in folders for r in seed_ranges(f)], what)
 
@@ -309,7 +312,7 @@ def _refuse_existing(args: argparse.Namespace) -> None:
 
 
 def _cmd_train_detector(args: argparse.Namespace) -> int:
-    from perception.detector_train import DetectorTrainOptions, train
+    from perception.detector.train import DetectorTrainOptions, train
 
     _refuse_existing(args)
     try:
@@ -318,7 +321,7 @@ def _cmd_train_detector(args: argparse.Namespace) -> int:
                                     patience=args.patience, seed=args.seed, threads=args.threads,
                                     frame_scale=args.frame_scale, mars=args.mars_augment,
                                     time_budget_min=args.time_budget_min)
-        from perception.detector import DetectorConfig
+        from perception.detector.model import DetectorConfig
 
         DetectorConfig(width=args.width, input_size=args.input_size)
     except ValueError as exc:
@@ -337,7 +340,7 @@ def _cmd_train_detector(args: argparse.Namespace) -> int:
 
 
 def _cmd_train_keypoints(args: argparse.Namespace) -> int:
-    from perception.train import TrainOptions, train
+    from perception.keypoints.train import TrainOptions, train
 
     _refuse_existing(args)
     _warn_data_seeds(args.data, "this training")
@@ -392,7 +395,7 @@ def add_eval(sub: argparse._SubParsersAction, workers_default: int) -> None:
     _add_heldout_args(d, workers_default, "detector")
     d.add_argument("--threshold", type=float, default=None,
                    help="operating score threshold for recall / false positives "
-                   "(default: the detector's, 0.25)")
+                   f"(default: the detector's, {DETECTOR_THRESHOLD:g})")
     d.add_argument("--json", type=Path, default=None, help="write the report here")
     d.add_argument("--pr", type=Path, default=None,
                    help="precision-recall PNG (default: next to --json, else none)")
@@ -428,7 +431,7 @@ def add_eval(sub: argparse._SubParsersAction, workers_default: int) -> None:
     q.add_argument("--detector-weights", type=Path, default=None,
                    help="detector checkpoint (default: the shipped one)")
     q.add_argument("--detector-threshold", type=float, default=None,
-                   help="minimum detection score (default 0.25)")
+                   help=f"minimum detection score (default {DETECTOR_THRESHOLD:g})")
     q.add_argument("--no-stereo", action="store_true",
                    help="run each NavCam image alone, as a single-view BOP method would")
     q.add_argument("--json", type=Path, default=None, help="write the report here")
@@ -438,10 +441,11 @@ def add_eval(sub: argparse._SubParsersAction, workers_default: int) -> None:
 
 
 def _cmd_eval_keypoints(args: argparse.Namespace) -> int:
-    from perception.evaluate import evaluate, format_table
-    from perception.keypoints import DEFAULT_WEIGHTS, KeypointModel
+    from perception.defaults import KEYPOINT_WEIGHTS
+    from perception.keypoints.evaluate import evaluate, format_table
+    from perception.keypoints.model import KeypointModel
 
-    weights = args.weights or DEFAULT_WEIGHTS
+    weights = args.weights or KEYPOINT_WEIGHTS
     model = KeypointModel.load(weights)
     report = evaluate(model, _heldout_crops(args, [model]), progress=True)
     report["weights"] = str(weights)
@@ -456,11 +460,12 @@ def _cmd_eval_keypoints(args: argparse.Namespace) -> int:
 
 def _cmd_eval_detector(args: argparse.Namespace) -> int:
     from fetch_tasks.views import wrist_look_qs
-    from perception.detector import DEFAULT_WEIGHTS, TubeDetector
-    from perception.detector_data import generate, load
-    from perception.detector_eval import evaluate
+    from perception.defaults import DETECTOR_WEIGHTS
+    from perception.detector.data import generate, load
+    from perception.detector.evaluate import evaluate
+    from perception.detector.model import TubeDetector
 
-    weights = args.weights or DEFAULT_WEIGHTS
+    weights = args.weights or DETECTOR_WEIGHTS
     kwargs = {} if args.threshold is None else {"score_threshold": args.threshold}
     detector = TubeDetector.load(weights, **kwargs)
     if args.coco is not None:
@@ -495,7 +500,7 @@ def _cmd_eval_detector(args: argparse.Namespace) -> int:
 
 def _write_detector_report(args: argparse.Namespace, detector, frames, report: dict) -> None:
     """The table, --json and the precision-recall and example figures of `eval detector`."""
-    from perception.detector_eval import (
+    from perception.detector.evaluate import (
         format_table,
         pick_examples,
         plot_examples,
@@ -517,10 +522,11 @@ def _write_detector_report(args: argparse.Namespace, detector, frames, report: d
 
 def _cmd_eval_pose(args: argparse.Namespace) -> int:
     from perception import bop, bop_eval
-    from perception.keypoints import DEFAULT_WEIGHTS, KeypointModel
+    from perception.defaults import KEYPOINT_WEIGHTS
+    from perception.keypoints.model import KeypointModel
 
     images = bop.read_split(args.bop, args.split)
-    kp_weights = args.weights or DEFAULT_WEIGHTS
+    kp_weights = args.weights or KEYPOINT_WEIGHTS
     model = KeypointModel.load(kp_weights)
     _check_model_size(args.bop, model.geometry)
     seeds = bop.seed_ranges(images)
@@ -528,7 +534,7 @@ def _cmd_eval_pose(args: argparse.Namespace) -> int:
     head = {"bop": str(args.bop), "split": args.split, "keypoint_weights": str(kp_weights),
             "seeds": seeds}
     if args.boxes == "truth":
-        from perception.evaluate import evaluate, format_table
+        from perception.keypoints.evaluate import evaluate, format_table
 
         crops = bop_eval.crops_from_bop(images, model.geometry)
         report = {**head, "boxes": "truth", **evaluate(model, crops, progress=True)}
@@ -579,8 +585,8 @@ def _check_model_size(root: Path, geometry) -> None:
 
 
 def _cmd_eval_compare(args: argparse.Namespace) -> int:
-    from perception.compare import compare, table_markdown
-    from perception.keypoints import KeypointModel
+    from perception.keypoints.compare import compare, table_markdown
+    from perception.keypoints.model import KeypointModel
 
     models = [KeypointModel.load(w) for w in args.weights]
     reports = compare(models, _heldout_crops(args, models), args.out)

@@ -22,7 +22,7 @@ The format is the BOP toolkit's (``docs/bop_datasets_format.md``, read by its
         scene_fetchbench.json        what BOP has no field for: scenario, seed, each image's
                                      camera and view, fetchbench's visible fraction
     DIR/dataset.json, shards/, manifest.jsonl   the resumable generation's book-keeping
-                                     (:mod:`perception.dataset`; ``"kind": "bop"``)
+                                     (:mod:`perception.keypoints.data`; ``"kind": "bop"``)
 
 Images of a scene: the NavCam pair at its stow pose (0 left, 1 right), then the wrist
 camera at the look poses ``dataset keypoints`` renders for the same seed (drawn with
@@ -60,9 +60,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from perception.dataset import (
-    CAMERA_CODES,
-    INV_CAMERA_CODES,
+from perception.cameras import CAMERA_CODES, CAMERA_GROUPS, INV_CAMERA_CODES
+from perception.shards import (
     Chunk,
     DatasetError,
     WristPoser,
@@ -79,7 +78,6 @@ DEPTH_SCALE_MM = 0.1
 VISIB_GT_MIN = 0.1
 """BOP's smallest visible fraction of a target (test_targets_bop19, its evaluation)."""
 SYMMETRIES_CONTINUOUS = ({"axis": [0, 0, 1], "offset": [0, 0, 0]},)
-CAMERA_GROUPS = ("all", "navcam", "wrist")
 INDEX_ARRAYS = ("scene_id", "im_id", "seed", "scenario", "camera", "view")
 
 
@@ -192,7 +190,7 @@ def render_scene(scenario_name: str, seed: int, renderer, *, out: str, split: st
     world = build_scene(load_scenario(scenario_name), seed)
     renderer.bind(world)
     scene_id = scene_ids[f"{scenario_name}:{seed}"]
-    # The same stream and draws as perception.dataset.render_scene_crops: the same views.
+    # The same stream and draws as perception.keypoints.data.render_scene_crops: the same views.
     rng = np.random.default_rng(np.random.SeedSequence([seed, 7331]))
     views: list[tuple[str, int, np.ndarray | None]] = [("navcam_left", 0, None),
                                                        ("navcam_right", 0, None)]
@@ -489,6 +487,6 @@ def read_model_info(root: str | Path, obj_id: int = OBJ_ID) -> dict:
 
 def seed_ranges(images: Sequence[BopImage]) -> list[list[int]]:
     """The fetchbench scene seeds of these images as [start, stop) ranges ([] if none)."""
-    from perception.dataset import _ranges
+    from perception.shards import as_ranges
 
-    return _ranges(im.seed for im in images if im.seed is not None)
+    return as_ranges(im.seed for im in images if im.seed is not None)

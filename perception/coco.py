@@ -6,10 +6,10 @@ read back to evaluate the tube detector on them (ours, or anyone's annotated ima
     DIR/images/NAME.png              the frames (NavCam pair, wrist views, tube-free ones)
     DIR/annotations/instances.json   COCO "instances": images, annotations, categories
     DIR/dataset.json, shards/, manifest.jsonl   the resumable generation's book-keeping
-                                     (:mod:`perception.dataset`; ``"kind": "coco"``)
+                                     (:mod:`perception.keypoints.data`; ``"kind": "coco"``)
 
 The frames are those of ``fetchbench dataset detector`` for the same seeds and options
-(:func:`perception.detector_data.render_scene_frames`): the NavCam pair at its stow
+(:func:`perception.detector.data.render_scene_frames`): the NavCam pair at its stow
 pose, ``n_wrist`` wrist views and ``negatives`` frames with every tube moved away, at
 ``store_scale`` stored pixels per camera pixel (1, the default here: full resolution).
 An annotation is a tube's visible part: ``bbox`` (x, y, w, h) around its visible mask,
@@ -34,16 +34,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from perception.dataset import (
-    CAMERA_CODES,
-    INV_CAMERA_CODES,
+from perception.cameras import CAMERA_CODES, CAMERA_GROUPS, INV_CAMERA_CODES
+from perception.detector.data import FrameSet, ImageList
+from perception.shards import (
     Chunk,
     DatasetError,
     WristPoser,
     generate_shards,
     write_shard,
 )
-from perception.detector_data import CAMERA_GROUPS, FrameSet, ImageList
 from sim.errors import FetchbenchError
 
 CATEGORY = {"id": 1, "name": "sample_tube", "supercategory": "tube"}
@@ -72,7 +71,7 @@ def render_scene(scenario_name: str, seed: int, renderer, *, out: str,
                  cameras: str = "all", store_scale: float = 1.0) -> list[dict]:
     """Renders one scene's frames into ``out/images/`` and returns one record per frame
     with its COCO image and annotation entries (ids are given when the file is written)."""
-    from perception.detector_data import render_scene_frames
+    from perception.detector.data import render_scene_frames
 
     frames = render_scene_frames(scenario_name, seed, renderer, wrist_poser=wrist_poser,
                                  n_wrist=n_wrist, negatives=negatives, cameras=cameras,
@@ -250,9 +249,9 @@ def _category_id(categories: list[dict], category, path: Path) -> int:
 
 def seed_ranges(frames: FrameSet) -> list[list[int]]:
     """The fetchbench scene seeds of a file's images as [start, stop) ranges ([] if none)."""
-    from perception.dataset import _ranges
+    from perception.shards import as_ranges
 
-    return _ranges(int(s) for s in frames.arrays["seed"] if s >= 0)
+    return as_ranges(int(s) for s in frames.arrays["seed"] if s >= 0)
 
 
 __all__ = ["export", "load_frames", "write_annotations", "CocoError", "DatasetError"]

@@ -30,9 +30,10 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from perception.crops import make_crop
-from perception.detector import SCORE_THRESHOLD, Detection, TubeDetector, box_iou
+from perception.defaults import DETECTOR_THRESHOLD
+from perception.detector.model import Detection, TubeDetector, box_iou
 from perception.estimate import Observation, TubeEstimate
-from perception.keypoints import KeypointModel
+from perception.keypoints.model import KeypointModel
 from perception.pose import solve_pnp, solve_stereo
 from perception.uncertainty import (
     Calibration,
@@ -133,7 +134,7 @@ class TwoStageConfig:
 
     detector_weights: str = ""
     keypoint_weights: str = ""
-    detector_threshold: float = SCORE_THRESHOLD
+    detector_threshold: float = DETECTOR_THRESHOLD
     stereo: bool = True
     min_pose_confidence: float = 0.0
     calibrated: bool = True
@@ -195,8 +196,8 @@ class TwoStageEstimator:
 
     @classmethod
     def from_config(cls, config: TwoStageConfig = TwoStageConfig()) -> TwoStageEstimator:
-        from perception.detector import DEFAULT_WEIGHTS as DET
-        from perception.keypoints import DEFAULT_WEIGHTS as KP
+        from perception.defaults import DETECTOR_WEIGHTS as DET
+        from perception.defaults import KEYPOINT_WEIGHTS as KP
 
         det = TubeDetector.load(Path(config.detector_weights or DET))
         kp_path = Path(config.keypoint_weights or KP)

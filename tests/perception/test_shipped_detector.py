@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from perception.detector import DEFAULT_WEIGHTS, TubeDetector
-from perception.detector_eval import match
+from perception.defaults import DETECTOR_WEIGHTS
+from perception.detector.evaluate import match
+from perception.detector.model import TubeDetector
 
 # Held-out recall at the default threshold is ~0.97 (docs/detector.md); 0.85 leaves room for
 # a few scenes' noise and still fails on a broken or untrained model (~0).
@@ -17,7 +18,7 @@ FP_PER_ROCK_FRAME_MAX = 0.5
 @pytest.fixture(scope="module")
 def frames(renderer):
     from fetch_tasks.views import wrist_look_qs
-    from perception.detector_data import render_scene_frames
+    from perception.detector.data import render_scene_frames
 
     recs = []
     for scenario, seed in (("nominal", 990001), ("nominal", 990002), ("multi_tube", 990003),
@@ -29,7 +30,7 @@ def frames(renderer):
 
 
 def test_default_weights_load_and_are_small():
-    assert DEFAULT_WEIGHTS.is_file() and DEFAULT_WEIGHTS.stat().st_size < 5e6
+    assert DETECTOR_WEIGHTS.is_file() and DETECTOR_WEIGHTS.stat().st_size < 5e6
     det = TubeDetector.load()
     assert det.config.input_size % 32 == 0
 

@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-from perception.encodings import channels_per_keypoint, check_representation
+from perception.keypoints.encodings import channels_per_keypoint, check_representation
 from sim.tube import SCHEMES, TubeGeometry
 
 INPUT_SIZE = 128
@@ -120,7 +120,3 @@ def _init_weights(m: nn.Module) -> None:
     elif isinstance(m, nn.BatchNorm2d):
         nn.init.normal_(m.weight, 1.0, 0.02)
         nn.init.zeros_(m.bias)
-
-
-def n_parameters(model: nn.Module) -> int:
-    return sum(p.numel() for p in model.parameters())

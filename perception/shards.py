@@ -1,20 +1,18 @@
-"""Rendered keypoint crops: generation (resumable, parallel), shards, manifest, loading.
+"""Sharded rendered datasets, the machinery both models' data share: the folder format,
+resumable parallel generation, loading, seed ranges and scene splits.
 
 A dataset folder holds::
 
-    dataset.json            what was asked for (scenarios, seeds, crop size, format)
-    shards/NAME.npz         compressed arrays of one chunk of scenes (see SHARD_ARRAYS)
-    shards/NAME.jsonl       one line per crop: scenario, seed, camera, K, T_cam_tube, ...
+    dataset.json            what was asked for (kind, scenarios, seeds, settings, format)
+    shards/NAME.npz         compressed arrays of one chunk of scenes
+    shards/NAME.jsonl       one line per record
     manifest.jsonl          all shards' lines, written when generation completes
 
 A chunk is a few consecutive seeds of one scenario; a chunk whose shard exists
 is skipped, so an interrupted generation resumes where it stopped. Shards are
 written to a temporary name and renamed, so a killed run never leaves half a
-shard behind.
-
-Crops are cut around the tube's true visible box jittered the way a detector
-errs (:func:`perception.crops.jitter_box`), from the NavCam pair at its stow
-pose and from the wrist camera at several look poses per scene.
+shard behind. What a record holds is the kind's: crops
+(:mod:`perception.keypoints.data`) or frames (:mod:`perception.detector.data`).
 """
 
 from __future__ import annotations
@@ -28,19 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
-from perception.crops import CROP_SIZE, cut, jitter_box, make_crop
 from sim.errors import FetchbenchError
-from sim.tube import SCHEMES
 
 FORMAT_VERSION = 1
 SCENES_PER_SHARD = 4
 MIN_VISIBLE_FRACTION = 0.3
+"""Tubes less visible than this are not taught (keypoint crops) or are ignored (detector)."""
 MIN_BOX_PX = 10
-CAMERA_CODES = {"navcam_left": 0, "navcam_right": 1, "wrist": 2, "other": 3}
-"""Camera names as stored in shards; ``other`` is a camera of an external data set."""
-SHARD_ARRAYS = ("rgb", "mask", "K", "A", "K_frame", "T_cam_tube", "T_world_cam",
-                "kp_paper8", "vis_paper8", "kp_axis", "vis_axis", "visible_fraction",
-                "camera", "seed", "scenario", "tube", "view", "jitter", "box")
+"""Nor are tubes whose visible box is smaller than this (full-resolution pixels)."""
 
 WristPoser = Callable[..., list]
 """``(world, rng, n) -> list of arm joint vectors`` placing the wrist camera over tubes."""
@@ -86,66 +79,6 @@ def parse_seeds(text: str) -> range:
     return range(a, b)
 
 
-# -- generation -------------------------------------------------------------------------
-def render_scene_crops(scenario_name: str, seed: int, renderer, *, wrist_poser: WristPoser | None,
-                       n_wrist: int = 4, jitters: int = 2, size: int = CROP_SIZE,
-                       min_visible: float = MIN_VISIBLE_FRACTION,
-                       jitter_boxes: bool = True) -> list[dict]:
-    """Crops of every sufficiently visible tube in the NavCam pair and ``n_wrist`` wrist views.
-
-    ``jitter_boxes=False`` cuts one crop per tube and view around its true visible box
-    (``jitter`` 0), as :func:`perception.bop.crops_from_bop` does from a BOP folder.
-    """
-    from sim.scenario import load_scenario
-    from sim.scene import build_scene
-    from sim.truth import tube_views
-
-    scenario = load_scenario(scenario_name)
-    world = build_scene(scenario, seed)
-    renderer.bind(world)
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 7331]))
-    views: list[tuple[str, int, np.ndarray | None]] = [("navcam_left", 0, None),
-                                                       ("navcam_right", 0, None)]
-    if wrist_poser is not None and n_wrist > 0:
-        for v, q in enumerate(wrist_poser(world, rng, n_wrist)):
-            views.append(("wrist", v, q))
-    records = []
-    for camera, view, q in views:
-        if q is None:
-            world.reset("stow")
-        else:
-            world.set_arm_q(q)
-        cam = world.camera_model(camera)
-        labels = renderer.segmentation(camera)
-        rgb = renderer.rgb(camera)
-        for tv_index, tv in enumerate(tube_views(world, renderer, camera, labels=labels)):
-            if tv.bbox_xyxy is None or tv.visible_fraction < min_visible:
-                continue
-            x0, y0, x1, y1 = tv.bbox_xyxy
-            if max(x1 - x0, y1 - y0) < MIN_BOX_PX:
-                continue
-            T_cam_tube = cam.T_cam_world @ tv.T_world_tube_canonical
-            for j in range(jitters if jitter_boxes else 1):
-                box = jitter_box(tv.bbox_xyxy, rng) if jitter_boxes else \
-                    tuple(float(v) for v in tv.bbox_xyxy)
-                crop = make_crop(rgb, cam.K, box, size)
-                mask = cut(tv.mask.astype(np.uint8), crop.A, size, nearest=True) > 0
-                rec = {"rgb": crop.rgb, "mask": mask, "K": crop.K, "A": crop.A,
-                       "K_frame": cam.K, "T_cam_tube": T_cam_tube, "T_world_cam": cam.T_world_cam,
-                       "visible_fraction": tv.visible_fraction,
-                       "camera": CAMERA_CODES[camera], "seed": seed, "scenario": scenario_name,
-                       "tube": tv_index, "view": view, "jitter": j, "box": np.array(box)}
-                for s in SCHEMES:
-                    kp = crop.from_frame(tv.keypoints_uv[s])
-                    inside = np.isfinite(kp).all(axis=1) & (kp >= -0.5).all(axis=1) & \
-                        (kp <= size - 0.5).all(axis=1)
-                    rec[f"kp_{s}"] = kp
-                    rec[f"vis_{s}"] = tv.keypoints_visible[s] & inside
-                records.append(rec)
-    world.reset("stow")
-    return records
-
-
 def write_shard(out: Path, name: str, records: list[dict], keys: Sequence[str],
                 line: Callable[[int, dict], dict]) -> int:
     """Writes ``shards/NAME.npz`` (the arrays ``keys`` of ``records``) and ``NAME.jsonl``.
@@ -171,25 +104,6 @@ def write_shard(out: Path, name: str, records: list[dict], keys: Sequence[str],
     os.replace(tmp, shards / f"{name}.npz")
     return len(records)
 
-
-INV_CAMERA_CODES = {v: k for k, v in CAMERA_CODES.items()}
-
-
-def _crop_line(i: int, r: dict) -> dict:
-    return {
-        "scenario": r["scenario"], "seed": int(r["seed"]),
-        "camera": INV_CAMERA_CODES[int(r["camera"])], "view": int(r["view"]),
-        "tube": int(r["tube"]), "jitter": int(r["jitter"]), "K": np.round(r["K"], 4).tolist(),
-        "T_cam_tube": np.round(r["T_cam_tube"], 6).tolist(),
-        "visible_fraction": round(float(r["visible_fraction"]), 4),
-        **{f"keypoints_{s}": np.round(r[f"kp_{s}"], 3).tolist() for s in SCHEMES},
-        **{f"visible_{s}": r[f"vis_{s}"].tolist() for s in SCHEMES}}
-
-
-def _write_shard(out: Path, chunk: Chunk, records: list[dict]) -> int:
-    return write_shard(out, chunk.name, records, SHARD_ARRAYS, _crop_line)
-
-
 _WORKER: dict = {}
 
 
@@ -209,25 +123,6 @@ def _do_chunk(args) -> tuple[str, int, int]:
     for seed in chunk.seeds:
         records += render(chunk.scenario, seed, _WORKER["renderer"], **options)
     return chunk.name, write(Path(out), chunk, records), len(chunk.seeds)
-
-
-def generate(scenarios: Sequence[str], seeds: Sequence[int], out_dir: str | Path, *,
-             workers: int = 1, wrist_poser: WristPoser | None = None, n_wrist: int = 4,
-             jitters: int = 2, size: int = CROP_SIZE, progress: bool = True,
-             command: str = "") -> dict:
-    """Renders (or resumes rendering) a keypoint dataset.
-
-    Returns ``dataset.json``'s content plus ``n_crops``, the crops in the manifest.
-    """
-    meta = generate_shards(
-        "keypoints", scenarios, seeds, out_dir, render=render_scene_crops, write=_write_shard,
-        options={"wrist_poser": wrist_poser, "n_wrist": n_wrist, "jitters": jitters,
-                 "size": size},
-        settings={"crop_size": size, "n_wrist": n_wrist, "jitters": jitters},
-        hint="--scenarios, --wrist-views and --jitters", workers=workers, progress=progress,
-        command=command, unit="crops")
-    meta["n_crops"] = meta.pop("n_records")
-    return meta
 
 
 def generate_shards(kind: str, scenarios: Sequence[str], seeds: Sequence[int],
@@ -252,7 +147,7 @@ def generate_shards(kind: str, scenarios: Sequence[str], seeds: Sequence[int],
         load_scenario(name)  # fail early on a bad name, with the scenario error
     seeds = list(seeds)
     meta = {"format_version": FORMAT_VERSION, "kind": kind, "scenarios": list(scenarios),
-            "seed_ranges": _ranges(seeds), **settings, "commands": [command]}
+            "seed_ranges": as_ranges(seeds), **settings, "commands": [command]}
     meta_path = out / "dataset.json"
     if meta_path.exists():
         # Resuming, or adding seeds: everything but the seeds must agree.
@@ -265,7 +160,7 @@ def generate_shards(kind: str, scenarios: Sequence[str], seeds: Sequence[int],
                 f"{out} holds a dataset made with other options ({same}); resume or extend "
                 f"it with the same {hint}, or choose another --out")
         old_seeds = [s for a, b in old.get("seed_ranges", []) for s in range(a, b)]
-        meta["seed_ranges"] = _ranges(sorted(set(old_seeds) | set(seeds)))
+        meta["seed_ranges"] = as_ranges(sorted(set(old_seeds) | set(seeds)))
         meta["commands"] = list(dict.fromkeys([*old.get("commands", []), command]))
     out.mkdir(parents=True, exist_ok=True)
     meta_path.write_text(json.dumps(meta, indent=1))
@@ -303,7 +198,7 @@ def generate_shards(kind: str, scenarios: Sequence[str], seeds: Sequence[int],
     return {**meta, "n_records": write_manifest(out)}
 
 
-def _ranges(seeds: Iterable[int]) -> list[list[int]]:
+def as_ranges(seeds: Iterable[int]) -> list[list[int]]:
     """Sorted seeds as [start, stop) ranges."""
     out: list[list[int]] = []
     for s in sorted(set(seeds)):
@@ -314,7 +209,7 @@ def _ranges(seeds: Iterable[int]) -> list[list[int]]:
     return out
 
 
-def seed_ranges(data_dir: str | Path) -> list[list[int]]:
+def seedas_ranges(data_dir: str | Path) -> list[list[int]]:
     """The scene seeds of a dataset folder as [start, stop) ranges ([] when unknown)."""
     meta = Path(data_dir) / "dataset.json"
     return json.loads(meta.read_text()).get("seed_ranges", []) if meta.exists() else []
@@ -324,7 +219,7 @@ def training_seeds(data_dirs: str | Path | Sequence[str | Path]) -> list[list[in
     """The seeds of one or several dataset folders, merged into [start, stop) ranges: what a
     checkpoint records as ``train_seeds``, so evaluations can warn about an overlap."""
     dirs = [data_dirs] if isinstance(data_dirs, str | Path) else list(data_dirs)
-    return _ranges(s for d in dirs for a, b in seed_ranges(d) for s in range(a, b))
+    return as_ranges(s for d in dirs for a, b in seedas_ranges(d) for s in range(a, b))
 
 
 def write_manifest(out: Path) -> int:
@@ -334,31 +229,6 @@ def write_manifest(out: Path) -> int:
             lines.append(p.read_text())
     (out / "manifest.jsonl").write_text("".join(lines))
     return sum(t.count("\n") for t in lines)
-
-
-# -- loading ----------------------------------------------------------------------------
-@dataclass
-class CropSet:
-    """All crops of a dataset in memory (arrays as in :data:`SHARD_ARRAYS`)."""
-
-    arrays: dict[str, np.ndarray]
-
-    def __len__(self) -> int:
-        return len(self.arrays["rgb"])
-
-    def subset(self, idx: np.ndarray) -> CropSet:
-        return CropSet({k: v[idx] for k, v in self.arrays.items()})
-
-    def keypoints(self, scheme: str) -> tuple[np.ndarray, np.ndarray]:
-        return self.arrays[f"kp_{scheme}"], self.arrays[f"vis_{scheme}"]
-
-
-def load(data_dir: str | Path, *, scenarios: Sequence[str] | None = None) -> CropSet:
-    """Loads every complete shard; corrupt shards are skipped with a warning."""
-    cs = CropSet(load_shards(data_dir, "keypoints", SHARD_ARRAYS, "rgb"))
-    if scenarios:
-        cs = cs.subset(np.isin(cs.arrays["scenario"], list(scenarios)))
-    return cs
 
 
 def load_shards(data_dir: str | Path, kind: str, keys: Sequence[str],
@@ -400,12 +270,15 @@ def load_shards(data_dir: str | Path, kind: str, keys: Sequence[str],
     return {k: np.concatenate(v) for k, v in parts.items()}
 
 
-def split_by_scene(crops: CropSet, val_fraction: float = 0.1,
+def split_by_scene(records, val_fraction: float = 0.1,
                    seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Train / validation indices with whole scenes on one side (no leakage between views)."""
+    """Train / validation indices with whole scenes on one side (no leakage between views).
+
+    ``records``: a loaded data set (crops or frames) with ``scenario`` and ``seed`` arrays.
+    """
     if val_fraction <= 0:
-        return np.arange(len(crops)), np.zeros(0, int)
-    keys = np.char.add(crops.arrays["scenario"], crops.arrays["seed"].astype(str))
+        return np.arange(len(records)), np.zeros(0, int)
+    keys = np.char.add(records.arrays["scenario"], records.arrays["seed"].astype(str))
     uniq = np.unique(keys)
     rng = np.random.default_rng(seed)
     val_keys = set(rng.choice(uniq, size=max(1, int(round(len(uniq) * val_fraction))),
