@@ -16,10 +16,10 @@ What goes wrong stays contained:
 - Ctrl-C, and SIGTERM inside :func:`sigterm_as_interrupt`, raise
   :class:`RunInterrupted` carrying the finished records (workers ignore both
   signals; the parent stops them, and a worker dies with its parent), and a
-  worker that dies stops the run with a :class:`~sim.errors.FetchbenchError`;
+  worker that dies stops the run with a :class:`RunIncompleteError`;
   finished lines stay on disk in both cases;
 - a file that cannot be written (full disk, read-only folder) stops the run
-  with a :class:`~sim.errors.FetchbenchError` naming it; ``config.json`` and the
+  with a :class:`RunIncompleteError` naming it; ``config.json`` and the
   summaries are replaced atomically, and the results stream loses at most its
   last line;
 - ``run_episodes(..., finished=...)`` resumes: it keeps records read back with
@@ -61,7 +61,7 @@ import numpy as np
 from tqdm import tqdm
 
 from fetch_tasks.episode import EstimatorConfig, Outcome, run_episode
-from sim.errors import FetchbenchError, RenderError
+from sim.errors import FetchbenchError, OutDirError, RenderError, ResumeError
 from sim.scenario import Scenario
 
 
@@ -116,14 +116,17 @@ class RunPlan:
         """Reads ``out_dir/config.json``.
 
         Raises:
-            FetchbenchError: no such folder or file, or it is damaged or too old.
+            ResumeError: no such folder (reason ``"not_a_folder"``) or file
+                (``"no_config"``), or it is damaged or too old (``"damaged"``).
         """
         path = out_dir / "config.json"
         if not out_dir.is_dir():
-            raise FetchbenchError(f"nothing to resume: {out_dir} is not a folder")
+            raise ResumeError(f"nothing to resume: {out_dir} is not a folder", path=out_dir,
+                              reason="not_a_folder")
         if not path.is_file():
-            raise FetchbenchError(f"cannot resume {out_dir}: it has no config.json, so it was "
-                                  "not written by `fetchbench run`; start a new run instead")
+            raise ResumeError(f"cannot resume {out_dir}: it has no config.json, so it was "
+                              "not written by `fetchbench run`; start a new run instead",
+                              path=out_dir, reason="no_config")
         try:
             config = json.loads(path.read_text(encoding="utf-8"))
             # Runs from before the ground option planned on the exact ground.
@@ -133,9 +136,9 @@ class RunPlan:
                        int(config["first_seed"]), int(config.get("workers", 1)))
         except (ValueError, KeyError, TypeError) as exc:  # pydantic's error is a ValueError
             reason = f"missing key {exc}" if isinstance(exc, KeyError) else type(exc).__name__
-            raise FetchbenchError(
+            raise ResumeError(
                 f"cannot resume {out_dir}: {path} is damaged or from an older fetchbench "
-                f"({reason}); start a new run (--out elsewhere, or --force)") from None
+                f"({reason}); start a new run", path=out_dir, reason="damaged") from None
 
 
 def wilson_interval(successes: int, n: int) -> tuple[float, float]:
@@ -158,6 +161,24 @@ class Terminated(KeyboardInterrupt):  # noqa: N818 (it is a KeyboardInterrupt)
     """SIGTERM arrived inside :func:`sigterm_as_interrupt`; handled as Ctrl-C is."""
 
     signum = signal.SIGTERM
+
+
+class RunIncompleteError(FetchbenchError):
+    """:func:`run_episodes` stopped before writing everything; what finished is on disk in
+    ``out_dir/results.jsonl``, and resuming the run there finishes it.
+
+    Attributes:
+        out_dir: the run's folder.
+        episodes_left: some episodes did not run (False: every episode finished and what
+            is missing is the files written after them).
+        worker_died: a worker process died; with one worker, the episode that kills it
+            shows in the parent.
+    """
+
+    def __init__(self, message: str, *, out_dir: Path | None = None,
+                 episodes_left: bool = True, worker_died: bool = False) -> None:
+        super().__init__(message)
+        self.out_dir, self.episodes_left, self.worker_died = out_dir, episodes_left, worker_died
 
 
 class RunInterrupted(KeyboardInterrupt):  # noqa: N818 (it is a KeyboardInterrupt)
@@ -442,7 +463,7 @@ def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
         RunInterrupted: Ctrl-C (or SIGTERM in :func:`sigterm_as_interrupt`); carries the
             finished records.
         RenderError: the renderer cannot start (the run stops at once).
-        FetchbenchError: a worker process died, or ``results.jsonl`` cannot be written
+        RunIncompleteError: a worker process died, or ``results.jsonl`` cannot be written
             (a full disk: what is on disk resumes).
     """
     results_path = out_dir / "results.jsonl"
@@ -469,10 +490,10 @@ def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
                 try:
                     _write_all(f, (strict_json(rec) + "\n").encode())
                 except OSError as exc:
-                    raise FetchbenchError(
+                    raise RunIncompleteError(
                         f"cannot write {results_path}: {exc.strerror or exc}; the "
-                        f"{len(records)} episodes finished before are kept there: once "
-                        f"fixed, `fetchbench run --resume {out_dir}` runs the rest") from None
+                        f"{len(records)} episodes finished before are kept there",
+                        out_dir=out_dir) from None
                 records[i] = rec
                 if on_record is not None:
                     on_record(i, rec)
@@ -493,8 +514,8 @@ def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
     try:
         _write_atomic(results_path, ordered)  # in episode order; the streamed file stays
     except FetchbenchError as exc:
-        raise FetchbenchError(f"{exc}; every episode finished and is kept there: once fixed, "
-                              f"`fetchbench run --resume {out_dir}` writes the rest") from None
+        raise RunIncompleteError(f"{exc}; every episode finished and is kept there",
+                                 out_dir=out_dir, episodes_left=False) from None
     return ordered
 
 
@@ -513,11 +534,10 @@ def _run_pool(specs: list[EpisodeSpec], todo: list[int], workers: int,
     except BrokenProcessPool:
         _stop_pool(pool)
         unfinished = len(todo) - n_done
-        raise FetchbenchError(
+        raise RunIncompleteError(
             f"a worker process died (killed, out of memory or crashed inside MuJoCo); "
             f"{unfinished} episodes did not finish. The finished ones are kept in "
-            f"{out_dir}/results.jsonl: run `fetchbench run --resume {out_dir}` to run the "
-            "rest (with --workers 1 to see which episode crashes)") from None
+            f"{out_dir}/results.jsonl", out_dir=out_dir, worker_died=True) from None
     except BaseException:
         _stop_pool(pool)
         raise
@@ -645,22 +665,25 @@ def lock_out_dir(out_dir: Path) -> IO:
     while a second still holds the old one.
 
     Raises:
-        FetchbenchError: another process holds the folder, or it cannot be written.
+        OutDirError: another process holds the folder (reason ``"in_use"``), or it
+            cannot be written (``"cannot_write"``).
     """
     path = out_dir / LOCK_NAME
     try:
         f = open(path, "a")  # noqa: SIM115 (held open for the run's lifetime)
     except OSError as exc:
-        raise FetchbenchError(f"cannot write to {out_dir}: {exc.strerror or exc}") from None
+        raise OutDirError(f"cannot write to {out_dir}: {exc.strerror or exc}", path=out_dir,
+                          reason="cannot_write", detail=exc.strerror or str(exc)) from None
     try:
         fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError as exc:
         f.close()
         if exc.errno in (errno.EAGAIN, errno.EACCES):
-            raise FetchbenchError(
+            raise OutDirError(
                 f"{out_dir} is in use by another `fetchbench run` (it holds {path}); wait "
-                "for that run to end, or choose another --out") from None
-        raise FetchbenchError(f"cannot lock {path}: {exc.strerror or exc}") from None
+                "for that run to end", path=out_dir, reason="in_use") from None
+        raise OutDirError(f"cannot lock {path}: {exc.strerror or exc}", path=out_dir,
+                          reason="cannot_write", detail=exc.strerror or str(exc)) from None
     return f
 
 
@@ -678,34 +701,30 @@ def describe_out_dir(out_dir: Path) -> str:
     return f"{out_dir} holds no results but is not empty ({', '.join(shown)}{more})"
 
 
-def prepare_out_dir(out_dir: Path, force: bool, *, resumable: bool = False) -> IO:
+def prepare_out_dir(out_dir: Path, force: bool) -> IO:
     """Creates and locks ``out_dir`` (:func:`lock_out_dir`); refuses a non-empty one
     unless ``force``, which deletes the results of the run there.
-
-    Args:
-        resumable: the command has ``--resume DIR``; the refusal mentions it.
 
     Returns:
         The lock: keep it open for the run's lifetime.
 
     Raises:
-        FetchbenchError: not a folder, cannot be created, in use, or not empty.
+        OutDirError: not a folder (reason ``"not_a_folder"``), cannot be created
+            (``"cannot_create"``), in use (``"in_use"``) or not empty (``"not_empty"``).
     """
     if out_dir.exists() and not out_dir.is_dir():
-        raise FetchbenchError(f"{out_dir} exists and is not a folder")
+        raise OutDirError(f"{out_dir} exists and is not a folder", path=out_dir,
+                          reason="not_a_folder")
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise FetchbenchError(f"cannot create --out {out_dir}: {exc.strerror or exc}") \
-            from None
+        raise OutDirError(f"cannot create {out_dir}: {exc.strerror or exc}", path=out_dir,
+                          reason="cannot_create", detail=exc.strerror or str(exc)) from None
     lock = lock_out_dir(out_dir)
     try:
         if any(p.name != LOCK_NAME for p in out_dir.iterdir()):
             if not force:
-                resume = (f"; if a run there was killed or interrupted, `--resume {out_dir}` "
-                          "finishes it") if resumable else ""
-                raise FetchbenchError(f"{describe_out_dir(out_dir)}; choose another --out or "
-                                      f"pass --force to replace its results{resume}")
+                raise OutDirError(describe_out_dir(out_dir), path=out_dir, reason="not_empty")
             for name in ("results.jsonl", ORPHANS_NAME, "summary.json", "summary.md"):
                 (out_dir / name).unlink(missing_ok=True)
     except BaseException:

@@ -87,6 +87,21 @@ class BopError(FetchbenchError):
     """A folder is not (or not enough of) a BOP data set."""
 
 
+class BopSplitError(BopError):
+    """A BOP folder has no split of the name asked for.
+
+    Attributes:
+        root: the BOP folder.
+        split: the split asked for.
+        folders: the folders ``root`` holds (its splits among them).
+    """
+
+    def __init__(self, message: str, *, root=None, split: str = "",
+                 folders: tuple[str, ...] = ()) -> None:
+        super().__init__(message)
+        self.root, self.split, self.folders = root, split, tuple(folders)
+
+
 # -- the model ---------------------------------------------------------------------------
 def model_ply(geometry: TubeGeometry, n_theta: int = 48) -> str:
     """The tube's closed mesh as an ASCII PLY in millimetres with vertex normals."""
@@ -330,8 +345,8 @@ def export(scenarios: Sequence[str], seeds: Sequence[int], out_dir: str | Path, 
         options={"out": str(out), "split": split, "wrist_poser": wrist_poser,
                  "n_wrist": n_wrist, "cameras": cameras},
         settings={"split": split, "n_wrist": n_wrist, "cameras": cameras},
-        hint="--scenarios, --split, --wrist-views and --cameras", workers=workers,
-        progress=progress, command=command, unit="images", prepare=_assign_scene_ids)
+        workers=workers, progress=progress, command=command, unit="images",
+        prepare=_assign_scene_ids)
     write_models(out, geometries.pop())
     _write_targets(out)
     meta["n_images"] = meta.pop("n_records")
@@ -438,8 +453,9 @@ def read_split(root: str | Path, split: str = "test") -> list[BopImage]:
     if not d.is_dir():
         found = sorted(p.name for p in Path(root).iterdir() if p.is_dir()) \
             if Path(root).is_dir() else []
-        raise BopError(f"{root} has no split {split!r} (folders: {', '.join(found) or 'none'}); "
-                       "pass --split")
+        raise BopSplitError(f"{root} has no split {split!r} (folders: "
+                            f"{', '.join(found) or 'none'})", root=root, split=split,
+                            folders=tuple(found))
     scene_dirs = sorted(p for p in d.iterdir() if p.is_dir() and p.name.isdigit())
     if not scene_dirs:
         raise BopError(f"{d} holds no scene folders (000000, ...)")

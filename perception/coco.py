@@ -55,6 +55,34 @@ class CocoError(FetchbenchError):
     """A COCO file or its images cannot be used."""
 
 
+class CocoImageError(CocoError):
+    """An image a COCO file names is missing or unreadable.
+
+    Attributes:
+        path: the image file looked for.
+        images_dir: the folder the file's image names were taken relative to.
+    """
+
+    def __init__(self, message: str, *, path=None, images_dir=None) -> None:
+        super().__init__(message)
+        self.path, self.images_dir = path, images_dir
+
+
+class CocoCategoryError(CocoError):
+    """A COCO file has no tube category of the name asked for, or several and none asked.
+
+    Attributes:
+        path: the annotations file.
+        category: the category asked for (None: none was).
+        names: the file's category names.
+    """
+
+    def __init__(self, message: str, *, path=None, category=None,
+                 names: tuple = ()) -> None:
+        super().__init__(message)
+        self.path, self.category, self.names = path, category, tuple(names)
+
+
 def image_name(scenario: str, seed: int, camera: str, view: int, negative: bool) -> str:
     return f"{scenario}-{seed:07d}-{camera}-{view}{'-empty' if negative else ''}.png"
 
@@ -154,7 +182,6 @@ def export(scenarios: Sequence[str], seeds: Sequence[int], out_dir: str | Path, 
                  "negatives": negatives, "cameras": cameras, "store_scale": store_scale},
         settings={"n_wrist": n_wrist, "negatives": negatives, "cameras": cameras,
                   "store_scale": store_scale},
-        hint="--scenarios, --wrist-views, --negatives, --cameras and --store-scale",
         workers=workers, progress=progress, command=command, unit="frames")
     coco = write_annotations(out)
     meta.pop("n_records")
@@ -205,8 +232,8 @@ def load_frames(annotations: str | Path, images_dir: str | Path, *,
         p = root / im["file_name"]
         bgr = cv2.imread(str(p), cv2.IMREAD_COLOR)
         if bgr is None:
-            raise CocoError(f"{p}: missing or not an image (--images is the folder the "
-                            "file names are relative to)")
+            raise CocoImageError(f"{p}: missing or not an image (the file names are "
+                                 f"relative to {root})", path=p, images_dir=root)
         images.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
         fb = im.get("fetchbench", {})
         if fb:
@@ -238,12 +265,14 @@ def _category_id(categories: list[dict], category, path: Path) -> int:
             return names[CATEGORY["name"]]
         if len(categories) == 1:
             return categories[0]["id"]
-        raise CocoError(f"{path} has {len(categories)} categories "
-                        f"({', '.join(map(str, names))}); name the tubes' with --category")
+        raise CocoCategoryError(f"{path} has {len(categories)} categories "
+                                f"({', '.join(map(str, names))}); name the tubes' one",
+                                path=path, names=tuple(names))
     if isinstance(category, str) and not category.isdigit():
         if category not in names:
-            raise CocoError(f"{path} has no category {category!r} "
-                            f"({', '.join(map(str, names))})")
+            raise CocoCategoryError(f"{path} has no category {category!r} "
+                                    f"({', '.join(map(str, names))})", path=path,
+                                    category=category, names=tuple(names))
         return names[category]
     return int(category)
 

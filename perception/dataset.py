@@ -50,6 +50,38 @@ class DatasetError(FetchbenchError):
     """A dataset folder is missing, incomplete or corrupt."""
 
 
+class DatasetOptionsError(DatasetError):
+    """A dataset folder was made with other settings than a generation asks for.
+
+    Attributes:
+        path: the folder.
+        found: its settings (``dataset.json``'s, with the defaults of older formats).
+        asked: the same keys, as asked for now.
+    """
+
+    def __init__(self, message: str, *, path=None, found=None, asked=None) -> None:
+        super().__init__(message)
+        self.path, self.found, self.asked = path, dict(found or {}), dict(asked or {})
+
+    @property
+    def differing(self) -> list[str]:
+        """The settings that differ, in ``found``'s order."""
+        return [k for k in self.found if self.found[k] != self.asked.get(k)]
+
+
+class NoDatasetError(DatasetError):
+    """A folder is not a dataset at all (it has no ``dataset.json``).
+
+    Attributes:
+        path: the folder.
+        kind: the kind of dataset asked for (``"keypoints"``, ``"detector"``, ...).
+    """
+
+    def __init__(self, message: str, *, path=None, kind: str = "") -> None:
+        super().__init__(message)
+        self.path, self.kind = path, kind
+
+
 @dataclass(frozen=True)
 class Chunk:
     scenario: str
@@ -224,8 +256,7 @@ def generate(scenarios: Sequence[str], seeds: Sequence[int], out_dir: str | Path
         options={"wrist_poser": wrist_poser, "n_wrist": n_wrist, "jitters": jitters,
                  "size": size},
         settings={"crop_size": size, "n_wrist": n_wrist, "jitters": jitters},
-        hint="--scenarios, --wrist-views and --jitters", workers=workers, progress=progress,
-        command=command, unit="crops")
+        workers=workers, progress=progress, command=command, unit="crops")
     meta["n_crops"] = meta.pop("n_records")
     return meta
 
@@ -233,14 +264,14 @@ def generate(scenarios: Sequence[str], seeds: Sequence[int], out_dir: str | Path
 def generate_shards(kind: str, scenarios: Sequence[str], seeds: Sequence[int],
                     out_dir: str | Path, *, render: Callable[..., list[dict]],
                     write: Callable[[Path, Chunk, list[dict]], int], options: dict,
-                    settings: dict, hint: str, workers: int = 1, progress: bool = True,
+                    settings: dict, workers: int = 1, progress: bool = True,
                     command: str = "", unit: str = "records",
                     prepare: Callable[[Path, list[Chunk]], dict] | None = None) -> dict:
     """Renders (or resumes) a sharded dataset: ``render(scenario, seed, renderer, **options)``
     gives one scene's records, ``write`` stores one chunk's.
 
     ``settings`` go to ``dataset.json`` and must agree when resuming or adding
-    seeds (``hint`` names the options that set them). ``prepare(out, chunks)``, when
+    seeds (:class:`DatasetOptionsError` otherwise). ``prepare(out, chunks)``, when
     given, runs once the folder is accepted and before any rendering, with every chunk
     of the request; what it returns joins ``options``. Returns ``dataset.json``'s
     content plus ``n_records``, the records in the manifest.
@@ -260,10 +291,12 @@ def generate_shards(kind: str, scenarios: Sequence[str], seeds: Sequence[int],
         keys = ("kind", "scenarios", *settings)
         defaults = {"kind": kind, "cameras": "all", "store_scale": 0.0}
         same = {k: old.get(k, defaults.get(k)) for k in keys}
-        if same != {k: meta[k] for k in keys}:
-            raise DatasetError(
+        asked = {k: meta[k] for k in keys}
+        if same != asked:
+            differing = [k for k in keys if same[k] != asked[k]]
+            raise DatasetOptionsError(
                 f"{out} holds a dataset made with other options ({same}); resume or extend "
-                f"it with the same {hint}, or choose another --out")
+                f"it with the same {', '.join(differing)}", path=out, found=same, asked=asked)
         old_seeds = [s for a, b in old.get("seed_ranges", []) for s in range(a, b)]
         meta["seed_ranges"] = _ranges(sorted(set(old_seeds) | set(seeds)))
         meta["commands"] = list(dict.fromkeys([*old.get("commands", []), command]))
@@ -372,8 +405,8 @@ def load_shards(data_dir: str | Path, kind: str, keys: Sequence[str],
     d = Path(data_dir)
     meta = d / "dataset.json"
     if not meta.exists():
-        raise DatasetError(f"{d} is not a {kind} dataset (no dataset.json); make one with "
-                           f"`fetchbench dataset {kind} --out {d}`")
+        raise NoDatasetError(f"{d} is not a {kind} dataset (no dataset.json)", path=d,
+                             kind=kind)
     try:
         found = json.loads(meta.read_text()).get("kind", "keypoints")
     except (json.JSONDecodeError, AttributeError) as exc:

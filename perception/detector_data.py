@@ -163,7 +163,6 @@ def generate(scenarios, seeds, out_dir: str | Path, *, workers: int = 1,
                  "cameras": cameras, "store_scale": store_scale},
         settings={"store_size": list(STORE_SIZE), "n_wrist": n_wrist, "negatives": negatives,
                   "cameras": cameras, "store_scale": store_scale},
-        hint="--scenarios, --wrist-views, --negatives, --cameras and --store-scale",
         workers=workers, progress=progress, command=command, unit="frames")
     meta["n_frames"] = meta.pop("n_records")
     return meta

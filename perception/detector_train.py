@@ -45,6 +45,7 @@ from perception.detector import (
 from perception.detector_data import FrameSet, load
 from perception.train import _atomic_save, start_run
 from perception.unet import n_parameters
+from sim.errors import ParameterError, ResumeError
 
 ASSIGN_IOU = 0.3
 IGNORE_IOU = 0.5
@@ -335,8 +336,10 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
         # Frames stored at another scale than the network's would teach the wrong sizes.
         same = np.abs(frames.arrays["scale"] / options.frame_scale - 1) < 0.01
         if not same.any():
-            raise ValueError(f"no frame of {data_dir} is stored at scale "
-                             f"{options.frame_scale}; render with --store-scale")
+            raise ParameterError(f"no frame of {data_dir} is stored at scale "
+                                 f"{options.frame_scale}", key="frame_scale",
+                                 value=options.frame_scale,
+                                 allowed=tuple(sorted(set(frames.arrays["scale"].tolist()))))
         if progress and not same.all():
             tqdm.write(f"using {int(same.sum())} of {len(frames)} frames: the others are "
                        f"stored at another scale than --frame-scale {options.frame_scale}")
@@ -357,8 +360,9 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
     if resume and resume_path.exists():
         state = torch.load(resume_path, map_location="cpu", weights_only=True)
         if _fixed(state.get("options", {})) != _fixed(asdict(options)):
-            raise ValueError(f"{resume_path} was trained with other options "
-                             f"({state.get('options')}); drop --resume or change --out")
+            raise ResumeError(f"{resume_path} was trained with other options "
+                              f"({state.get('options')})", path=resume_path,
+                              reason="other_options")
         anchors = np.array(state["config"]["anchors"])
     else:
         anchors = training_anchors(frames, train_idx, S)

@@ -29,6 +29,19 @@ class WeightsError(FetchbenchError):
     """A weights file is missing, unreadable or of the wrong kind."""
 
 
+class WeightsNotFoundError(WeightsError):
+    """A weights file does not exist.
+
+    Attributes:
+        path: the file.
+        what: which model's weights (``"keypoint"``, ``"detector"``).
+    """
+
+    def __init__(self, message: str, *, path=None, what: str = "") -> None:
+        super().__init__(message)
+        self.path, self.what = path, what
+
+
 @dataclass(frozen=True)
 class KeypointPrediction:
     """Decoded output for one crop.
@@ -53,8 +66,8 @@ def load_checkpoint(path: str | Path, fmt: str = CHECKPOINT_FORMAT, what: str = 
 
     p = Path(path)
     if not p.is_file():
-        raise WeightsError(f"{what} weights {p} not found; train them with "
-                           f"{train_command} or omit --weights for the shipped ones")
+        raise WeightsNotFoundError(f"{what} weights {p} not found; train them with "
+                                   f"{train_command}", path=p, what=what)
     if p.stat().st_size == 0:  # an interrupted copy or save
         raise WeightsError(f"{p} is not a readable fetchbench {what} checkpoint (the file is "
                            "empty)")

@@ -28,6 +28,7 @@ from perception.dataset import CropSet, load, split_by_scene, training_seeds
 from perception.encodings import decode, encode_batch
 from perception.keypoints import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
 from perception.unet import KeypointUNet, UNetConfig, n_parameters
+from sim.errors import ResumeError
 
 MAP_LOSS_WEIGHT = {"heatmap": 1000.0, "color": 10.0, "masked_color": 10.0}
 JITTER_SIZE = 153
@@ -224,8 +225,9 @@ def train(data_dir: str | Path | list[str | Path], out: str | Path, options: Tra
     if resume and resume_path.exists():
         state = torch.load(resume_path, map_location="cpu", weights_only=True)
         if state.get("config") != config.to_json():
-            raise ValueError(f"{resume_path} was trained with {state.get('config')}, "
-                             f"not {config.to_json()}; drop --resume or change --out")
+            raise ResumeError(f"{resume_path} was trained with {state.get('config')}, "
+                              f"not {config.to_json()}", path=resume_path,
+                              reason="other_options")
         net.load_state_dict(state["state_dict"])
         opt.load_state_dict(state["optimizer"])
         history = list(state["history"])

@@ -40,6 +40,7 @@ from perception.uncertainty import (
     ray_covariance,
 )
 from sim.camera import CameraModel
+from sim.errors import ParameterError
 
 NAVCAMS = ("navcam_left", "navcam_right")
 STEREO_MAX_DY_PX = 16.0
@@ -140,11 +141,13 @@ class TwoStageConfig:
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.detector_threshold <= 1.0:
-            raise ValueError(f"detector_threshold must be in [0, 1], got "
-                             f"{self.detector_threshold}")
+            raise ParameterError(f"detector_threshold must be in [0, 1], got "
+                                 f"{self.detector_threshold}", key="detector_threshold",
+                                 value=self.detector_threshold, allowed=(0.0, 1.0))
         if not 0.0 <= self.min_pose_confidence <= 1.0:
-            raise ValueError(f"min_pose_confidence must be in [0, 1], got "
-                             f"{self.min_pose_confidence}")
+            raise ParameterError(f"min_pose_confidence must be in [0, 1], got "
+                                 f"{self.min_pose_confidence}", key="min_pose_confidence",
+                                 value=self.min_pose_confidence, allowed=(0.0, 1.0))
 
 
 @dataclass

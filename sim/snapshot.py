@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from sim.camera import CameraModel
-from sim.errors import FetchbenchError
+from sim.errors import FetchbenchError, OutDirError
 from sim.render import Renderer
 from sim.rover import CAMERAS
 from sim.scene import LABEL_ROCK, LABEL_ROVER, LABEL_TERRAIN, LABEL_TUBE0, World
@@ -83,12 +83,14 @@ def check_out_dir(out_dir: str | Path, force: bool) -> None:
     ``force`` lets a new snapshot replace an old one; it never deletes anything else.
 
     Raises:
-        FetchbenchError: ``out_dir`` is not a folder, or holds files and ``force`` is
-            False, or holds anything but a snapshot's own files.
+        OutDirError: ``out_dir`` is not a folder (reason ``"not_a_folder"``), or holds
+            files and ``force`` is False (``"not_empty"``), or holds anything but a
+            snapshot's own files (``"foreign"``, with their names in ``entries``).
     """
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
-        raise FetchbenchError(f"{out_dir} exists and is not a folder")
+        raise OutDirError(f"{out_dir} exists and is not a folder", path=out_dir,
+                          reason="not_a_folder")
     if not out_dir.is_dir() or not any(out_dir.iterdir()):
         return
     where = out_dir.resolve()
@@ -96,13 +98,11 @@ def check_out_dir(out_dir: str | Path, force: bool) -> None:
     if foreign:
         named = ", ".join(repr(n[:60]) for n in foreign[:2])
         more = f" and {len(foreign) - 2} more" if len(foreign) > 2 else ""
-        raise FetchbenchError(
-            f"{where} is not empty and holds entries fetchbench did not write ({named}{more}); "
-            "--force replaces only an earlier snapshot's own files and never deletes "
-            "anything else: choose another --out or move those entries away")
+        raise OutDirError(
+            f"{where} is not empty and holds entries fetchbench did not write ({named}{more})",
+            path=where, reason="foreign", entries=tuple(foreign))
     if not force:
-        raise FetchbenchError(f"{where} is not empty; choose another --out or pass --force "
-                              "to overwrite it")
+        raise OutDirError(f"{where} is not empty", path=where, reason="not_empty")
 
 
 def write_snapshot(world: World, renderer: Renderer, out_dir: str | Path, *,
@@ -115,7 +115,7 @@ def write_snapshot(world: World, renderer: Renderer, out_dir: str | Path, *,
     holding anything else is refused (see :func:`check_out_dir`).
 
     Raises:
-        FetchbenchError: ``out_dir`` holds files and ``force`` is False, or holds
+        OutDirError: ``out_dir`` holds files and ``force`` is False, or holds
             files a snapshot does not write.
     """
     out_dir = Path(out_dir)

@@ -23,7 +23,8 @@ from hypothesis import strategies as st
 
 import fetch_tasks.plots
 import fetch_tasks.runner as runner_mod
-from fetch_tasks.cli import MAX_EPISODES, build_parser, main
+from fetch_tasks.cli import build_parser, main
+from fetch_tasks.cli._common import MAX_EPISODES
 from fetch_tasks.episode import Outcome
 
 RUN = ["run", "--estimator", "oracle", "--scenario", "nominal", "--workers", "1"]

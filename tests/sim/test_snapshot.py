@@ -8,7 +8,7 @@ import os
 import pytest
 
 import sim
-from sim.errors import FetchbenchError
+from sim.errors import FetchbenchError, OutDirError
 from sim.snapshot import snapshot_files, write_snapshot
 
 TINY = """base: nominal
@@ -37,8 +37,9 @@ def test_force_replaces_an_earlier_snapshot_in_place_even_in_the_working_folder(
     out = tmp_path / "snap"
     write_snapshot(world, renderer, out)
     assert sorted(p.name for p in out.iterdir()) == sorted(snapshot_files())
-    with pytest.raises(FetchbenchError, match="not empty.*--force"):
+    with pytest.raises(OutDirError, match="not empty") as refused:
         write_snapshot(world, renderer, out)
+    assert refused.value.reason == "not_empty" and refused.value.path == out.resolve()
     (out / "truth.json").write_text("old")
     inode = out.stat().st_ino
     monkeypatch.chdir(out)  # `fetchbench render --out . --force`

@@ -1,14 +1,12 @@
-"""The ``fetchbench`` command line: parses arguments and calls library code.
+"""``fetchbench run``: pickup episodes over scenarios, their results, summary and plots.
 
-Every sub-command has ``--help``. Expected failures (bad scenario, busy
-output folder, no renderer) print one paragraph and exit with status 2;
-anything else is a bug and keeps its traceback.
+Also finishes a killed or interrupted run (``--resume DIR``), draws a comparison with
+another run (``--compare DIR``) and merges the episodes' rerun recordings (``--rerun``).
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 import time
@@ -16,140 +14,26 @@ from collections import Counter
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-from sim.seeds import REPORT_SEED  # noqa: E402 (after MUJOCO_GL: sim imports mujoco)
+from fetch_tasks.cli._common import (
+    MAX_EPISODES,
+    default_workers,
+    episode_count,
+    oracle_noise,
+    positive_int,
+    seed,
+)
+from fetch_tasks.cli.errors import CommandError
+from sim.errors import FetchbenchError, ResumeError
+from sim.seeds import REPORT_SEED
 
 if TYPE_CHECKING:
     from fetch_tasks.runner import RunPlan
-
-
-def _add_render(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "render", help="render the three camera views of a scene with depth, segmentation "
-        "and truth.json",
-        description="Builds one scene from a scenario and a seed and writes navcam_left.png, "
-        "navcam_right.png, wrist.png (arm at its home pose), montage.png, the depth "
-        "(*_depth.npy in metres, *_depth.png preview) and segmentation (*_seg.png, uint16 "
-        "labels) of each camera, overlays of the truth (*_truth.png) and truth.json "
-        "(format: docs/truth_format.md).")
-    p.add_argument("--scenario", default="nominal",
-                   help="shipped scenario name or path to a .yaml file (default: nominal)")
-    p.add_argument("--seed", type=_seed, default=0, help="scene seed (default: 0)")
-    p.add_argument("--out", type=Path, default=Path("out/render"),
-                   help="output folder (default: out/render)")
-    p.add_argument("--force", action="store_true",
-                   help="replace an earlier snapshot in --out (other files are never deleted)")
-    p.set_defaults(func=_cmd_render)
-
-
-def _cmd_render(args: argparse.Namespace) -> int:
-    import sim
-    from sim.snapshot import check_out_dir, write_snapshot
-
-    scenario = sim.load_scenario(args.scenario)
-    out = Path(args.out)
-    check_out_dir(out, args.force)  # before the scene is built
-    # The renderer first: without one (no EGL) the command stops before building anything.
-    nav, wrist = scenario.navcam, scenario.wrist_camera
-    with sim.Renderer(max_width=max(nav.width, wrist.width),
-                      max_height=max(nav.height, wrist.height)) as renderer:
-        t0 = time.perf_counter()
-        world = sim.build_scene(scenario, args.seed)
-        t1 = time.perf_counter()
-        renderer.bind(world)
-        files = write_snapshot(world, renderer, out, force=args.force)
-    t2 = time.perf_counter()
-    print(f"scenario {scenario.name!r} seed {args.seed}: {len(world.tubes)} tube(s), "
-          f"{len(world.rocks)} rocks; built in {t1 - t0:.1f} s, rendered in {t2 - t1:.1f} s")
-    print(f"wrote {len(files)} files to {out}/ (montage.png shows the three views)")
-    return 0
-
-
-def _add_scenarios(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("scenarios", help="list the shipped scenarios and suites, or show one",
-                       description="Lists shipped scenarios and suites. With --show NAME, "
-                       "prints the scenario with every default filled in (as YAML).")
-    p.add_argument("--show", metavar="NAME_OR_PATH", help="print one scenario in full")
-    p.set_defaults(func=_cmd_scenarios)
-
-
-def _cmd_scenarios(args: argparse.Namespace) -> int:
-    import yaml
-
-    import sim
-    from sim.scenario import load_suite
-
-    if args.show:
-        scenario = sim.load_scenario(args.show)
-        data = scenario.model_dump(mode="json", exclude={"source"})
-        print(f"# {scenario.source}")
-        print(yaml.safe_dump(data, sort_keys=False, default_flow_style=None), end="")
-        return 0
-    scenarios, suites = sim.available_scenarios(), sim.available_suites()
-    width = max(map(len, [*scenarios, *suites]))
-    print("scenarios:")
-    for name in scenarios:
-        print(f"  {name:{width}s} {sim.load_scenario(name).description}")
-    print("suites:")
-    for name in suites:
-        print(f"  {name:{width}s} {', '.join(s.name for s in load_suite(name))}")
-    return 0
-
-
-def _parse_noise(text: str) -> tuple[float, float]:
-    try:
-        pos, ax = (float(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected POS_MM,AXIS_DEG such as 5,2 (got {text!r})") from None
-    if not (math.isfinite(pos) and math.isfinite(ax)):
-        raise argparse.ArgumentTypeError(f"errors must be finite numbers (got {text!r})")
-    if pos < 0 or ax < 0:
-        raise argparse.ArgumentTypeError(f"errors must be >= 0 (got {text!r})")
-    return pos, ax
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer (got {text!r})") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer (got {text!r})")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected a non-negative integer (got {text!r})") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer (got {text!r})")
-    return value
-
-
-MAX_EPISODES = 10_000
-"""The most episodes per scenario one ``fetchbench run`` plans (its episodes are planned
-up front); a larger study is several runs with other ``--seed`` values."""
-
-
-def _episode_count(text: str) -> int:
-    value = _positive_int(text)
-    if value > MAX_EPISODES:
-        raise argparse.ArgumentTypeError(
-            f"at most {MAX_EPISODES:,} episodes per scenario (got {text}); split a larger "
-            "study into runs with other --seed values")
-    return value
-
 
 _RUN_DEFAULTS = {"episodes": 10, "seed": REPORT_SEED, "estimator": "learned",
                  "oracle_noise": (0.0, 0.0)}
 
 
-def _add_run(sub: argparse._SubParsersAction) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "run", help="run pickup episodes over scenarios and report success rates",
         description="Runs episodes (reset a scenario with a seed, estimate, plan, execute the "
@@ -163,9 +47,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     which.add_argument("--scenario", action="append", metavar="NAME_OR_PATH",
                        help="scenario to run (repeatable)")
     which.add_argument("--suite", help="suite to run (default: default)")
-    p.add_argument("--episodes", type=_episode_count, default=None,
+    p.add_argument("--episodes", type=episode_count, default=None,
                    help=f"episodes per scenario (default: 10, at most {MAX_EPISODES:,})")
-    p.add_argument("--seed", type=_seed, default=None,
+    p.add_argument("--seed", type=seed, default=None,
                    help=f"first seed (default: {REPORT_SEED}, the first report seed; tune on "
                    "the dev seeds instead, see `fetchbench seeds`)")
     p.add_argument("--estimator", choices=["learned", "oracle"], default=None,
@@ -189,7 +73,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    "elevation map from the NavCam stereo pair) or exact (the simulator's); "
                    "default: exact (docs/ground.md says why the perceived map is not the "
                    "default yet)")
-    p.add_argument("--oracle-noise", type=_parse_noise, default=None,
+    p.add_argument("--oracle-noise", type=oracle_noise, default=None,
                    metavar="POS_MM,AXIS_DEG",
                    help="oracle errors: centre moved POS_MM in a random horizontal direction, "
                    "axis turned AXIS_DEG (default: 0,0)")
@@ -202,8 +86,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", type=Path, metavar="DIR",
                    help="finish the run in DIR (killed or interrupted): keeps its finished "
                    "episodes, runs the missing ones with the options in DIR/config.json")
-    p.add_argument("--workers", type=_positive_int, default=None,
-                   help=f"worker processes (default: {_default_workers()}, the CPU count up "
+    p.add_argument("--workers", type=positive_int, default=None,
+                   help=f"worker processes (default: {default_workers()}, the CPU count up "
                    "to 4; with --resume, the run's own)")
     p.add_argument("--rerun", type=Path, metavar="PATH.rrd", default=None,
                    help="record the episodes to this rerun file: the 3D world and arm, each "
@@ -216,11 +100,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rerun-spawn", action="store_true",
                    help="open the recording in the rerun viewer when the run ends (with no "
                    "--rerun, it is written to DIR/recording.rrd)")
-    p.set_defaults(func=_cmd_run)
-
-
-def _default_workers() -> int:
-    return max(1, min(4, os.cpu_count() or 1))
+    p.set_defaults(func=_cmd_run, explain=_explain)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -253,14 +133,14 @@ def _run(args: argparse.Namespace) -> int:
             ("--no-stereo", args.no_stereo), ("--ground", args.ground),
             ("--out", args.out), ("--force", args.force)) if value not in (None, False)]
         if given:
-            raise sim.FetchbenchError(
+            raise CommandError(
                 f"--resume DIR finishes the run in DIR with the options stored in "
                 f"DIR/config.json; drop {', '.join(given)} (only --workers may change)")
         # Held until the run ends (released by the kernel however it ends).
         lock = lock_out_dir(args.resume) if (args.resume / "config.json").is_file() else None
         plan = RunPlan.load(args.resume)
         if plan.episodes > MAX_EPISODES:
-            raise sim.FetchbenchError(
+            raise CommandError(
                 f"cannot resume {args.resume}: its config.json plans {plan.episodes:,} "
                 f"episodes per scenario, more than the {MAX_EPISODES:,} a run may")
         compare = _load_compare(args.compare)
@@ -299,41 +179,37 @@ def _run(args: argparse.Namespace) -> int:
     recording = _recording_options(args, args.out)
     compare = _load_compare(args.compare)
     estimator = _estimator_config(args)  # bad options stop before the folder is made
-    with prepare_out_dir(args.out, args.force, resumable=True):  # the folder's lock
+    with prepare_out_dir(args.out, args.force):  # the folder's lock
         plan = RunPlan(tuple(scenarios), estimator, args.episodes, args.seed,
-                       args.workers or _default_workers())
+                       args.workers or default_workers())
         plan.save(args.out)
         return _execute_run(args.out, plan, plan.workers, {}, compare, recording)
 
 
 def _recording_options(args: argparse.Namespace, out: Path, *, append: bool = False):
     """(file, only, append, spawn) of --rerun / --rerun-only / --rerun-spawn, or None."""
-    import sim
-
     path = args.rerun
     if path is None and args.rerun_spawn:
         path = out / "recording.rrd"
     if path is None:
         if args.rerun_only != "all":
-            raise sim.FetchbenchError("--rerun-only needs --rerun PATH.rrd (or --rerun-spawn)")
+            raise CommandError("--rerun-only needs --rerun PATH.rrd (or --rerun-spawn)")
         return None
     if path.suffix != ".rrd":
-        raise sim.FetchbenchError(f"--rerun {path}: the file name must end in .rrd")
+        raise CommandError(f"--rerun {path}: the file name must end in .rrd")
     if path.is_dir():
-        raise sim.FetchbenchError(f"--rerun {path}: is a folder; give a file name ending "
-                                  "in .rrd")
+        raise CommandError(f"--rerun {path}: is a folder; give a file name ending in .rrd")
     existing = next(p for p in (path.absolute(), *path.absolute().parents) if p.exists())
     if existing != path.absolute() and not existing.is_dir():
-        raise sim.FetchbenchError(f"--rerun {path}: {existing} is a file, not a folder")
+        raise CommandError(f"--rerun {path}: {existing} is a file, not a folder")
     if not os.access(existing if existing.is_dir() else existing.parent, os.W_OK):
-        raise sim.FetchbenchError(f"--rerun {path}: {existing} is not writable; choose "
-                                  "another place for the recording")
+        raise CommandError(f"--rerun {path}: {existing} is not writable; choose "
+                           "another place for the recording")
     return (path, args.rerun_only, append, args.rerun_spawn)
 
 
 def _estimator_config(args: argparse.Namespace):
     """The episode's estimator from the options; weights are checked before any episode."""
-    import sim
     from fetch_tasks.episode import DETECTOR_THRESHOLD, EstimatorConfig
 
     learned = {"detector_weights": args.detector_weights, "keypoint_weights":
@@ -342,23 +218,20 @@ def _estimator_config(args: argparse.Namespace):
     given = [k for k, v in learned.items() if v is not None]
     if args.estimator != "learned":
         if given:
-            raise sim.FetchbenchError(f"--{given[0].replace('_', '-')} applies to --estimator "
-                                      "learned only")
+            raise CommandError(f"--{given[0].replace('_', '-')} applies to --estimator "
+                               "learned only")
         return EstimatorConfig(args.estimator, *args.oracle_noise, ground=args.ground or "")
     if args.oracle_noise != (0.0, 0.0):
-        raise sim.FetchbenchError("--oracle-noise applies to --estimator oracle only")
-    try:
-        cfg = EstimatorConfig("learned", detector_weights=str(args.detector_weights or ""),
-                              keypoint_weights=str(args.keypoint_weights or ""),
-                              detector_threshold=(DETECTOR_THRESHOLD
-                                                  if args.detector_threshold is None
-                                                  else args.detector_threshold),
-                              stereo=not args.no_stereo,
-                              min_pose_confidence=args.min_pose_confidence or 0.0,
-                              ground=args.ground or "")
-    except ValueError as exc:
-        flag = "--min-pose-confidence" if "min_pose" in str(exc) else "--detector-threshold"
-        raise sim.FetchbenchError(f"{flag}: {exc}") from None
+        raise CommandError("--oracle-noise applies to --estimator oracle only")
+    # A threshold out of range raises a ParameterError naming it; explain() adds its flag.
+    cfg = EstimatorConfig("learned", detector_weights=str(args.detector_weights or ""),
+                          keypoint_weights=str(args.keypoint_weights or ""),
+                          detector_threshold=(DETECTOR_THRESHOLD
+                                              if args.detector_threshold is None
+                                              else args.detector_threshold),
+                          stereo=not args.no_stereo,
+                          min_pose_confidence=args.min_pose_confidence or 0.0,
+                          ground=args.ground or "")
     from fetch_tasks.closed_loop import estimator_for
 
     # A missing or bad weights file stops here; with --workers 1 the episodes reuse it.
@@ -370,16 +243,14 @@ def _load_compare(compare: Path | None) -> tuple[Path, list[dict]] | None:
     """``--compare DIR`` and its run's records, read before any episode runs."""
     if compare is None:
         return None
-    import sim
     from fetch_tasks.runner import read_results
 
     if not (compare / "results.jsonl").is_file():
-        raise sim.FetchbenchError(f"--compare {compare}: no {compare}/results.jsonl; give the "
-                                  "folder of a finished `fetchbench run`")
+        raise CommandError(f"--compare {compare}: no {compare}/results.jsonl; give the "
+                           "folder of a finished `fetchbench run`")
     other, _ = read_results(compare / "results.jsonl")
     if not other:
-        raise sim.FetchbenchError(f"--compare {compare}: {compare}/results.jsonl holds no "
-                                  "episodes")
+        raise CommandError(f"--compare {compare}: {compare}/results.jsonl holds no episodes")
     return compare, other
 
 
@@ -414,8 +285,8 @@ def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dic
     def summarise(records: list[dict], meta: dict) -> dict:
         try:
             return write_summary(out, records, meta)
-        except sim.FetchbenchError as exc:  # a full disk: the results are safe
-            raise sim.FetchbenchError(
+        except FetchbenchError as exc:  # a full disk: the results are safe
+            raise CommandError(
                 f"{exc}; the finished episodes are kept in {out}/results.jsonl: once fixed, "
                 f"`fetchbench run --resume {out}` writes the summary") from None
 
@@ -439,7 +310,7 @@ def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dic
               file=sys.stderr)
         return 128 + stop.signum
     except sim.RenderError as exc:
-        raise sim.RenderError(f"{exc} The episodes that finished are kept in "
+        raise CommandError(f"{exc} The episodes that finished are kept in "
                               f"{out}/results.jsonl; once fixed, `fetchbench run --resume "
                               f"{out}` runs the rest.") from None
     summary = summarise(records, meta)
@@ -475,15 +346,14 @@ def _finish_recording(parts: Path | None, records: list[dict], recording) -> Non
     """Merges the per-episode recordings into the --rerun file (and opens the viewer)."""
     if recording is None or parts is None:
         return
-    import sim
     from fetch_tasks.recording import finish_recording, spawn_viewer
 
     path, only, append, spawn = recording
     try:
         n, size = finish_recording(parts, records, path, only=only, append=append)
     except OSError as exc:
-        raise sim.FetchbenchError(f"cannot write the recording {path}: "
-                                  f"{exc.strerror or exc}") from None
+        raise CommandError(f"cannot write the recording {path}: "
+                           f"{exc.strerror or exc}") from None
     what = "failed episode" if only == "failures" else "episode"
     if n == 0 and not path.exists():
         print(f"rerun recording: none written to {path} (no {what}s to keep)")
@@ -494,150 +364,21 @@ def _finish_recording(parts: Path | None, records: list[dict], recording) -> Non
         spawn_viewer(path)
 
 
-def _add_tolerance(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "tolerance", help="map pick success against oracle position and axis error",
-        description="Sweeps the oracle's position error (across and along the tube) against "
-        "its axis error on a grid, and its height error (the centre too high: up, too low: "
-        "down) against --height-axis-deg, the same seeds in every cell, and writes "
-        "DIR/tolerance.csv, DIR/attempts.jsonl and DIR/tolerance.png (a heat map per "
-        "horizontal direction, success against height error for the z row).")
-    p.add_argument("--scenario", default="nominal", help="scenario (default: nominal)")
-    p.add_argument("--episodes", type=_positive_int, default=20,
-                   help="episodes (seeds) per cell (default: 20)")
-    p.add_argument("--seed", type=_seed, default=REPORT_SEED,
-                   help=f"first seed (default: {REPORT_SEED}, the report seeds)")
-    p.add_argument("--position-mm", default="0,5,10,15,20,25,30,40",
-                   help="horizontal (across, along) position errors, comma-separated "
-                   "(default: 0,5,10,15,20,25,30,40)")
-    p.add_argument("--axis-deg", default="0,5,10,15,20,30,40",
-                   help="axis errors swept against --position-mm, comma-separated "
-                   "(default: 0,5,10,15,20,30,40)")
-    p.add_argument("--directions", default="across,along,up,down",
-                   help="error directions, comma-separated: across, along (the heat maps), "
-                   "up, down (the z row) (default: across,along,up,down)")
-    p.add_argument("--height-mm", default="0,2,5,10,15,20,30",
-                   help="height errors of up and down, comma-separated "
-                   "(default: 0,2,5,10,15,20,30)")
-    p.add_argument("--height-axis-deg", default="0",
-                   help="axis errors swept against the height errors (default: 0)")
-    p.add_argument("--out", type=Path, default=Path("out/tolerance"),
-                   help="output folder (default: out/tolerance)")
-    p.add_argument("--force", action="store_true", help="replace results already in --out")
-    p.add_argument("--workers", type=_positive_int, default=1,
-                   help="worker processes (default: 1)")
-    p.set_defaults(func=_cmd_tolerance)
 
+def _explain(exc: FetchbenchError, args: argparse.Namespace) -> str | None:
+    """What ``fetchbench run``'s flags can do about a library error (None: the shared
+    message of :func:`~fetch_tasks.cli.errors.explain`)."""
+    from fetch_tasks.runner import RunIncompleteError
+    from perception.keypoints import WeightsNotFoundError
 
-def _float_list(text: str, flag: str) -> tuple[float, ...]:
-    import sim
-
-    try:
-        values = tuple(float(x) for x in text.split(","))
-    except ValueError:
-        raise sim.FetchbenchError(f"{flag}: expected comma-separated numbers, got {text!r}") \
-            from None
-    if any(v < 0 for v in values) or len(set(values)) != len(values):
-        raise sim.FetchbenchError(f"{flag}: values must be distinct and >= 0, got {text!r}")
-    return values
-
-
-def _direction_list(text: str) -> tuple[str, ...]:
-    import sim
-    from fetch_tasks.tolerance import DIRECTIONS
-
-    names = tuple(d.strip() for d in text.split(","))
-    unknown = [d for d in names if d not in DIRECTIONS]
-    if unknown:
-        raise sim.FetchbenchError(f"--directions: unknown direction {unknown[0]!r}; allowed: "
-                                  f"{', '.join(DIRECTIONS)}")
-    if len(set(names)) != len(names):
-        raise sim.FetchbenchError(f"--directions: each direction at most once, got {text!r}")
-    return names
-
-
-def _cmd_tolerance(args: argparse.Namespace) -> int:
-    import sim
-    from fetch_tasks.runner import prepare_out_dir
-    from fetch_tasks.tolerance import ToleranceGrid, sweep, write_outputs
-
-    scenario = sim.load_scenario(args.scenario)
-    grid = ToleranceGrid(_float_list(args.position_mm, "--position-mm"),
-                         _float_list(args.axis_deg, "--axis-deg"),
-                         _direction_list(args.directions),
-                         _float_list(args.height_mm, "--height-mm"),
-                         _float_list(args.height_axis_deg, "--height-axis-deg"))
-    with prepare_out_dir(args.out, args.force):  # the folder's lock
-        seeds = list(range(args.seed, args.seed + args.episodes))
-        rows = sweep(scenario, seeds, grid, workers=args.workers)
-        meta = {"scenario": scenario.name, "seeds": [seeds[0], seeds[-1]],
-                "directions": grid.directions,
-                "position_mm": grid.position_mm, "axis_deg": grid.axis_deg,
-                "height_mm": grid.height_mm, "height_axis_deg": grid.height_axis_deg,
-                "title": f"{scenario.name}: pick success vs oracle error "
-                         f"(seeds {seeds[0]}-{seeds[-1]})"}
-        files = write_outputs(args.out, rows, grid, meta)
-    print(f"wrote {', '.join(str(f) for f in files)}")
-    return 0
-
-
-def _add_seeds(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("seeds", help="the seed protocol: which seeds are for training, "
-                       "tuning, tests, benchmarks and reported figures",
-                       description="Prints the seed ranges of docs/seeds.md. Report seeds "
-                       "give the README's figures; no tuning or design decision looks at "
-                       "them, and dataset and training commands warn when given any.")
-    p.set_defaults(func=_cmd_seeds)
-
-
-def _cmd_seeds(args: argparse.Namespace) -> int:
-    from sim.seeds import table_markdown
-
-    print(table_markdown())
-    return 0
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="fetchbench",
-        description="Simulation-in-the-loop testbench for fetching Mars Sample Return sample "
-        "tubes: a MuJoCo Mars scene, a rover with NavCam stereo and a wrist camera, and "
-        "camera-based tube pose estimation.")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    sub.required = True
-    _add_run(sub)
-    _add_render(sub)
-    _add_tolerance(sub)
-    _add_scenarios(sub)
-    _add_seeds(sub)
-    from fetch_tasks.cli_perception import add_all
-
-    add_all(sub, _default_workers())
-    return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    from sim.errors import FetchbenchError
-
-    try:
-        return int(args.func(args) or 0)
-    except FetchbenchError as exc:
-        print(f"fetchbench {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM where a command turns it into one
-        import signal
-
-        signum = getattr(exc, "signum", signal.SIGINT)
-        how = "interrupted" if signum == signal.SIGINT else \
-            f"terminated ({signal.Signals(signum).name})"
-        print(f"fetchbench {args.command}: {how}", file=sys.stderr)
-        return 128 + signum
-    except BrokenPipeError:  # output piped into e.g. `head`: stop quietly
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    if isinstance(exc, RunIncompleteError):
+        again = f"`fetchbench run --resume {exc.out_dir}`"
+        if exc.worker_died:
+            return f"{exc}: run {again} to run the rest (with --workers 1 to see which " \
+                   "episode crashes)"
+        return f"{exc}: once fixed, {again} {'runs' if exc.episodes_left else 'writes'} the rest"
+    if isinstance(exc, ResumeError) and exc.reason == "damaged":
+        return f"{exc} (--out elsewhere, or --force)"
+    if isinstance(exc, WeightsNotFoundError):
+        return f"{exc} or omit --{exc.what}-weights for the shipped ones"
+    return None
