@@ -124,8 +124,7 @@ def generate(scenarios: Sequence[str], seeds: Sequence[int], out_dir: str | Path
         options={"wrist_poser": wrist_poser, "n_wrist": n_wrist, "jitters": jitters,
                  "size": size},
         settings={"crop_size": size, "n_wrist": n_wrist, "jitters": jitters},
-        hint="--scenarios, --wrist-views and --jitters", workers=workers, progress=progress,
-        command=command, unit="crops")
+        workers=workers, progress=progress, command=command, unit="crops")
     meta["n_crops"] = meta.pop("n_records")
     return meta
 

@@ -39,6 +39,7 @@ from perception.training import (
     restore,
     start_run,
 )
+from sim.errors import ResumeError
 
 MAP_LOSS_WEIGHT = {"heatmap": 1000.0, "color": 10.0, "masked_color": 10.0}
 JITTER_SIZE = 153
@@ -215,8 +216,9 @@ def train(data_dir: str | Path | list[str | Path], out: str | Path, options: Tra
     state = read_resume(resume_path, resume)
     if state is not None:
         if state.get("config") != config.to_json():
-            raise ValueError(f"{resume_path} was trained with {state.get('config')}, "
-                             f"not {config.to_json()}; drop --resume or change --out")
+            raise ResumeError(f"{resume_path} was trained with {state.get('config')}, "
+                              f"not {config.to_json()}", path=resume_path,
+                              reason="other_options")
         history, start_epoch = restore(state, net, opt)
     steps = math.ceil(len(train_idx) / options.batch_size)
     lr_at = lr_schedule(options.lr, steps * options.epochs, cosine=options.schedule == "cosine",
