@@ -94,3 +94,17 @@ def test_help(argv, capsys):
     with pytest.raises(SystemExit) as e:
         main(argv)
     assert e.value.code == 0 and "usage" in capsys.readouterr().out
+
+
+def test_train_reads_its_data_folders_seeds_and_warns_of_report_seeds(tmp_path, capsys):
+    import json
+
+    data = tmp_path / "crops"
+    data.mkdir()
+    (data / "dataset.json").write_text(json.dumps(
+        {"kind": "keypoints", "seed_ranges": [[1_000_000, 1_000_010]]}))
+    assert main(["train", "keypoints", "--data", str(data), "--out",
+                 str(tmp_path / "k.pt")]) == 2  # the folder has no shards yet
+    err = capsys.readouterr().err
+    assert "report" in err and "1000000" in err.replace(",", ""), err
+    assert "Traceback" not in err and "no shards" in err, err
