@@ -30,6 +30,7 @@ collisions (``fetch_tasks.ground``).
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, replace
 
 import cv2
@@ -471,7 +472,10 @@ def _spikes(height: np.ndarray) -> np.ndarray:
     rows, cols = height.shape
     padded = np.pad(height, 2, constant_values=np.nan)
     window = np.stack([padded[a:a + rows, b:b + cols] for a in range(5) for b in range(5)])
-    tall = np.isfinite(height) & (height - np.nanmedian(window, axis=0) > SPIKE_M)
+    with warnings.catch_warnings():  # a window with no seen cell has no median: NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        median = np.nanmedian(window, axis=0)
+    tall = np.isfinite(height) & (height - median > SPIKE_M)
     if not tall.any():
         return tall
     support = (window[:, tall] >= height[tall] - 0.03).sum(axis=0)
