@@ -26,6 +26,7 @@ import numpy as np
 
 from sim.camera import CameraModel
 from sim.errors import RenderError
+from sim.scenario import Scenario
 from sim.scene import LABEL_SKY, TUBE_VISUAL_GROUP, World
 
 _INSTALL_EGL = ("install Mesa's EGL (Debian/Ubuntu: `sudo apt-get install libegl1 "
@@ -68,6 +69,13 @@ class Frame:
     labels: np.ndarray | None = None
 
 
+def render_size(scenario: Scenario) -> tuple[int, int]:
+    """(width, height) that holds every camera of ``scenario``: the NavCams' and the wrist
+    camera's, each the larger (the size of the scene's off-screen buffer too)."""
+    nav, wrist = scenario.navcam, scenario.wrist_camera
+    return max(nav.width, wrist.width), max(nav.height, wrist.height)
+
+
 def _make_gl_context(width: int, height: int):
     """An off-screen OpenGL context for the backend ``MUJOCO_GL`` names (default EGL).
 
@@ -103,6 +111,8 @@ class Renderer:
     def __init__(self, world: World | None = None, *, max_width: int = 1280,
                  max_height: int = 960) -> None:
         self._gl = _make_gl_context(max_width, max_height)
+        self.max_size = (max_width, max_height)
+        """The largest (width, height) of a camera this renderer was made for."""
         self._ctx: mujoco.MjrContext | None = None
         self._model: mujoco.MjModel | None = None
         self._world: World | None = None
@@ -119,6 +129,17 @@ class Renderer:
         self._scene: mujoco.MjvScene | None = None
         if world is not None:
             self.bind(world)
+
+    @classmethod
+    def for_scenario(cls, scenario: Scenario, world: World | None = None) -> Renderer:
+        """A renderer sized for the cameras of ``scenario`` (:func:`render_size`)."""
+        width, height = render_size(scenario)
+        return cls(world, max_width=width, max_height=height)
+
+    def fits(self, scenario: Scenario) -> bool:
+        """Whether this renderer was made large enough for ``scenario``'s cameras."""
+        width, height = render_size(scenario)
+        return width <= self.max_size[0] and height <= self.max_size[1]
 
     # -- lifetime ------------------------------------------------------------------------
     def bind(self, world: World) -> None:
