@@ -4,13 +4,31 @@ Imports point down: ``fetch_tasks`` -> ``perception`` -> ``sim``. Importing this
 package registers the gymnasium environments ``fetchbench/TubeFetch-v1`` (the planner
 on the perceived ground: for estimators under test) and ``fetchbench/TubeFetch-v0`` (the
 earlier task, on the exact ground).
+
+``sim`` is imported first: it chooses MuJoCo's off-screen backend (``MUJOCO_GL``, the
+one place that does) before any module here imports ``mujoco``, in this process and in
+every worker process that imports a module of this package.
+
+Layout, by concept (a module imports only those listed above it)::
+
+    metrics.py       pose errors against the truth, Wilson intervals
+    ground.py        what the planner knows of the ground: exact, or perceived
+    arm.py           IK, trajectories, execution with contact checks
+    grasp.py         grasp planning; oracle.py the oracle estimator
+    pickup.py        one grasp attempt on the physics, and its judgement
+    resources.py     EpisodeResources: the renderer and loaded estimators episodes share
+    recording.py     rerun recordings of episodes (meshes from sim.meshes)
+    closed_loop.py   the learned estimator in the loop (looks, settling, the gym agent)
+    episode.py       one episode: scenario + seed -> Outcome
+    runner.py        many episodes in worker processes; results, resume, summaries
+    tolerance.py, plots.py, views.py, env.py
+                     the tolerance map, a run's figures, data-set views, TubeFetch-v0/v1
+    cli/             the ``fetchbench`` command line, one module per command
 """
 
-import os
+import gymnasium
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-import gymnasium  # noqa: E402
+import sim  # noqa: F401 (first of the project: sets MUJOCO_GL before mujoco is imported)
 
 if "fetchbench/TubeFetch-v0" not in gymnasium.registry:
     gymnasium.register(id="fetchbench/TubeFetch-v0", entry_point="fetch_tasks.env:TubeFetchEnv")

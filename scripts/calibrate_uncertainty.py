@@ -34,13 +34,11 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import norm
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-import sim  # noqa: E402
-from fetch_tasks.episode import EstimatorConfig  # noqa: E402
-from fetch_tasks.runner import EpisodeSpec, match_finished, read_results, run_episodes  # noqa: E402,E501
-from perception.defaults import KEYPOINT_WEIGHTS  # noqa: E402
-from perception.uncertainty import (  # noqa: E402
+import sim
+from fetch_tasks.episode import EstimatorConfig
+from fetch_tasks.runner import EpisodeSpec, match_finished, read_results, run_episodes  # noqa: E501
+from perception.defaults import KEYPOINT_WEIGHTS
+from perception.uncertainty import (
     AXIS_AGREE_SIGMAS,
     AXIS_FLOOR_RAD,
     CALIBRATION_FILE,
@@ -50,7 +48,7 @@ from perception.uncertainty import (  # noqa: E402
     source_kind,
     weights_sha256,
 )
-from sim.seeds import SEED_RANGES  # noqa: E402
+from sim.seeds import SEED_RANGES
 
 QUANTILE = 0.9
 NORMAL_Q90 = float(norm.ppf(0.5 + QUANTILE / 2))

@@ -2,15 +2,11 @@
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco
-
 import functools
 
 import pytest
 
-import sim
+import sim  # first: sets MUJOCO_GL before anything imports mujoco
 from sim.scenario import EARTH_GRAVITY_M_S2, MARS_GRAVITY_M_S2
 
 

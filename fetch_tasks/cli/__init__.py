@@ -15,11 +15,10 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-from fetch_tasks.cli import (  # noqa: E402 (after MUJOCO_GL: sim imports mujoco)
+from fetch_tasks.cli import (
     dataset,
     eval,
     render,
@@ -29,6 +28,8 @@ from fetch_tasks.cli import (  # noqa: E402 (after MUJOCO_GL: sim imports mujoco
     tolerance,
     train,
 )
+from fetch_tasks.cli.errors import explain
+from sim.errors import FetchbenchError
 
 __all__ = ["build_parser", "main"]
 
@@ -49,17 +50,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from fetch_tasks.cli.errors import explain
-    from sim.errors import FetchbenchError
-
     try:
         return int(args.func(args) or 0)
     except FetchbenchError as exc:
         print(f"fetchbench {args.command}: error: {explain(exc, args)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM where a command turns it into one
-        import signal
-
         signum = getattr(exc, "signum", signal.SIGINT)
         how = "interrupted" if signum == signal.SIGINT else \
             f"terminated ({signal.Signals(signum).name})"
