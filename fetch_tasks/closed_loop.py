@@ -11,6 +11,9 @@ The flow of a learned episode (see :func:`fetch_tasks.episode.run_episode`):
 4. a second look from over the wrist estimate when its confidence is low or it
    disagrees with the NavCam estimate; the more confident wrist estimate wins;
 5. the grasp is planned from the final estimate and executed.
+
+The frames come from the renderer of the episode's
+:class:`~fetch_tasks.resources.EpisodeResources`, and so does the loaded estimator.
 """
 
 from __future__ import annotations
@@ -21,54 +24,22 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from fetch_tasks.metrics import errors_to_truth
+from fetch_tasks.resources import EpisodeResources
 from perception.detector.evaluate import match
 from perception.estimate import Observation, TubeEstimate
 from perception.two_stage import TwoStageConfig, TwoStageEstimator
 from perception.uncertainty import agree, fuse
+from sim.camera import CameraModel
+from sim.render import Frame
 from sim.scene import World
-from sim.transforms import axis_angle_deg
+from sim.truth import tube_views
 
 if TYPE_CHECKING:
     from fetch_tasks.recording import EpisodeRecorder
 
 NAVCAMS = ("navcam_left", "navcam_right")
 WRIST_MATCH_RADIUS_M = 0.12
-
-_CACHE: dict = {}
-
-
-def _renderer(world: World):
-    """One renderer per process, reused across episodes (contexts are never leaked)."""
-    from sim.render import Renderer
-
-    r = _CACHE.get("renderer")
-    if r is None:
-        r = _CACHE["renderer"] = Renderer(max_width=1280, max_height=960)
-    r.bind(world)
-    return r
-
-
-def observe(world: World, cameras: tuple[str, ...]) -> Observation:
-    """The cameras' frames (RGB + camera model) in the world's current state."""
-    r = _renderer(world)
-    return Observation({c: r.frame(c) for c in cameras})
-
-
-def estimator_for(config: TwoStageConfig) -> TwoStageEstimator:
-    """One loaded estimator per process and configuration (weights load once)."""
-    if _CACHE.get("config") != config:
-        _CACHE["estimator"] = TwoStageEstimator.from_config(config)
-        _CACHE["config"] = config
-    return _CACHE["estimator"]
-
-
-def errors_to_truth(est: TubeEstimate | None, T_true: np.ndarray) -> dict:
-    """Position (mm) and axis (deg, signed: a flipped axis counts 180) errors of an estimate."""
-    if est is None:
-        return {"position_error_mm": None, "axis_error_deg": None}
-    return {"position_error_mm": round(float(np.linalg.norm(est.centre_world - T_true[:3, 3])
-                                             * 1000), 3),
-            "axis_error_deg": round(axis_angle_deg(est.axis_world, T_true[:3, 2]), 3)}
 
 
 @dataclass
@@ -84,12 +55,14 @@ class StageLog:
 
 
 class LearnedPerception:
-    """Renders the cameras of a world and runs the two-stage estimator on them."""
+    """Renders the cameras of a world and runs the two-stage estimator on them (both from
+    ``resources``, which stay the caller's)."""
 
-    def __init__(self, world: World, config: TwoStageConfig | None = None, *,
+    def __init__(self, world: World, config: TwoStageConfig, resources: EpisodeResources, *,
                  recorder: EpisodeRecorder | None = None) -> None:
         self.world = world
-        self.estimator = estimator_for(config or TwoStageConfig())
+        self.resources = resources
+        self.estimator = resources.estimator(config)
         self.log = StageLog()
         self.wrist_estimates: list[TubeEstimate | None] = []  # one per look
         self.settled: Settled | None = None  # what the looks settled on
@@ -97,7 +70,7 @@ class LearnedPerception:
         self.navcam_observation: Observation | None = None  # the stereo pair, once taken
 
     def observe(self, cameras: tuple[str, ...]) -> Observation:
-        return observe(self.world, cameras)
+        return self.resources.observe(self.world, cameras)
 
     def navcam(self) -> list[TubeEstimate]:
         """Estimates of every tube the NavCam pair sees (most confident first)."""
@@ -157,9 +130,7 @@ class LearnedPerception:
 
     def _detection_record(self, obs: Observation, ests: list[TubeEstimate]) -> dict:
         """Per camera: detections, and which true tubes they found (IoU >= 0.5)."""
-        from sim.truth import tube_views
-
-        r = _renderer(self.world)
+        r = self.resources.renderer(self.world)
         out = {}
         views = {v.camera: v for e in ests[:1] for v in e.extras.get("views", [])}
         for cam in obs.frames:
@@ -288,10 +259,13 @@ class LearnedAgent:
     ``run(env, seed)`` plays one episode and returns the last step's info; when the
     agent gives up (no tube seen, or the planner refused every estimate) an info with
     ``success`` False and ``failure`` ``not_detected`` or the refusal's reason.
+
+    ``estimator``: an already loaded one (else it is loaded from ``config``).
     """
 
-    def __init__(self, config: TwoStageConfig | None = None) -> None:
-        self.estimator = estimator_for(config or TwoStageConfig())
+    def __init__(self, config: TwoStageConfig | None = None, *,
+                 estimator: TwoStageEstimator | None = None) -> None:
+        self.estimator = estimator or TwoStageEstimator.from_config(config or TwoStageConfig())
 
     def run(self, env, seed: int) -> dict:
         obs, info = env.reset(seed=seed)
@@ -333,9 +307,6 @@ class LearnedAgent:
 
 
 def _observation(obs: dict, cameras: dict, names: tuple[str, ...]) -> Observation:
-    from sim.camera import CameraModel
-    from sim.render import Frame
-
     return Observation({n: Frame(CameraModel.from_json(n, cameras[n]), obs[n]) for n in names})
 
 

@@ -85,15 +85,22 @@ Version history:
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+import sim
+from fetch_tasks.ground import GROUNDS, ExactGround, perceived_ground
+from fetch_tasks.pickup import Pickup
+from perception.estimate import TubeEstimate
+from sim.render import Frame, Renderer
+from sim.rover import ARM_JOINTS, FINGER_JOINTS
+from sim.snapshot import montage
+from sim.transforms import axis_angle_deg
 
 ACTION_LOW = np.array([0.5, -1.0, -0.3, -1.0, -1.0, -1.0], np.float32)
 ACTION_HIGH = np.array([2.5, 1.0, 0.5, 1.0, 1.0, 1.0], np.float32)
@@ -121,10 +128,6 @@ class TubeFetchEnv(gym.Env):
 
     def __init__(self, scenario: str = "nominal", render_mode: str | None = None,
                  wrist_looks: int = 0, ground: str = "exact") -> None:
-        import mujoco
-
-        import sim
-        from fetch_tasks.ground import GROUNDS
 
         if ground not in GROUNDS:
             raise ValueError(f"ground {ground!r}; allowed: {', '.join(GROUNDS)}")
@@ -167,13 +170,8 @@ class TubeFetchEnv(gym.Env):
 
     # -- helpers -------------------------------------------------------------------------
     def _render_obs(self, wrist_at_home: bool) -> dict[str, np.ndarray]:
-        import sim
-
         if self._renderer is None:
-            nav = self.scenario.navcam
-            wr = self.scenario.wrist_camera
-            self._renderer = sim.Renderer(max_width=max(nav.width, wr.width),
-                                          max_height=max(nav.height, wr.height))
+            self._renderer = Renderer.for_scenario(self.scenario)
         w = self._world
         r = self._renderer
         r.bind(w)
@@ -189,9 +187,6 @@ class TubeFetchEnv(gym.Env):
 
     def _make_ground(self, obs: dict[str, np.ndarray]):
         """The episode's ground model; the perceived one from the reset's NavCam pair."""
-        from fetch_tasks.ground import ExactGround, perceived_ground
-        from sim.render import Frame
-
         w = self._world
         if self.ground == "exact":
             return ExactGround(w)
@@ -200,8 +195,6 @@ class TubeFetchEnv(gym.Env):
         return perceived_ground(w.model, w.data, w.geometry, left, right)
 
     def _joints(self) -> np.ndarray:
-        from sim.rover import ARM_JOINTS, FINGER_JOINTS
-
         lo = self.observation_space["joints"].low
         hi = self.observation_space["joints"].high
         q = np.array([self._world.data.joint(j).qpos[0] for j in (*ARM_JOINTS, *FINGER_JOINTS)],
@@ -211,8 +204,6 @@ class TubeFetchEnv(gym.Env):
     # -- gymnasium API -------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        import sim
-
         world_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
         self._world = sim.build_scene(self.scenario, world_seed)
         self._pickup, self._first_look, self._looks, self._steps = None, None, 0, 0
@@ -243,14 +234,12 @@ class TubeFetchEnv(gym.Env):
         return result
 
     def _step(self, a: np.ndarray):
-        from fetch_tasks.pickup import Pickup
-        from perception.estimate import TubeEstimate
-
         a[:6] = np.clip(a[:6], ACTION_LOW, ACTION_HIGH)
         axis = a[3:6] if np.linalg.norm(a[3:6]) > 1e-6 else np.array([1.0, 0.0, 0.0])
         est = TubeEstimate(a[:3], axis, 1.0, "agent")
         if not self.wrist_looks:
-            return self._grasp_result(est, Pickup(self._world, ground=self._ground).attempt(est))
+            pickup = Pickup(self._world, ground=self._ground, renderer=self._renderer)
+            return self._grasp_result(est, pickup.attempt(est))
         self._steps += 1
         truncated = self._steps >= 4 * (self.wrist_looks + 1)
         if a[6] >= 0.5 and self._looks < self.wrist_looks:
@@ -272,9 +261,7 @@ class TubeFetchEnv(gym.Env):
     def _begin(self, est, truncated: bool):
         """Starts the attempt at ``est`` (the arm goes to its look pose); the step's return
         value if the attempt ended or was refused, else None."""
-        from fetch_tasks.pickup import Pickup
-
-        pickup = Pickup(self._world, ground=self._ground)
+        pickup = Pickup(self._world, ground=self._ground, renderer=self._renderer)
         ended = pickup.begin(est)
         if ended is None:
             self._pickup = pickup
@@ -305,8 +292,6 @@ class TubeFetchEnv(gym.Env):
         return obs, 0.0, False, truncated, info
 
     def _grasp_result(self, est, result, truncated: bool = False):
-        from sim.transforms import axis_angle_deg
-
         rest = self._world.tubes[result.target].T_world_tube_rest
         info = {
             "success": bool(result.success),
@@ -325,8 +310,6 @@ class TubeFetchEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array" or self._last_obs is None:
             return None
-        from sim.snapshot import montage
-
         o = self._last_obs
         return montage([o["navcam_left"], o["navcam_right"], o["wrist"]],
                        ["navcam_left", "navcam_right", "wrist"])

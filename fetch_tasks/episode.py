@@ -9,6 +9,10 @@ An estimator that computes a NaN/inf pose fails as it builds the
 wrong (a MuJoCo warning: instability, a full contact or constraint buffer)
 raises :class:`~sim.errors.PhysicsError`. The runner records both as the
 episode's failure ``error``.
+
+The renderer and the loaded estimator come from an
+:class:`~fetch_tasks.resources.EpisodeResources`: the caller's (the runner keeps one per
+worker process), else one made for the episode and closed after it.
 """
 
 from __future__ import annotations
@@ -19,12 +23,15 @@ from pathlib import Path
 
 import numpy as np
 
+from fetch_tasks.closed_loop import NAVCAMS, LearnedPerception, wrist_look
 from fetch_tasks.grasp import finger_sweep_points
 from fetch_tasks.ground import GROUNDS, ExactGround, perceived_ground
 from fetch_tasks.oracle import OracleEstimator, OracleNoise
 from fetch_tasks.pickup import Pickup, PickupResult
+from fetch_tasks.resources import EpisodeResources
 from perception.defaults import DETECTOR_THRESHOLD
 from perception.estimate import TubeEstimate
+from perception.two_stage import TwoStageConfig
 from sim.physics import check_physics
 from sim.scenario import Scenario
 from sim.scene import World, build_scene
@@ -76,9 +83,7 @@ class EstimatorConfig:
         self.two_stage  # noqa: B018 (validates the thresholds)
 
     @property
-    def two_stage(self):
-        from perception.two_stage import TwoStageConfig
-
+    def two_stage(self) -> TwoStageConfig:
         return TwoStageConfig(self.detector_weights, self.keypoint_weights,
                               self.detector_threshold, self.stereo, self.min_pose_confidence,
                               self.uncertainty_calibrated)
@@ -163,7 +168,8 @@ def _round(v: np.ndarray) -> list[float]:
 
 def run_episode(scenario: Scenario, seed: int, config: EstimatorConfig = EstimatorConfig(),
                 *, world: World | None = None, record_to: Path | None = None,
-                recording_id: str | None = None) -> Outcome:
+                recording_id: str | None = None,
+                resources: EpisodeResources | None = None) -> Outcome:
     """Runs one episode.
 
     Args:
@@ -176,7 +182,13 @@ def run_episode(scenario: Scenario, seed: int, config: EstimatorConfig = Estimat
             (:mod:`fetch_tasks.recording`); it does not change the outcome.
         recording_id: the rerun recording the episode belongs to (a run's episodes
             share one, each on its own timeline); default: the episode's own.
+        resources: the renderer and estimators to use (they stay open); default: made
+            for this episode and closed after it.
     """
+    if resources is None:
+        with EpisodeResources() as own:
+            return run_episode(scenario, seed, config, world=world, record_to=record_to,
+                               recording_id=recording_id, resources=own)
     t0 = time.perf_counter()
     if world is None:
         world = build_scene(scenario, seed)
@@ -185,11 +197,12 @@ def run_episode(scenario: Scenario, seed: int, config: EstimatorConfig = Estimat
     build_s = time.perf_counter() - t0
     recorder = None
     if record_to is not None:
-        from fetch_tasks.recording import EpisodeRecorder
+        from fetch_tasks.recording import EpisodeRecorder  # local: rerun only when recording
 
-        recorder = EpisodeRecorder.to_file(Path(record_to), world, recording_id=recording_id)
+        recorder = EpisodeRecorder.to_file(Path(record_to), world, resources.renderer(world),
+                                           recording_id=recording_id)
     try:
-        outcome = _run(world, config, recorder)
+        outcome = _run(world, config, recorder, resources)
     finally:
         if recorder is not None:
             recorder.close()
@@ -198,16 +211,15 @@ def run_episode(scenario: Scenario, seed: int, config: EstimatorConfig = Estimat
     return outcome
 
 
-def _run(world: World, config: EstimatorConfig, recorder) -> Outcome:
+def _run(world: World, config: EstimatorConfig, recorder,
+         resources: EpisodeResources) -> Outcome:
     timings: dict[str, float] = {}
     scenario, seed = world.scenario, world.seed
 
     t1 = time.perf_counter()
     perception = look = None
     if config.kind == "learned":
-        from fetch_tasks.closed_loop import LearnedPerception, wrist_look
-
-        perception = LearnedPerception(world, config.two_stage, recorder=recorder)
+        perception = LearnedPerception(world, config.two_stage, resources, recorder=recorder)
         estimates = perception.navcam()  # stereo first, then by confidence
         look = wrist_look(perception)
     else:
@@ -217,9 +229,7 @@ def _run(world: World, config: EstimatorConfig, recorder) -> Outcome:
     timings["estimate_s"] = time.perf_counter() - t1
     navcam_obs = perception.navcam_observation if perception is not None else None
     if (recorder is not None or config.ground == "perceived") and navcam_obs is None:
-        from fetch_tasks.closed_loop import NAVCAMS, observe
-
-        navcam_obs = observe(world, NAVCAMS)
+        navcam_obs = resources.observe(world, NAVCAMS)
     if recorder is not None and perception is None:
         recorder.observation(navcam_obs)
         recorder.estimates("oracle", estimates)
@@ -244,7 +254,8 @@ def _run(world: World, config: EstimatorConfig, recorder) -> Outcome:
         return base
 
     t2 = time.perf_counter()
-    pickup = Pickup(world, ground=ground)
+    pickup = Pickup(world, ground=ground,
+                    renderer=resources.renderer(world) if config.ground == "perceived" else None)
     result: PickupResult | None = None
     used = estimates[0]
     for est in estimates:

@@ -36,7 +36,6 @@ from sim.render import Frame
 from sim.tube import TubeGeometry
 
 if TYPE_CHECKING:
-    from fetch_tasks.arm import Arm
     from sim.scene import World
 
 GROUNDS = ("exact", "perceived")
@@ -53,6 +52,20 @@ MAX_CLEARANCE_M = 0.003
 uncertain (one sigma of the map under the fingers)."""
 
 
+class ArmGeoms(Protocol):
+    """What a ground's collision check reads of the arm: its model and which geoms are the
+    arm's and which are obstacles (:class:`fetch_tasks.arm.Arm` is one; the arm takes a
+    :class:`Ground`, so the ground names only this much of it)."""
+
+    model: mujoco.MjModel
+    is_arm_geom: np.ndarray
+    """(ngeom,) bool: the geoms of the arm's links and fingers."""
+    is_obstacle_geom: np.ndarray
+    """(ngeom,) bool: colliding geoms that are neither the arm's nor a tube's."""
+    arm_collision_geoms: np.ndarray
+    """(k,) int: ids of the arm's colliding geoms."""
+
+
 class Ground(Protocol):
     """The ground and obstacle model the planner and the collision checks use."""
 
@@ -67,7 +80,7 @@ class Ground(Protocol):
     def for_target(self, estimate: TubeEstimate) -> Ground:
         """The model to grasp ``estimate``'s tube with (its own tube is no obstacle)."""
 
-    def arm_collisions(self, arm: Arm, d: mujoco.MjData) -> list[str]:
+    def arm_collisions(self, arm: ArmGeoms, d: mujoco.MjData) -> list[str]:
         """Arm-vs-obstacle contacts at the kinematic state in ``d`` (the arm's scratch
         data, after ``mj_kinematics``)."""
 
@@ -89,7 +102,7 @@ class ExactGround:
     def for_target(self, estimate: TubeEstimate) -> ExactGround:
         return self
 
-    def arm_collisions(self, arm: Arm, d: mujoco.MjData) -> list[str]:
+    def arm_collisions(self, arm: ArmGeoms, d: mujoco.MjData) -> list[str]:
         m = arm.model
         mujoco.mj_collision(m, d)
         obstacle = arm.is_obstacle_geom
@@ -163,7 +176,7 @@ class PerceivedGround:
             self._targets = {key: other}  # one target at a time
         return self._targets[key]
 
-    def arm_collisions(self, arm: Arm, d: mujoco.MjData) -> list[str]:
+    def arm_collisions(self, arm: ArmGeoms, d: mujoco.MjData) -> list[str]:
         hits = self._self_collisions(arm, d)
         if hits:
             return hits
@@ -180,7 +193,7 @@ class PerceivedGround:
                         f"{p[k, 0]:.2f}, {p[k, 1]:.2f} m)"]
         return []
 
-    def _self_collisions(self, arm: Arm, d: mujoco.MjData) -> list[str]:
+    def _self_collisions(self, arm: ArmGeoms, d: mujoco.MjData) -> list[str]:
         m, sd = self.self_model, self.self_data
         sd.qpos[:] = d.qpos
         mujoco.mj_kinematics(m, sd)

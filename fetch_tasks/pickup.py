@@ -18,9 +18,11 @@ import numpy as np
 
 from fetch_tasks.arm import FINGER_OPEN, Arm, Executor, cartesian_line, joint_move
 from fetch_tasks.grasp import GraspPlan, plan_grasp, route
-from fetch_tasks.ground import ExactGround, Ground
+from fetch_tasks.ground import WRIST_BASELINE_M, ExactGround, Ground
 from perception.estimate import TubeEstimate
+from perception.ground import NotRectifiedError
 from sim import rover
+from sim.render import Renderer
 from sim.scene import World
 
 FAILURES: tuple[str, ...] = (
@@ -92,8 +94,10 @@ class Pickup:
     """Runs grasp attempts in one world: plan, move, close, lift, hold, judge."""
 
     def __init__(self, world: World, *, finger_open_m: float = FINGER_OPEN,
-                 max_sim_time_s: float = 40.0, ground: Ground | None = None) -> None:
+                 max_sim_time_s: float = 40.0, ground: Ground | None = None,
+                 renderer: Renderer | None = None) -> None:
         self.world = world
+        self.renderer = renderer  # the caller's; the ground look on a perceived ground uses it
         self.ground: Ground = ground if ground is not None else ExactGround(world)
         self.arm = Arm(world, self.ground)
         self.finger_open_m = finger_open_m
@@ -180,13 +184,20 @@ class Pickup:
     def _ground_look(self) -> None:
         """At the look pose, on a perceived ground: a wrist frame, another from
         ``WRIST_BASELINE_M`` to the camera's right and back (the arm moves, physically),
-        and the pair's view of the ground around the tube into the ground model."""
-        from fetch_tasks.closed_loop import observe
-        from fetch_tasks.ground import WRIST_BASELINE_M
-        from perception.ground import NotRectifiedError
+        and the pair's view of the ground around the tube into the ground model.
 
+        The frames come from the renderer given to the pickup; without one, from one made
+        for the look and closed after it."""
+        if self.renderer is not None:
+            self._ground_look_with(self.renderer)
+            return
+        with Renderer.for_scenario(self.world.scenario) as renderer:
+            self._ground_look_with(renderer)
+
+    def _ground_look_with(self, renderer: Renderer) -> None:
         arm, ex, world = self.arm, self.executor, self.world
-        first = observe(world, ("wrist",)).frames["wrist"]
+        renderer.bind(world)
+        first = renderer.frame("wrist")
         q_look = arm.q()
         T = arm.tcp_pose(q_look)
         T[:3, 3] += WRIST_BASELINE_M * first.camera.T_world_cam[:3, 0]
@@ -197,7 +208,8 @@ class Pickup:
         ex.run(there)
         if self.stopped_result() is not None:
             return
-        second = observe(world, ("wrist",)).frames["wrist"]
+        renderer.bind(world)
+        second = renderer.frame("wrist")
         back, _ = cartesian_line(arm, arm.q(), arm.tcp_pose(q_look), speed_mps=0.05)
         if back is not None:
             ex.run(back)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fetch_tasks.metrics import wilson_interval
 from perception.figures import pyplot, save_figure
 
 
@@ -24,8 +25,6 @@ def _by_scenario(records: list[dict]) -> dict[str, list[dict]]:
 
 def compare_success(runs: dict[str, list[dict]], path: Path) -> None:
     """Success rate per scenario, one bar per run (e.g. learned and oracle), with 95 % CIs."""
-    from fetch_tasks.runner import wilson_interval
-
     plt = pyplot()
     names = list(dict.fromkeys(r["scenario"] for rs in runs.values() for r in rs))
     fig, ax = plt.subplots(figsize=(1.3 * len(names) + 2.5, 3.6))

@@ -29,11 +29,17 @@ The default blueprint shows the 3D world beside the wrist camera, the NavCam pai
 and the metrics below. Recording only reads the simulation: an episode gives the
 same outcome recorded or not (a test checks this). Worker processes write one file
 per episode; :func:`finish_recording` merges them (``rerun rrd merge``) into the
-run's file."""
+run's file.
+
+The meshes come from :mod:`sim.meshes` (MuJoCo geoms to triangles); this module only
+turns them into rerun's archetypes. The recorder renders the wrist video with the
+renderer it is given (the episode's), and owns none."""
 
 from __future__ import annotations
 
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import mujoco
@@ -41,9 +47,14 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from fetch_tasks.metrics import errors_to_truth
 from perception.estimate import Observation, TubeEstimate
+from sim.errors import FetchbenchError
+from sim.meshes import TriangleMesh, body_mesh, rock_mesh, terrain_mesh
+from sim.render import Renderer
 from sim.scene import World
-from sim.transforms import mat_to_quat, quat_to_mat, rotation_between
+from sim.transforms import mat_to_quat, rotation_between
+from sim.truth import project_keypoints
 
 APPLICATION_ID = "fetchbench"
 CAMERAS = ("navcam_left", "navcam_right", "wrist")
@@ -59,7 +70,6 @@ STAGE_COLOURS = {"navcam": (40, 170, 255), "wrist_1": (255, 60, 200), "wrist_2":
 TRUE_KP_COLOUR = (255, 255, 255)
 PRED_KP_COLOUR = (255, 40, 40)
 RECORD_ONLY = ("all", "failures")
-_VISUAL_GROUPS = (0, 1, 2)  # group 3 holds the hidden colliders
 
 
 def blueprint() -> rrb.Blueprint:
@@ -92,12 +102,16 @@ class EpisodeRecorder:
     Use :meth:`to_file` (or pass a stream to the constructor), then hand
     :meth:`step_hook` to the pickup, :meth:`perception` to the estimator's stages,
     :meth:`plan` to the planner and :meth:`outcome` at the end; :meth:`close`.
+
+    ``renderer`` draws the wrist video between the looks; it is the caller's (bound to
+    ``world`` when used) and stays open after :meth:`close`.
     """
 
-    def __init__(self, stream: rr.RecordingStream, world: World, *,
+    def __init__(self, stream: rr.RecordingStream, world: World, renderer: Renderer, *,
                  wrist_video_hz: float = WRIST_VIDEO_HZ) -> None:
         self.rec = stream
         self.world = world
+        self.renderer = renderer
         self.timeline = timeline_name(world.scenario.name, world.seed)
         stream.set_log_time_enabled(False)  # wall-clock time would mix the episodes
         # The SDK keeps the time per thread and recording id, and a run's episodes share
@@ -112,8 +126,8 @@ class EpisodeRecorder:
         self._log_world()
 
     @classmethod
-    def to_file(cls, path: Path, world: World, *, recording_id: str | None = None,
-                **kw) -> EpisodeRecorder:
+    def to_file(cls, path: Path, world: World, renderer: Renderer, *,
+                recording_id: str | None = None, **kw) -> EpisodeRecorder:
         """A recorder writing ``path`` (an ``.rrd`` with the default blueprint).
 
         ``recording_id``: the run's (episodes merged later must share it); default:
@@ -122,7 +136,7 @@ class EpisodeRecorder:
         rid = recording_id or timeline_name(world.scenario.name, world.seed)
         rec = rr.RecordingStream(APPLICATION_ID, recording_id=rid)
         rec.save(str(path), default_blueprint=blueprint())
-        return cls(rec, world, **kw)
+        return cls(rec, world, renderer, **kw)
 
     # -- time ---------------------------------------------------------------------------
     def _now(self) -> None:
@@ -133,17 +147,17 @@ class EpisodeRecorder:
         rec, w = self.rec, self.world
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._now()  # the world is logged at t = 0 of the episode's timeline, not static
-        rec.log("world/terrain", terrain_mesh(w))
-        rocks = world_geom_mesh(w)
+        rec.log("world/terrain", _mesh3d(terrain_mesh(w, TERRAIN_STRIDE, TEXTURE_PX)))
+        rocks = rock_mesh(w)
         if rocks is not None:
-            rec.log("world/rocks", rocks)
+            rec.log("world/rocks", _mesh3d(rocks))
         m = w.model
         for b in range(1, m.nbody):
             mesh = body_mesh(m, b)
             if mesh is None:
                 continue
             path = self._body_path(b)
-            rec.log(f"{path}/mesh", mesh)
+            rec.log(f"{path}/mesh", _mesh3d(mesh))
             if b not in self._moving:
                 rec.log(path, _transform(w.data.xpos[b], w.data.xmat[b].reshape(3, 3)))
         for cam in CAMERAS:
@@ -186,10 +200,9 @@ class EpisodeRecorder:
             self._log_poses()
         if self.wrist_video_hz > 0 and t - self._last_video_t >= 1.0 / self.wrist_video_hz - 1e-9:
             self._last_video_t = t
-            from fetch_tasks.closed_loop import observe
-
             self._now()
-            frame = observe(world, ("wrist",)).frames["wrist"]
+            self.renderer.bind(world)
+            frame = self.renderer.frame("wrist")
             self._log_image("wrist", frame.rgb)
             # Detections belong to the look frames only; the truth follows the video.
             self._clear_overlays("wrist")
@@ -271,8 +284,6 @@ class EpisodeRecorder:
         self.rec.log(f"{path}/axis", rr.Arrows3D(
             origins=[e.centre_world for e in estimates],
             vectors=[e.axis_world * 0.12 for e in estimates], colors=[colour] * len(estimates)))
-        from fetch_tasks.closed_loop import errors_to_truth
-
         best = estimates[0]
         err = errors_to_truth(best, self._nearest_truth(best.centre_world))
         self.rec.log(f"metrics/position_error_mm/{stage}", rr.Scalars(err["position_error_mm"]))
@@ -321,8 +332,6 @@ class EpisodeRecorder:
         self.rec.log(f"{base}/keypoints/predicted", rr.Clear(recursive=False))
 
     def _log_true_keypoints(self, cam: str, camera) -> None:
-        from sim.truth import project_keypoints
-
         pts = []
         for t in self.world.tubes:
             _, uv = project_keypoints(self.world.geometry, self.world.tube_pose(t.index), camera,
@@ -339,7 +348,7 @@ class EpisodeRecorder:
         return min(poses, key=lambda T: float(np.linalg.norm(T[:3, 3] - p)))
 
 
-# -- meshes from the MuJoCo model ---------------------------------------------------------
+# -- rerun archetypes --------------------------------------------------------------------
 def _transform(t: np.ndarray, R: np.ndarray) -> rr.Transform3D:
     return rr.Transform3D(translation=np.asarray(t, float), mat3x3=np.asarray(R, float))
 
@@ -348,97 +357,10 @@ def _quat_xyzw(R: np.ndarray) -> np.ndarray:
     return mat_to_quat(R)[[1, 2, 3, 0]]  # rerun takes x, y, z, w
 
 
-def _geom_colour(m: mujoco.MjModel, g: int) -> np.ndarray:
-    rgba = m.mat_rgba[m.geom_matid[g]] if m.geom_matid[g] >= 0 else m.geom_rgba[g]
-    return (np.clip(rgba[:3], 0, 1) * 255).astype(np.uint8)
-
-
-def geom_triangles(m: mujoco.MjModel, g: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """Vertices (in the geom's frame) and faces of a geom; None for planes and heightfields."""
-    import trimesh
-
-    t, s = int(m.geom_type[g]), m.geom_size[g]
-    G = mujoco.mjtGeom
-    if t == G.mjGEOM_MESH:
-        k = m.geom_dataid[g]
-        v0, nv = m.mesh_vertadr[k], m.mesh_vertnum[k]
-        f0, nf = m.mesh_faceadr[k], m.mesh_facenum[k]
-        return m.mesh_vert[v0:v0 + nv].astype(float), m.mesh_face[f0:f0 + nf].astype(np.int32)
-    if t == G.mjGEOM_BOX:
-        tm = trimesh.creation.box(extents=2 * s[:3])
-    elif t == G.mjGEOM_CYLINDER:
-        tm = trimesh.creation.cylinder(radius=s[0], height=2 * s[1], sections=24)
-    elif t == G.mjGEOM_CAPSULE:
-        tm = trimesh.creation.capsule(height=2 * s[1], radius=s[0], count=[12, 12])
-    elif t in (G.mjGEOM_SPHERE, G.mjGEOM_ELLIPSOID):
-        tm = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
-        tm.apply_scale(s[:3] if t == G.mjGEOM_ELLIPSOID else s[0])
-    else:
-        return None
-    return np.asarray(tm.vertices, float), np.asarray(tm.faces, np.int32)
-
-
-def _merge(m: mujoco.MjModel, geoms: list[int]) -> rr.Mesh3D | None:
-    """Geoms of one body as one vertex-coloured mesh in that body's frame."""
-    vs, fs, cs, n = [], [], [], 0
-    for g in geoms:
-        tri = geom_triangles(m, g)
-        if tri is None:
-            continue
-        v, f = tri
-        v = v @ quat_to_mat(m.geom_quat[g]).T + m.geom_pos[g]
-        vs.append(v)
-        fs.append(f + n)
-        cs.append(np.repeat(_geom_colour(m, g)[None], len(v), axis=0))
-        n += len(v)
-    if not vs:
-        return None
-    return rr.Mesh3D(vertex_positions=np.concatenate(vs), triangle_indices=np.concatenate(fs),
-                     vertex_colors=np.concatenate(cs))
-
-
-def _visual_geoms(m: mujoco.MjModel, body: int) -> list[int]:
-    return [g for g in range(m.ngeom) if m.geom_bodyid[g] == body
-            and m.geom_group[g] in _VISUAL_GROUPS]
-
-
-def body_mesh(m: mujoco.MjModel, body: int) -> rr.Mesh3D | None:
-    """The visual geoms of a body, merged into one mesh in the body's frame."""
-    return _merge(m, _visual_geoms(m, body))
-
-
-def world_geom_mesh(world: World) -> rr.Mesh3D | None:
-    """The world body's visual geoms but the ground (the rocks), as one mesh."""
-    m = world.model
-    geoms = [g for g in _visual_geoms(m, 0)
-             if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH
-             and (m.geom_contype[g] or m.geom_conaffinity[g])]  # rocks collide; ground mesh not
-    return _merge(m, geoms)  # the world body's frame is the world
-
-
-def terrain_mesh(world: World, stride: int = TERRAIN_STRIDE,
-                 texture_px: int = TEXTURE_PX) -> rr.Mesh3D:
-    """The ground grid (every ``stride``-th sample) with its coarse texture."""
-    import cv2
-
-    ter = world.terrain
-    h = ter.heights_m[::stride, ::stride]
-    rows, cols = h.shape
-    xs = np.linspace(ter.x0, ter.x1, ter.heights_m.shape[1])[::stride]
-    ys = np.linspace(ter.y0, ter.y1, ter.heights_m.shape[0])[::stride]
-    X, Y = np.meshgrid(xs, ys)
-    V = np.stack([X, Y, h], axis=-1).reshape(-1, 3)
-    i, j = np.meshgrid(np.arange(rows - 1), np.arange(cols - 1), indexing="ij")
-    a = (i * cols + j).ravel()
-    faces = np.concatenate([np.stack([a, a + 1, a + cols + 1], 1),
-                            np.stack([a, a + cols + 1, a + cols], 1)]).astype(np.int32)
-    patch = ter.textures[0]
-    tex = patch.image
-    if max(tex.shape[:2]) > texture_px:
-        tex = cv2.resize(tex, (texture_px, texture_px), interpolation=cv2.INTER_AREA)
-    uv = patch.texcoords(V[:, 0], V[:, 1])
-    return rr.Mesh3D(vertex_positions=V, triangle_indices=faces, vertex_texcoords=uv,
-                     albedo_texture=np.ascontiguousarray(tex))
+def _mesh3d(mesh: TriangleMesh) -> rr.Mesh3D:
+    return rr.Mesh3D(vertex_positions=mesh.vertices, triangle_indices=mesh.faces,
+                     vertex_colors=mesh.vertex_colours, vertex_texcoords=mesh.texcoords,
+                     albedo_texture=mesh.texture)
 
 
 # -- files --------------------------------------------------------------------------------
@@ -467,11 +389,6 @@ def finish_recording(parts_dir: Path, records: list[dict], out: Path, *, only: s
 def merge_recordings(inputs: list[Path], out: Path) -> None:
     """``rerun rrd merge``: one file holding every recording of ``inputs`` (a plain
     concatenation of ``.rrd`` files fails rerun's checksums)."""
-    import subprocess
-    import sys
-
-    from sim.errors import FetchbenchError
-
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     cmd = [sys.executable, "-m", "rerun", "rrd", "merge", *map(str, inputs), "-o", str(tmp)]
@@ -486,11 +403,6 @@ def merge_recordings(inputs: list[Path], out: Path) -> None:
 
 def spawn_viewer(path: Path) -> None:
     """Opens ``path`` in the rerun viewer (a separate process that outlives this one)."""
-    import subprocess
-    import sys
-
-    from sim.errors import FetchbenchError
-
     cmd = [sys.executable, "-m", "rerun", str(path)]
     try:
         subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL,

@@ -29,17 +29,23 @@ What goes wrong stays contained:
 - :func:`prepare_out_dir` locks the output folder (``DIR/.lock``) for the run's
   lifetime, so two runs cannot mix their files.
 
+Each worker process owns one :class:`~fetch_tasks.resources.EpisodeResources` (its
+renderer and loaded estimators), made when the worker starts and closed when it exits;
+a run in this process makes one for the run and closes it at the end.
+
 Every JSON file is strict JSON: a non-finite number in a record or a summary
 becomes ``null``.
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import ctypes
 import ctypes.util
 import errno
 import fcntl
+import functools
 import json
 import math
 import os
@@ -61,6 +67,8 @@ import numpy as np
 from tqdm import tqdm
 
 from fetch_tasks.episode import EstimatorConfig, Outcome, run_episode
+from fetch_tasks.metrics import wilson_interval
+from fetch_tasks.resources import EpisodeResources
 from sim.errors import FetchbenchError, OutDirError, RenderError, ResumeError
 from sim.scenario import Scenario
 
@@ -141,22 +149,6 @@ class RunPlan:
                 f"({reason}); start a new run", path=out_dir, reason="damaged") from None
 
 
-def wilson_interval(successes: int, n: int) -> tuple[float, float]:
-    """95 % Wilson score interval for a success rate (scipy's, exact at k = 0 and k = n).
-
-    A hand-written formula gives 0.9999999999999999 for k = n at some n (4, 10, 19, ...),
-    and an error bar drawn from it comes out a hair below zero; scipy returns 0.0 and 1.0
-    exactly there. ``n == 0`` gives the uninformative (0, 1).
-    """
-    if n == 0:
-        return (0.0, 1.0)
-    from scipy.stats import binomtest
-
-    ci = binomtest(int(successes), int(n)).proportion_ci(confidence_level=0.95,
-                                                         method="wilson")
-    return (float(ci.low), float(ci.high))
-
-
 class Terminated(KeyboardInterrupt):  # noqa: N818 (it is a KeyboardInterrupt)
     """SIGTERM arrived inside :func:`sigterm_as_interrupt`; handled as Ctrl-C is."""
 
@@ -226,6 +218,15 @@ def _spec_key(spec: EpisodeSpec) -> tuple[str, int, str]:
     return (spec.scenario.name, spec.seed, spec.estimator.label())
 
 
+@functools.cache
+def _libc() -> ctypes.CDLL | None:
+    """The C library, loaded once per process (None where it cannot be)."""
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    except OSError:
+        return None
+
+
 def release_freed_memory() -> None:
     """Hands the heap an episode freed back to the OS (glibc only; elsewhere a no-op).
 
@@ -233,30 +234,29 @@ def release_freed_memory() -> None:
     glibc keeps freed heap for reuse, so without this each worker of a long run
     would hold ~300 MB more than it uses between episodes.
     """
-    global _LIBC
-    if _LIBC is None:
-        try:
-            _LIBC = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        except OSError:
-            _LIBC = False
-    trim = getattr(_LIBC, "malloc_trim", None) if _LIBC else None
+    trim = getattr(_libc(), "malloc_trim", None)
     if trim is not None:
         trim(0)
 
 
-_LIBC: ctypes.CDLL | bool | None = None
+_worker_resources: EpisodeResources | None = None
+"""This process's resources when it is a worker of :func:`_run_pool` (made by
+:func:`_init_worker`, closed when the worker exits); None elsewhere."""
 
 
-def _run_one(spec: EpisodeSpec, record_dir: Path | None = None) -> dict:
+def _run_one(spec: EpisodeSpec, record_dir: Path | None = None,
+             resources: EpisodeResources | None = None) -> dict:
+    """One episode's record; ``resources`` default to this worker process's."""
     try:
         recording = {}
         if record_dir is not None:
-            from fetch_tasks.recording import part_path
+            from fetch_tasks.recording import part_path  # local: rerun, only when recording
 
             # one recording per run (named after its folder), a timeline per episode
             recording = {"record_to": part_path(record_dir, spec.scenario.name, spec.seed),
                          "recording_id": record_dir.parent.name}
-        return run_episode(spec.scenario, spec.seed, spec.estimator, **recording).to_json()
+        return run_episode(spec.scenario, spec.seed, spec.estimator,
+                           resources=resources or _worker_resources, **recording).to_json()
     except RenderError:
         raise  # no renderer: every later episode would fail alike, so stop the run
     except Exception as exc:  # one broken episode must not end the run
@@ -294,7 +294,11 @@ def _die_with_parent(parent_pid: int) -> None:
 
 
 def _init_worker(parent_pid: int | None = None) -> None:
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    """Sets up a worker process of :func:`_run_pool`: its resources (closed at its exit),
+    one thread, the parent's signals left to the parent."""
+    global _worker_resources
+    _worker_resources = EpisodeResources()
+    atexit.register(_worker_resources.close)
     # One thread per worker: processes, not threads, share the cores.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     # Ctrl-C reaches the whole process group, and so may SIGTERM (`timeout`, a scheduler
@@ -502,8 +506,9 @@ def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
                 bar.update(1)
 
             if workers <= 1 or len(todo) <= 1:
-                for i in todo:
-                    done(i, _run_one(specs[i], record_dir))
+                with EpisodeResources() as resources:
+                    for i in todo:
+                        done(i, _run_one(specs[i], record_dir, resources))
             else:
                 _run_pool(specs, todo, workers, done, out_dir, record_dir)
     except KeyboardInterrupt as exc:

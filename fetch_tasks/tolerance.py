@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
@@ -22,8 +21,8 @@ import numpy as np
 from tqdm import tqdm
 
 from fetch_tasks.episode import EstimatorConfig, run_episode
+from fetch_tasks.metrics import wilson_interval
 from fetch_tasks.oracle import VERTICAL_DIRECTIONS
-from fetch_tasks.runner import wilson_interval
 from sim.scenario import Scenario
 from sim.scene import build_scene
 
@@ -64,7 +63,6 @@ class ToleranceGrid:
 
 
 def _seed_task(scenario: Scenario, seed: int, grid: ToleranceGrid) -> list[dict]:
-    os.environ.setdefault("MUJOCO_GL", "egl")
     world = build_scene(scenario, seed)
     rows = []
     for direction in grid.directions:

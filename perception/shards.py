@@ -25,8 +25,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from sim.errors import FetchbenchError
+from sim.render import Renderer
+from sim.scenario import load_scenario
 
 FORMAT_VERSION = 1
 SCENES_PER_SHARD = 4
@@ -136,24 +139,21 @@ def write_shard(out: Path, name: str, records: list[dict], keys: Sequence[str],
     os.replace(tmp, shards / f"{name}.npz")
     return len(records)
 
-_WORKER: dict = {}
-
-
 def _worker_init() -> None:
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    import torch
+    import torch  # local: torch's start-up only where data is rendered
 
     torch.set_num_threads(1)
-    from sim.render import Renderer
-
-    _WORKER["renderer"] = Renderer()
 
 
 def _do_chunk(args) -> tuple[str, int, int]:
+    """Renders and writes one chunk. The chunk owns its renderer, sized for its scenario,
+    and closes it: a renderer is rebound (its textures uploaded again) for every scene
+    anyway, and making one costs milliseconds next to the seconds of a scene build."""
     chunk, out, render, write, options = args
     records = []
-    for seed in chunk.seeds:
-        records += render(chunk.scenario, seed, _WORKER["renderer"], **options)
+    with Renderer.for_scenario(load_scenario(chunk.scenario)) as renderer:
+        for seed in chunk.seeds:
+            records += render(chunk.scenario, seed, renderer, **options)
     return chunk.name, write(Path(out), chunk, records), len(chunk.seeds)
 
 
@@ -172,8 +172,6 @@ def generate_shards(kind: str, scenarios: Sequence[str], seeds: Sequence[int],
     of the request; what it returns joins ``options``. Returns ``dataset.json``'s
     content plus ``n_records``, the records in the manifest.
     """
-    from sim.scenario import load_scenario
-
     out = Path(out_dir)
     for name in scenarios:
         load_scenario(name)  # fail early on a bad name, with the scenario error
@@ -204,8 +202,6 @@ def generate_shards(kind: str, scenarios: Sequence[str], seeds: Sequence[int],
     chunks = [c for c in all_chunks if not (out / "shards" / f"{c.name}.npz").exists()]
     total_scenes = sum(len(c.seeds) for c in all_chunks)
     done_scenes = total_scenes - sum(len(c.seeds) for c in chunks)
-    from tqdm import tqdm
-
     bar = tqdm(total=total_scenes, initial=done_scenes, unit="scene", disable=not progress,
                desc=f"rendering {kind}")
     n_new = 0

@@ -12,15 +12,13 @@ of the reach the cameras saw.
 from __future__ import annotations
 
 import argparse
-import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-import sim  # noqa: E402
-from fetch_tasks.closed_loop import NAVCAMS, observe  # noqa: E402
-from fetch_tasks.ground import perceived_ground  # noqa: E402
+import sim
+from fetch_tasks.closed_loop import NAVCAMS
+from fetch_tasks.ground import perceived_ground
+from fetch_tasks.resources import EpisodeResources
 
 DEFAULT = "nominal,low_sun,dusty,occluded,multi_tube,high_mast"
 BANDS = ((1.0, 1.2), (1.2, 1.45), (1.45, 1.7))
@@ -32,13 +30,14 @@ def main() -> None:
     p.add_argument("--n", type=int, default=5, help="scenes per scenario")
     p.add_argument("--scenarios", default=DEFAULT)
     a = p.parse_args()
+    resources = EpisodeResources()
     rows = []
     all_err, all_view, all_band = [], [], {b: [] for b in BANDS}
     for name in a.scenarios.split(","):
         errs, seen_frac, view_errs = [], [], []
         for seed in range(a.seed, a.seed + a.n):
             world = sim.build_scene(sim.load_scenario(name), seed)
-            obs = observe(world, NAVCAMS)
+            obs = resources.observe(world, NAVCAMS)
             m = perceived_ground(world.model, world.data, world.geometry,
                                  obs.frames["navcam_left"], obs.frames["navcam_right"]).map
             X, Y = m.cell_centres()
@@ -62,6 +61,7 @@ def main() -> None:
         all_view.append(v)
         rows.append((name, np.median(e), np.percentile(e, 90), float(np.mean(seen_frac)),
                      np.median(v), np.percentile(v, 90)))
+    resources.close()
     print(f"seeds {a.seed}..{a.seed + a.n - 1} per scenario\n")
     print("| scenario | seen ground: median (mm) | p90 (mm) | share of the reach seen | "
           "all the reach in view (filled too): median (mm) | p90 (mm) |\n"

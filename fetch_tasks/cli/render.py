@@ -36,9 +36,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
     out = Path(args.out)
     check_out_dir(out, args.force)  # before the scene is built
     # The renderer first: without one (no EGL) the command stops before building anything.
-    nav, wrist = scenario.navcam, scenario.wrist_camera
-    with sim.Renderer(max_width=max(nav.width, wrist.width),
-                      max_height=max(nav.height, wrist.height)) as renderer:
+    with sim.Renderer.for_scenario(scenario) as renderer:
         t0 = time.perf_counter()
         world = sim.build_scene(scenario, args.seed)
         t1 = time.perf_counter()

@@ -233,10 +233,11 @@ def _estimator_config(args: argparse.Namespace):
                           stereo=not args.no_stereo,
                           min_pose_confidence=args.min_pose_confidence or 0.0,
                           ground=args.ground or "")
-    from fetch_tasks.closed_loop import estimator_for
+    from perception.two_stage import TwoStageEstimator
 
-    # A missing or bad weights file stops here; with --workers 1 the episodes reuse it.
-    estimator_for(cfg.two_stage)
+    # A missing or bad weights file stops here, before any episode (each worker loads its
+    # own copy).
+    TwoStageEstimator.from_config(cfg.two_stage)
     return cfg
 
 

@@ -9,10 +9,11 @@ import pytest
 
 import sim
 from fetch_tasks.arm import Arm
-from fetch_tasks.closed_loop import NAVCAMS, observe
+from fetch_tasks.closed_loop import NAVCAMS
 from fetch_tasks.episode import EstimatorConfig, _run
 from fetch_tasks.ground import ExactGround, PerceivedGround, geom_surface_points, perceived_ground
 from fetch_tasks.pickup import Pickup
+from fetch_tasks.resources import EpisodeResources
 
 DEV_SEED = 100_003  # a development seed (docs/seeds.md)
 
@@ -27,6 +28,17 @@ class _Forbidden:
         raise AssertionError(f"the planner read the world's {self._what}")
 
     __getattr__ = __iter__ = __len__ = __getitem__ = __bool__ = _refuse
+
+
+@pytest.fixture(scope="module")
+def resources():
+    with EpisodeResources() as r:
+        yield r
+
+
+def observe(world, cameras):
+    with EpisodeResources() as r:
+        return r.observe(world, cameras)
 
 
 def _perceived(world) -> PerceivedGround:
@@ -97,7 +109,7 @@ def test_surface_samples_lie_on_the_geom(geom_type):
 
 @pytest.mark.parametrize("scenario", ["nominal", "occluded"])
 def test_a_learned_episode_on_the_perceived_ground_never_reads_the_terrain_or_rocks(
-        scenario, monkeypatch):
+        scenario, monkeypatch, resources):
     world = sim.build_scene(sim.load_scenario(scenario), DEV_SEED)
     truth = world.terrain, world.rocks
     attempts = []
@@ -116,9 +128,9 @@ def test_a_learned_episode_on_the_perceived_ground_never_reads_the_terrain_or_ro
     real_attempt = Pickup.attempt
     monkeypatch.setattr(Pickup, "attempt", guarded_attempt)
     with pytest.raises(AssertionError, match="the planner read the world's terrain"):
-        _run(world, EstimatorConfig("learned", ground="exact"), None)  # the guard bites
+        _run(world, EstimatorConfig("learned", ground="exact"), None, resources)  # it bites
     world.reset("stow")
-    out = _run(world, EstimatorConfig("learned", ground="perceived"), None)
+    out = _run(world, EstimatorConfig("learned", ground="perceived"), None, resources)
     assert out.ground == "perceived" and attempts
     assert out.failure not in ("error", "not_detected")
     assert out.grasp_ground_error_mm is not None

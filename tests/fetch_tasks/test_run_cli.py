@@ -8,7 +8,7 @@ import json
 import pytest
 
 from fetch_tasks.cli import main
-from fetch_tasks.runner import wilson_interval
+from fetch_tasks.metrics import wilson_interval
 
 
 def _records(path):

@@ -1,0 +1,77 @@
+"""What episodes reuse, owned by whoever runs them: the renderer and the loaded estimators.
+
+An :class:`EpisodeResources` is made by its user and closed by it, as Gymnasium's
+``MujocoEnv`` owns its renderer: the runner makes one per worker process (and one for a
+run in-process), :func:`fetch_tasks.episode.run_episode` makes and closes its own when
+given none. Nothing here is kept at module level.
+
+- The renderer is made at the first frame asked for (an oracle episode on the exact
+  ground never opens a GL context), sized for the scenario's cameras
+  (:meth:`sim.render.Renderer.for_scenario`), and made again, larger, for a world whose
+  cameras do not fit.
+- An estimator is loaded once per configuration (the weights load once per process).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from perception.estimate import Observation
+from sim.render import Renderer
+from sim.scene import World
+
+if TYPE_CHECKING:
+    from perception.two_stage import TwoStageConfig, TwoStageEstimator
+
+
+class EpisodeResources:
+    """The renderer and the estimators a run of episodes shares; :meth:`close` frees them.
+
+    Usage::
+
+        with EpisodeResources() as resources:
+            for seed in seeds:
+                run_episode(scenario, seed, config, resources=resources)
+    """
+
+    def __init__(self) -> None:
+        self._renderer: Renderer | None = None
+        self._estimators: dict[TwoStageConfig, TwoStageEstimator] = {}
+
+    def renderer(self, world: World) -> Renderer:
+        """The renderer, bound to ``world`` (made, or made again larger, to fit its cameras)."""
+        r = self._renderer
+        if r is None or not r.fits(world.scenario):
+            if r is not None:
+                r.close()
+            r = self._renderer = Renderer.for_scenario(world.scenario)
+        r.bind(world)
+        return r
+
+    def observe(self, world: World, cameras: tuple[str, ...]) -> Observation:
+        """The cameras' frames (RGB + camera model) in the world's current state."""
+        r = self.renderer(world)
+        return Observation({c: r.frame(c) for c in cameras})
+
+    def estimator(self, config: TwoStageConfig) -> TwoStageEstimator:
+        """The two-stage estimator for ``config``, loaded at the first call for it."""
+        if config not in self._estimators:
+            # local: torch loads with it, and an oracle run never asks for one
+            from perception.two_stage import TwoStageEstimator
+
+            self._estimators[config] = TwoStageEstimator.from_config(config)
+        return self._estimators[config]
+
+    def close(self) -> None:
+        """Frees the renderer's GL context and drops the estimators; the object stays
+        usable (a later call makes them again)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self._estimators.clear()
+
+    def __enter__(self) -> EpisodeResources:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
