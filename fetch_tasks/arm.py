@@ -24,9 +24,10 @@ import numpy as np
 
 from fetch_tasks.ground import ExactGround, Ground
 from sim import rover
+from sim.camera import T_world_cam_from_mujoco
 from sim.physics import check_physics, physics_faulted
 from sim.scene import World
-from sim.transforms import make_T
+from sim.transforms import invert_T, make_T
 
 # Joint speed limits (rad/s) used to time moves: shoulder/elbow slower than the wrist.
 JOINT_SPEED = np.array([0.8, 0.8, 0.8, 1.5, 1.5, 1.5])
@@ -97,9 +98,6 @@ class Arm:
 
     def camera_offset(self, camera: str = "wrist") -> np.ndarray:
         """``T_tcp_cam`` of a camera on the gripper (OpenCV camera axes)."""
-        from sim.camera import T_world_cam_from_mujoco
-        from sim.transforms import invert_T
-
         d = self._at(self.home)
         mujoco.mj_camlight(self.model, d)
         cid = self.model.camera(camera).id

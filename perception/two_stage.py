@@ -31,6 +31,8 @@ from scipy.optimize import linear_sum_assignment
 
 from perception.crops import make_crop
 from perception.defaults import DETECTOR_THRESHOLD
+from perception.defaults import DETECTOR_WEIGHTS as DET
+from perception.defaults import KEYPOINT_WEIGHTS as KP
 from perception.detector.model import Detection, TubeDetector, box_iou
 from perception.estimate import Observation, TubeEstimate
 from perception.keypoints.model import KeypointModel
@@ -199,9 +201,6 @@ class TwoStageEstimator:
 
     @classmethod
     def from_config(cls, config: TwoStageConfig = TwoStageConfig()) -> TwoStageEstimator:
-        from perception.defaults import DETECTOR_WEIGHTS as DET
-        from perception.defaults import KEYPOINT_WEIGHTS as KP
-
         det = TubeDetector.load(Path(config.detector_weights or DET))
         kp_path = Path(config.keypoint_weights or KP)
         kp = KeypointModel.load(kp_path)

@@ -12,6 +12,8 @@ import os
 import shlex
 import sys
 
+from sim.seeds import report_seed_warning
+
 MAX_EPISODES = 10_000
 """The most episodes per scenario one ``fetchbench run`` plans (its episodes are planned
 up front); a larger study is several runs with other ``--seed`` values."""
@@ -102,8 +104,6 @@ def add_kinds(sub: argparse._SubParsersAction, name: str, help: str,
 
 def warn_report_seeds(seed_ranges, what: str) -> None:
     """A warning on stderr when a dataset or training command touches the report seeds."""
-    from sim.seeds import report_seed_warning
-
     text = report_seed_warning([(int(a), int(b)) for a, b in seed_ranges], what)
     if text:
         print(text, file=sys.stderr)

@@ -6,6 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
+import sim
 from fetch_tasks.cli._common import seed
 
 
@@ -29,7 +30,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
-    import sim
     from sim.snapshot import check_out_dir, write_snapshot
 
     scenario = sim.load_scenario(args.scenario)

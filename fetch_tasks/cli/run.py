@@ -14,6 +14,7 @@ from collections import Counter
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import sim
 from fetch_tasks.cli._common import (
     MAX_EPISODES,
     default_workers,
@@ -112,7 +113,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    import sim
     from fetch_tasks.runner import (
         RunPlan,
         keep_orphans,
@@ -281,7 +281,6 @@ def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dic
     ``recording``: (file, only, append, spawn) from :func:`_recording_options`, or None."""
     import signal
 
-    import sim
     from fetch_tasks.runner import RunInterrupted, run_episodes, summary_table, write_summary
 
     def summarise(records: list[dict], meta: dict) -> dict:

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 
+import sim
+from sim.scenario import load_suite
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("scenarios", help="list the shipped scenarios and suites, or show one",
@@ -15,9 +18,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_scenarios(args: argparse.Namespace) -> int:
     import yaml
-
-    import sim
-    from sim.scenario import load_suite
 
     if args.show:
         scenario = sim.load_scenario(args.show)

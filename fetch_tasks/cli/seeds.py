@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from sim.seeds import table_markdown
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("seeds", help="the seed protocol: which seeds are for training, "
@@ -15,7 +17,5 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_seeds(args: argparse.Namespace) -> int:
-    from sim.seeds import table_markdown
-
     print(table_markdown())
     return 0

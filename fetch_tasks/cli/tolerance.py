@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import sim
 from fetch_tasks.cli._common import positive_int, seed
 from fetch_tasks.cli.errors import CommandError
 from sim.seeds import REPORT_SEED
@@ -69,7 +70,6 @@ def _direction_list(text: str) -> tuple[str, ...]:
 
 
 def _cmd_tolerance(args: argparse.Namespace) -> int:
-    import sim
     from fetch_tasks.runner import prepare_out_dir
     from fetch_tasks.tolerance import ToleranceGrid, sweep, write_outputs
 

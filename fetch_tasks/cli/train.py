@@ -10,11 +10,11 @@ from fetch_tasks.cli._common import add_kinds, command_line, warn_report_seeds
 from fetch_tasks.cli.errors import CommandError
 from perception.defaults import DETECTOR_WIDTH, KEYPOINT_EPOCHS
 from sim.errors import FetchbenchError, ParameterError
+from sim.tube import SCHEMES
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from perception.keypoints.encodings import REPRESENTATIONS
-    from sim.tube import SCHEMES
 
     kinds = add_kinds(sub, "train", help="train one of the estimator's models on rendered data",
                    description="Trains a model on the CPU. `train keypoints` trains the "
