@@ -121,7 +121,7 @@ def test_a_renderer_that_cannot_start_stops_the_run_at_once(monkeypatch, tmp_pat
 
     calls = []
 
-    def run_episode(scenario, seed, config):
+    def run_episode(scenario, seed, config, **kwargs):  # kwargs: resources, recording
         calls.append(seed)
         raise sim.RenderError("the off-screen renderer (MUJOCO_GL=egl) could not start: "
                               "no display. To fix it, install Mesa's EGL")
