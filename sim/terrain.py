@@ -318,32 +318,46 @@ def _sample_pebbles(rng: np.random.Generator, area_m2: float,
 
 def _draw_pebbles(img: np.ndarray, pebbles: np.ndarray, rect: tuple[float, float, float, float],
                   to_sun_xy: np.ndarray) -> None:
-    """Draws the pebbles that fall inside ``rect`` as shaded ellipses."""
+    """Draws the pebbles that fall inside ``rect`` as shaded ellipses.
+
+    Pebble after pebble: a shadow offset away from the sun, the body, and on the
+    larger ones a highlight toward the sun. The ellipses' parameters are computed
+    for all pebbles at once; only the drawing is a loop.
+    """
     rx0, ry0, rx1, ry1 = rect
     H, W = img.shape[:2]
     px_per_m_x = W / (rx1 - rx0)
     px_per_m_y = H / (ry1 - ry0)
     inside = ((pebbles[:, 0] > rx0 - 0.01) & (pebbles[:, 0] < rx1 + 0.01)
               & (pebbles[:, 1] > ry0 - 0.01) & (pebbles[:, 1] < ry1 + 0.01))
+    p = pebbles[inside]
+    a = p[:, 2] / 2 * px_per_m_x
+    drawn = ~(a < 0.7)  # smaller pebbles are left to the grain
+    p, a = p[drawn], a[drawn]
+    x, y, _, kind, angle, aspect, tone = p.T
+    b = np.maximum(0.5, a * aspect)
+    px = (x - rx0) * px_per_m_x
+    py = (y - ry0) * px_per_m_y
     dx, dy = to_sun_xy
+    base = _PEBBLE_PALETTE[kind.astype(int)] * tone[:, None]
     scale = 16  # cv2 fixed-point: 4 fractional bits
-    for x, y, s, k, ang, asp, tone in pebbles[inside]:
-        a = s / 2 * px_per_m_x
-        if a < 0.7:
-            continue
-        b = max(0.5, a * asp)
-        px = (x - rx0) * px_per_m_x
-        py = (y - ry0) * px_per_m_y
-        base = _PEBBLE_PALETTE[int(k)] * tone
-        axes = (int(a * scale), int(b * scale))
-        shadow = (int((px - dx * a * 0.6) * scale), int((py - dy * a * 0.6) * scale))
-        cv2.ellipse(img, shadow, axes, ang, 0, 360, (base * 0.4).tolist(), -1, cv2.LINE_AA, 4)
-        cv2.ellipse(img, (int(px * scale), int(py * scale)), axes, ang, 0, 360,
-                    base.clip(0, 255).tolist(), -1, cv2.LINE_AA, 4)
-        if a >= 1.5:
-            hi = (int((px + dx * a * 0.35) * scale), int((py + dy * a * 0.35) * scale))
-            cv2.ellipse(img, hi, (axes[0] // 2, axes[1] // 2), ang, 0, 360,
-                        (base * 1.3).clip(0, 255).tolist(), -1, cv2.LINE_AA, 4)
+
+    def fixed(u: np.ndarray, v: np.ndarray) -> list[tuple[int, int]]:
+        # astype truncates toward zero, as int() does
+        return list(map(tuple, np.stack([u * scale, v * scale], 1).astype(np.int64).tolist()))
+
+    axes = np.stack([a * scale, b * scale], 1).astype(np.int64)
+    rows = zip(fixed(px - dx * a * 0.6, py - dy * a * 0.6), fixed(px, py),
+               list(map(tuple, axes.tolist())), list(map(tuple, (axes // 2).tolist())),
+               fixed(px + dx * a * 0.35, py + dy * a * 0.35), angle.tolist(),
+               (base * 0.4).tolist(), base.clip(0, 255).tolist(),
+               (base * 1.3).clip(0, 255).tolist(), (a >= 1.5).tolist(), strict=True)
+    aa = cv2.LINE_AA
+    for shadow, centre, ax, ax_half, high, ang, c_shadow, c_body, c_high, lit in rows:
+        cv2.ellipse(img, shadow, ax, ang, 0, 360, c_shadow, -1, aa, 4)
+        cv2.ellipse(img, centre, ax, ang, 0, 360, c_body, -1, aa, 4)
+        if lit:
+            cv2.ellipse(img, high, ax_half, ang, 0, 360, c_high, -1, aa, 4)
 
 
 # -- rocks -----------------------------------------------------------------------------
