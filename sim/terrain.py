@@ -12,6 +12,7 @@ raised rim). The rover's footprint is levelled so its wheels sit on the ground.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -55,12 +56,19 @@ class TexturePatch:
     image: np.ndarray  # (H, W, 3) uint8
 
     def texcoords(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        u = (np.asarray(x) - self.x0) / (self.x1 - self.x0)
-        v = (np.asarray(y) - self.y0) / (self.y1 - self.y0)
-        return np.stack([u, v], axis=-1)
+        return _texcoords((self.x0, self.y0, self.x1, self.y1), x, y)
 
     def contains(self, x0: float, y0: float, x1: float, y1: float) -> bool:
         return self.x0 <= x0 and x1 <= self.x1 and self.y0 <= y0 and y1 <= self.y1
+
+
+def _texcoords(rect: tuple[float, float, float, float], x: np.ndarray,
+               y: np.ndarray) -> np.ndarray:
+    """(..., 2) texture coordinates (u, v) of world (x, y) in a patch over ``rect``."""
+    x0, y0, x1, y1 = rect
+    u = (np.asarray(x) - x0) / (x1 - x0)
+    v = (np.asarray(y) - y0) / (y1 - y0)
+    return np.stack([u, v], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -132,24 +140,51 @@ class Terrain:
         X, Y = np.meshgrid(xs, ys)
         V = np.stack([X, Y, self.heights_m], axis=-1).reshape(-1, 3)
         N = grid_normals(self.heights_m, self.dx, self.dy).reshape(-1, 3)
-        faces = grid_faces(rows, cols)
-        centre = V[faces].mean(axis=1)
-        owner = np.zeros(len(faces), int)
-        for k, patch in enumerate(self.textures[1:], start=1):
-            inside = ((centre[:, 0] > patch.x0) & (centre[:, 0] < patch.x1)
-                      & (centre[:, 1] > patch.y0) & (centre[:, 1] < patch.y1))
-            owner[inside] = k
-        out = []
-        for k, patch in enumerate(self.textures):
-            f = faces[owner == k]
-            if len(f) == 0:
-                continue
-            used = np.unique(f)
-            remap = np.full(len(V), -1, np.int32)
-            remap[used] = np.arange(len(used), dtype=np.int32)
-            uv = patch.texcoords(V[used, 0], V[used, 1])
-            out.append((Mesh(V[used], N[used], uv, remap[f]), k))
-        return out
+        rects = tuple((t.x0, t.y0, t.x1, t.y1) for t in self.textures)
+        return [(Mesh(V[used], N[used], uv, faces), k) for k, used, faces, uv
+                in _grid_partition(rows, cols, self.x0, self.y0, self.x1, self.y1, rects)]
+
+
+@functools.lru_cache(maxsize=4)
+def _grid_partition(rows: int, cols: int, x0: float, y0: float, x1: float, y1: float,
+                    rects: tuple[tuple[float, float, float, float], ...]
+                    ) -> tuple[tuple[int, np.ndarray, np.ndarray, np.ndarray], ...]:
+    """How :meth:`Terrain.meshes` splits a grid between texture patches.
+
+    It depends on the grid and the patches' rectangles only, not on the heights,
+    so every scene of a scenario shares it (cached; the arrays are read-only).
+
+    Returns:
+        ``(patch index, used (n,) vertex indices into the grid, (F, 3) int32 faces
+        into the used vertices, (n, 2) texture coordinates)`` per patch with faces.
+    """
+    xs = np.linspace(x0, x1, cols)
+    ys = np.linspace(y0, y1, rows)
+    X, Y = np.meshgrid(xs, ys)
+    XY = np.stack([X, Y], axis=-1).reshape(-1, 2)
+    faces = grid_faces(rows, cols)
+    centre = XY[faces].mean(axis=1)
+    owner = np.zeros(len(faces), int)
+    for k, (px0, py0, px1, py1) in enumerate(rects[1:], start=1):
+        inside = ((centre[:, 0] > px0) & (centre[:, 0] < px1)
+                  & (centre[:, 1] > py0) & (centre[:, 1] < py1))
+        owner[inside] = k
+    out = []
+    for k, (px0, py0, px1, py1) in enumerate(rects):
+        f = faces[owner == k]
+        if len(f) == 0:
+            continue
+        is_used = np.zeros(len(XY), bool)
+        is_used[f.ravel()] = True
+        used = np.flatnonzero(is_used)  # sorted, as np.unique(f) would be
+        remap = np.full(len(XY), -1, np.int32)
+        remap[used] = np.arange(len(used), dtype=np.int32)
+        uv = _texcoords((px0, py0, px1, py1), XY[used, 0], XY[used, 1])
+        part = (k, used, remap[f], uv)
+        for a in part[1:]:
+            a.setflags(write=False)
+        out.append(part)
+    return tuple(out)
 
 
 def grid_faces(rows: int, cols: int) -> np.ndarray:
