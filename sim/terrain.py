@@ -314,21 +314,49 @@ def regolith_textures(p: TerrainParams, rng: np.random.Generator, ripple_seed: i
                 continue
             field = cv2.GaussianBlur(tr.standard_normal((size, size), dtype=np.float32),
                                      (0, 0), sigma)
-            shade += amp * field / max(float(field.std()), 1e-6)
+            shade += _scaled_to_unit_std(field, amp)
         grain = cv2.GaussianBlur(tr.standard_normal((size, size), dtype=np.float32), (0, 0),
                                  0.7)
-        shade += 0.05 * grain / max(float(grain.std()), 1e-6)
+        shade += _scaled_to_unit_std(grain, 0.05)
         if p.ripple_amplitude_m > 0:
             # Ripple crests collect coarser, slightly brighter grains.
             lo = max(64, size // 4)
             U, Vv = np.meshgrid(np.linspace(rx0, rx1, lo), np.linspace(ry0, ry1, lo))
             crest = np.cos(_ripple_phase(U, Vv, p, ripple_seed)).astype(np.float32)
-            shade *= 1.0 + 0.05 * cv2.resize(crest, (size, size), interpolation=cv2.INTER_LINEAR)
-        channels = [(_DARK[c] + (_BRIGHT[c] - _DARK[c]) * t) * shade * 255.0 for c in range(3)]
-        img = cv2.merge([np.clip(ch, 0, 255).astype(np.uint8) for ch in channels])
+            crest = cv2.resize(crest, (size, size), interpolation=cv2.INTER_LINEAR)
+            crest *= 0.05
+            crest += 1.0
+            shade *= crest
+        img = _regolith_rgb(t, shade)
         _draw_pebbles(img, pebbles, rect, light)
         out.append(TexturePatch(rx0, ry0, rx1, ry1, img))
     return tuple(out)
+
+
+def _scaled_to_unit_std(field: np.ndarray, amp: float) -> np.ndarray:
+    """``amp * field / field.std()`` (float32, the same bits), computed in ``field``'s memory."""
+    std = max(float(field.std()), 1e-6)
+    field *= amp
+    field /= std
+    return field
+
+
+def _regolith_rgb(albedo: np.ndarray, shade: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 colour of albedo in [0, 1] between dark and bright, times shade.
+
+    Per channel ``(dark + (bright - dark) * albedo) * shade * 255`` in float32,
+    clipped and truncated, one buffer reused for the three channels.
+    """
+    buf = np.empty_like(albedo, dtype=np.float32)
+    planes = []
+    for c in range(3):
+        np.multiply(albedo, _BRIGHT[c] - _DARK[c], out=buf)
+        buf += _DARK[c]
+        buf *= shade
+        buf *= 255.0
+        np.clip(buf, 0, 255, out=buf)
+        planes.append(buf.astype(np.uint8))
+    return cv2.merge(planes)
 
 
 _BRIGHT = np.array([0.66, 0.49, 0.36], np.float32)
