@@ -405,15 +405,14 @@ def _draw_pebbles(img: np.ndarray, pebbles: np.ndarray, rect: tuple[float, float
     base = _PEBBLE_PALETTE[kind.astype(int)] * tone[:, None]
     scale = 16  # cv2 fixed-point: 4 fractional bits
 
-    def fixed(u: np.ndarray, v: np.ndarray) -> list[tuple[int, int]]:
-        # astype truncates toward zero, as int() does
-        return list(map(tuple, np.stack([u * scale, v * scale], 1).astype(np.int64).tolist()))
+    def fixed(u: np.ndarray, v: np.ndarray) -> list[list[int]]:
+        # astype truncates toward zero, as int() does; cv2 takes [x, y] lists as points
+        return np.stack([u * scale, v * scale], 1).astype(np.int64).tolist()
 
     axes = np.stack([a * scale, b * scale], 1).astype(np.int64)
-    rows = zip(fixed(px - dx * a * 0.6, py - dy * a * 0.6), fixed(px, py),
-               list(map(tuple, axes.tolist())), list(map(tuple, (axes // 2).tolist())),
-               fixed(px + dx * a * 0.35, py + dy * a * 0.35), angle.tolist(),
-               (base * 0.4).tolist(), base.clip(0, 255).tolist(),
+    rows = zip(fixed(px - dx * a * 0.6, py - dy * a * 0.6), fixed(px, py), axes.tolist(),
+               (axes // 2).tolist(), fixed(px + dx * a * 0.35, py + dy * a * 0.35),
+               angle.tolist(), (base * 0.4).tolist(), base.clip(0, 255).tolist(),
                (base * 1.3).clip(0, 255).tolist(), (a >= 1.5).tolist(), strict=True)
     aa = cv2.LINE_AA
     for shadow, centre, ax, ax_half, high, ang, c_shadow, c_body, c_high, lit in rows:
