@@ -310,7 +310,7 @@ def _scatter_rocks(scenario: Scenario, params: SceneParams, terrain: Terrain,
     uu = rng.random(n)
     sizes = (d_min**-k - uu * (d_min**-k - d_max**-k)) ** (-1 / k)
     dust_lo, dust_hi = rc.dust
-    rocks = []
+    placed = []
     for size in sizes:
         x = float(rng.uniform(terrain.x0 + 0.2, terrain.x1 - 0.2))
         y = float(rng.uniform(terrain.y0 + 0.2, terrain.y1 - 0.2))
@@ -322,10 +322,16 @@ def _scatter_rocks(scenario: Scenario, params: SceneParams, terrain: Terrain,
         R = rot_z(rng.uniform(-np.pi, np.pi)) @ rot_x(rng.normal(0, 0.15))
         v_world = verts @ R.T
         sink = rng.uniform(0.2, 0.45) * (v_world[:, 2].max() - v_world[:, 2].min())
-        z = terrain.height_at(x, y) - v_world[:, 2].min() - sink
-        rocks.append(Rock(verts, np.array([x, y, float(z)]), mat_to_quat(R),
-                          rock_colour(rng, float(rng.uniform(dust_lo, dust_hi))), float(size)))
-    return rocks
+        rgb = rock_colour(rng, float(rng.uniform(dust_lo, dust_hi)))
+        placed.append((x, y, float(size), verts, R, v_world[:, 2].min(), sink, rgb))
+    if not placed:
+        return []
+    # The ground under every rock in one call (the draws above do not depend on it).
+    ground = terrain.height_at([r[0] for r in placed], [r[1] for r in placed])
+    return [Rock(verts, np.array([x, y, float(z_ground - v_min - sink)]), mat_to_quat(R), rgb,
+                 size)
+            for (x, y, size, verts, R, v_min, sink, rgb), z_ground in zip(placed, ground,
+                                                                          strict=True)]
 
 
 # -- settling -------------------------------------------------------------------------------
