@@ -180,16 +180,18 @@ def profile(scenarios: list[str], seed: int, top: int) -> str:
 
 
 def to_markdown(r: dict) -> str:
-    names = list(r["trees"])
+    names = sorted(r["trees"], key=lambda n: n != "baseline")  # before, then after
     head = " | ".join(f"{n} median s | {n} p90 s | {n} CPU s" for n in names)
     lines = [f"Seeds {r['first_seed']}..{r['first_seed'] + r['seeds'] - 1} per scenario; "
              f"{r['machine']}; wall-clock medians and 90th percentiles, process CPU medians.",
-             "", f"| scenario | {head} |" + (" speed-up |" if len(names) == 2 else ""),
-             "|---|" + "---:|" * (3 * len(names) + (len(names) == 2))]
+             "", f"| scenario | {head} |" + (" speed-up | CPU speed-up |" if len(names) == 2
+                                              else ""),
+             "|---|" + "---:|" * (3 * len(names) + 2 * (len(names) == 2))]
     for scenario, row in r["scenarios"].items():
         cells = " | ".join(f"{row[n]['median_s']} | {row[n]['p90_s']} | {row[n]['cpu_median_s']}"
                            for n in names)
         ratio = (f" {row['baseline']['median_s'] / row['current']['median_s']:.2f}x |"
+                 f" {row['baseline']['cpu_median_s'] / row['current']['cpu_median_s']:.2f}x |"
                  if len(names) == 2 else "")
         lines.append(f"| {scenario} | {cells} |{ratio}")
     if "identity" in r:
