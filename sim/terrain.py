@@ -12,6 +12,7 @@ raised rim). The rover's footprint is levelled so its wheels sit on the ground.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -55,12 +56,19 @@ class TexturePatch:
     image: np.ndarray  # (H, W, 3) uint8
 
     def texcoords(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        u = (np.asarray(x) - self.x0) / (self.x1 - self.x0)
-        v = (np.asarray(y) - self.y0) / (self.y1 - self.y0)
-        return np.stack([u, v], axis=-1)
+        return _texcoords((self.x0, self.y0, self.x1, self.y1), x, y)
 
     def contains(self, x0: float, y0: float, x1: float, y1: float) -> bool:
         return self.x0 <= x0 and x1 <= self.x1 and self.y0 <= y0 and y1 <= self.y1
+
+
+def _texcoords(rect: tuple[float, float, float, float], x: np.ndarray,
+               y: np.ndarray) -> np.ndarray:
+    """(..., 2) texture coordinates (u, v) of world (x, y) in a patch over ``rect``."""
+    x0, y0, x1, y1 = rect
+    u = (np.asarray(x) - x0) / (x1 - x0)
+    v = (np.asarray(y) - y0) / (y1 - y0)
+    return np.stack([u, v], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -132,24 +140,51 @@ class Terrain:
         X, Y = np.meshgrid(xs, ys)
         V = np.stack([X, Y, self.heights_m], axis=-1).reshape(-1, 3)
         N = grid_normals(self.heights_m, self.dx, self.dy).reshape(-1, 3)
-        faces = grid_faces(rows, cols)
-        centre = V[faces].mean(axis=1)
-        owner = np.zeros(len(faces), int)
-        for k, patch in enumerate(self.textures[1:], start=1):
-            inside = ((centre[:, 0] > patch.x0) & (centre[:, 0] < patch.x1)
-                      & (centre[:, 1] > patch.y0) & (centre[:, 1] < patch.y1))
-            owner[inside] = k
-        out = []
-        for k, patch in enumerate(self.textures):
-            f = faces[owner == k]
-            if len(f) == 0:
-                continue
-            used = np.unique(f)
-            remap = np.full(len(V), -1, np.int32)
-            remap[used] = np.arange(len(used), dtype=np.int32)
-            uv = patch.texcoords(V[used, 0], V[used, 1])
-            out.append((Mesh(V[used], N[used], uv, remap[f]), k))
-        return out
+        rects = tuple((t.x0, t.y0, t.x1, t.y1) for t in self.textures)
+        return [(Mesh(V[used], N[used], uv, faces), k) for k, used, faces, uv
+                in _grid_partition(rows, cols, self.x0, self.y0, self.x1, self.y1, rects)]
+
+
+@functools.lru_cache(maxsize=4)
+def _grid_partition(rows: int, cols: int, x0: float, y0: float, x1: float, y1: float,
+                    rects: tuple[tuple[float, float, float, float], ...]
+                    ) -> tuple[tuple[int, np.ndarray, np.ndarray, np.ndarray], ...]:
+    """How :meth:`Terrain.meshes` splits a grid between texture patches.
+
+    It depends on the grid and the patches' rectangles only, not on the heights,
+    so every scene of a scenario shares it (cached; the arrays are read-only).
+
+    Returns:
+        ``(patch index, used (n,) vertex indices into the grid, (F, 3) int32 faces
+        into the used vertices, (n, 2) texture coordinates)`` per patch with faces.
+    """
+    xs = np.linspace(x0, x1, cols)
+    ys = np.linspace(y0, y1, rows)
+    X, Y = np.meshgrid(xs, ys)
+    XY = np.stack([X, Y], axis=-1).reshape(-1, 2)
+    faces = grid_faces(rows, cols)
+    centre = XY[faces].mean(axis=1)
+    owner = np.zeros(len(faces), int)
+    for k, (px0, py0, px1, py1) in enumerate(rects[1:], start=1):
+        inside = ((centre[:, 0] > px0) & (centre[:, 0] < px1)
+                  & (centre[:, 1] > py0) & (centre[:, 1] < py1))
+        owner[inside] = k
+    out = []
+    for k, (px0, py0, px1, py1) in enumerate(rects):
+        f = faces[owner == k]
+        if len(f) == 0:
+            continue
+        is_used = np.zeros(len(XY), bool)
+        is_used[f.ravel()] = True
+        used = np.flatnonzero(is_used)  # sorted, as np.unique(f) would be
+        remap = np.full(len(XY), -1, np.int32)
+        remap[used] = np.arange(len(used), dtype=np.int32)
+        uv = _texcoords((px0, py0, px1, py1), XY[used, 0], XY[used, 1])
+        part = (k, used, remap[f], uv)
+        for a in part[1:]:
+            a.setflags(write=False)
+        out.append(part)
+    return tuple(out)
 
 
 def grid_faces(rows: int, cols: int) -> np.ndarray:
@@ -279,21 +314,49 @@ def regolith_textures(p: TerrainParams, rng: np.random.Generator, ripple_seed: i
                 continue
             field = cv2.GaussianBlur(tr.standard_normal((size, size), dtype=np.float32),
                                      (0, 0), sigma)
-            shade += amp * field / max(float(field.std()), 1e-6)
+            shade += _scaled_to_unit_std(field, amp)
         grain = cv2.GaussianBlur(tr.standard_normal((size, size), dtype=np.float32), (0, 0),
                                  0.7)
-        shade += 0.05 * grain / max(float(grain.std()), 1e-6)
+        shade += _scaled_to_unit_std(grain, 0.05)
         if p.ripple_amplitude_m > 0:
             # Ripple crests collect coarser, slightly brighter grains.
             lo = max(64, size // 4)
             U, Vv = np.meshgrid(np.linspace(rx0, rx1, lo), np.linspace(ry0, ry1, lo))
             crest = np.cos(_ripple_phase(U, Vv, p, ripple_seed)).astype(np.float32)
-            shade *= 1.0 + 0.05 * cv2.resize(crest, (size, size), interpolation=cv2.INTER_LINEAR)
-        channels = [(_DARK[c] + (_BRIGHT[c] - _DARK[c]) * t) * shade * 255.0 for c in range(3)]
-        img = cv2.merge([np.clip(ch, 0, 255).astype(np.uint8) for ch in channels])
+            crest = cv2.resize(crest, (size, size), interpolation=cv2.INTER_LINEAR)
+            crest *= 0.05
+            crest += 1.0
+            shade *= crest
+        img = _regolith_rgb(t, shade)
         _draw_pebbles(img, pebbles, rect, light)
         out.append(TexturePatch(rx0, ry0, rx1, ry1, img))
     return tuple(out)
+
+
+def _scaled_to_unit_std(field: np.ndarray, amp: float) -> np.ndarray:
+    """``amp * field / field.std()`` (float32, the same bits), computed in ``field``'s memory."""
+    std = max(float(field.std()), 1e-6)
+    field *= amp
+    field /= std
+    return field
+
+
+def _regolith_rgb(albedo: np.ndarray, shade: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 colour of albedo in [0, 1] between dark and bright, times shade.
+
+    Per channel ``(dark + (bright - dark) * albedo) * shade * 255`` in float32,
+    clipped and truncated, one buffer reused for the three channels.
+    """
+    buf = np.empty_like(albedo, dtype=np.float32)
+    planes = []
+    for c in range(3):
+        np.multiply(albedo, _BRIGHT[c] - _DARK[c], out=buf)
+        buf += _DARK[c]
+        buf *= shade
+        buf *= 255.0
+        np.clip(buf, 0, 255, out=buf)
+        planes.append(buf.astype(np.uint8))
+    return cv2.merge(planes)
 
 
 _BRIGHT = np.array([0.66, 0.49, 0.36], np.float32)
@@ -318,32 +381,45 @@ def _sample_pebbles(rng: np.random.Generator, area_m2: float,
 
 def _draw_pebbles(img: np.ndarray, pebbles: np.ndarray, rect: tuple[float, float, float, float],
                   to_sun_xy: np.ndarray) -> None:
-    """Draws the pebbles that fall inside ``rect`` as shaded ellipses."""
+    """Draws the pebbles that fall inside ``rect`` as shaded ellipses.
+
+    Pebble after pebble: a shadow offset away from the sun, the body, and on the
+    larger ones a highlight toward the sun. The ellipses' parameters are computed
+    for all pebbles at once; only the drawing is a loop.
+    """
     rx0, ry0, rx1, ry1 = rect
     H, W = img.shape[:2]
     px_per_m_x = W / (rx1 - rx0)
     px_per_m_y = H / (ry1 - ry0)
     inside = ((pebbles[:, 0] > rx0 - 0.01) & (pebbles[:, 0] < rx1 + 0.01)
               & (pebbles[:, 1] > ry0 - 0.01) & (pebbles[:, 1] < ry1 + 0.01))
+    p = pebbles[inside]
+    a = p[:, 2] / 2 * px_per_m_x
+    drawn = ~(a < 0.7)  # smaller pebbles are left to the grain
+    p, a = p[drawn], a[drawn]
+    x, y, _, kind, angle, aspect, tone = p.T
+    b = np.maximum(0.5, a * aspect)
+    px = (x - rx0) * px_per_m_x
+    py = (y - ry0) * px_per_m_y
     dx, dy = to_sun_xy
+    base = _PEBBLE_PALETTE[kind.astype(int)] * tone[:, None]
     scale = 16  # cv2 fixed-point: 4 fractional bits
-    for x, y, s, k, ang, asp, tone in pebbles[inside]:
-        a = s / 2 * px_per_m_x
-        if a < 0.7:
-            continue
-        b = max(0.5, a * asp)
-        px = (x - rx0) * px_per_m_x
-        py = (y - ry0) * px_per_m_y
-        base = _PEBBLE_PALETTE[int(k)] * tone
-        axes = (int(a * scale), int(b * scale))
-        shadow = (int((px - dx * a * 0.6) * scale), int((py - dy * a * 0.6) * scale))
-        cv2.ellipse(img, shadow, axes, ang, 0, 360, (base * 0.4).tolist(), -1, cv2.LINE_AA, 4)
-        cv2.ellipse(img, (int(px * scale), int(py * scale)), axes, ang, 0, 360,
-                    base.clip(0, 255).tolist(), -1, cv2.LINE_AA, 4)
-        if a >= 1.5:
-            hi = (int((px + dx * a * 0.35) * scale), int((py + dy * a * 0.35) * scale))
-            cv2.ellipse(img, hi, (axes[0] // 2, axes[1] // 2), ang, 0, 360,
-                        (base * 1.3).clip(0, 255).tolist(), -1, cv2.LINE_AA, 4)
+
+    def fixed(u: np.ndarray, v: np.ndarray) -> list[list[int]]:
+        # astype truncates toward zero, as int() does; cv2 takes [x, y] lists as points
+        return np.stack([u * scale, v * scale], 1).astype(np.int64).tolist()
+
+    axes = np.stack([a * scale, b * scale], 1).astype(np.int64)
+    rows = zip(fixed(px - dx * a * 0.6, py - dy * a * 0.6), fixed(px, py), axes.tolist(),
+               (axes // 2).tolist(), fixed(px + dx * a * 0.35, py + dy * a * 0.35),
+               angle.tolist(), (base * 0.4).tolist(), base.clip(0, 255).tolist(),
+               (base * 1.3).clip(0, 255).tolist(), (a >= 1.5).tolist(), strict=True)
+    aa = cv2.LINE_AA
+    for shadow, centre, ax, ax_half, high, ang, c_shadow, c_body, c_high, lit in rows:
+        cv2.ellipse(img, shadow, ax, ang, 0, 360, c_shadow, -1, aa, 4)
+        cv2.ellipse(img, centre, ax, ang, 0, 360, c_body, -1, aa, 4)
+        if lit:
+            cv2.ellipse(img, high, ax_half, ang, 0, 360, c_high, -1, aa, 4)
 
 
 # -- rocks -----------------------------------------------------------------------------
