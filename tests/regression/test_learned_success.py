@@ -4,19 +4,21 @@ The test seeds of the protocol (``sim.seeds``, ``docs/seeds.md``): 200,000+ for 
 run, 250,000+ for the ``slow`` one; never used for training (0-99,999), tuning
 (development seeds 100,000+) or the reported figures (1,000,000+). An episode is
 deterministic for its seed, so the thresholds sit a little under what the pipeline
-reached on exactly these seeds (measured 2026-12-17, with the uncertainty calibration
-and the fused looks): any regression that loses more episodes than the margin fails.
+reached on exactly these seeds (measured 2026-12-18, planning on the perceived ground,
+the learned estimator's default since then): any regression that loses more episodes
+than the margin fails.
 
-- fast (default run): nominal 12/12, low_sun 5/6, dusty 4/6 (a tube knocked 2.3 cm
+- fast (default run): nominal 12/12, low_sun 6/6, dusty 4/6 (a tube knocked 2.5 cm
   away by a grasp 52 mm off, and one not detected), occluded 6/6, multi_tube 6/6,
-  high_mast 6/6; one episode of margin.
-- ``slow`` (100 nominal and 50 per other scenario): nominal 100/100, low_sun 50/50,
-  dusty 47/50 (3 not detected), occluded 45/50 (3 grasps refused or hitting the
-  occluding rock at NavCam estimates 104-149 mm off, 1 missed, 1 look pose out of
-  reach), multi_tube 50/50, high_mast 50/50; a margin of
-  3 episodes (nominal) or 2 (the others), so a 10-point drop (10 or 5 episodes) is
-  caught while a change of rendering by a driver's rounding that flips one borderline
-  grasp is not.
+  high_mast 5/6 (a descent the perceived map refused after the look); one episode of
+  margin (low_sun two).
+- ``slow`` (100 nominal and 50 per other scenario): nominal 97/100 (2 descents refused
+  by the perceived map, pads 2 mm under its surface, and 1 missed), low_sun 48/50
+  (2 missed), dusty 46/50 (3 not detected, 1 slipped), occluded 43/50 (most of the 7
+  refused by the perceived map after the looks), multi_tube 50/50, high_mast 50/50; a
+  margin of 3 episodes (nominal) or 2 (the others), so a 10-point drop (10 or 5
+  episodes) is caught while a change of rendering by a driver's rounding that flips
+  one borderline grasp is not.
 """
 
 from __future__ import annotations
@@ -33,9 +35,9 @@ from sim.seeds import SLOW_TEST_SEED, TEST_SEED
 LEARNED = EstimatorConfig("learned")
 # name: (episodes, minimum successes)
 FAST = {"nominal": (12, 11), "low_sun": (6, 4), "dusty": (6, 3), "occluded": (6, 5),
-        "multi_tube": (6, 5), "high_mast": (6, 5)}
+        "multi_tube": (6, 5), "high_mast": (6, 4)}
 # name: (episodes, minimum successes)
-SLOW = {"nominal": (100, 97), "low_sun": (50, 48), "dusty": (50, 45), "occluded": (50, 43),
+SLOW = {"nominal": (100, 94), "low_sun": (50, 46), "dusty": (50, 44), "occluded": (50, 41),
         "multi_tube": (50, 48), "high_mast": (50, 48)}
 
 
