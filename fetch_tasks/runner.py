@@ -293,12 +293,22 @@ def _die_with_parent(parent_pid: int) -> None:
         threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
+def _close_at_exit(resources: EpisodeResources) -> None:
+    """Closes a worker's resources as it exits. MuJoCo's EGL module terminates its display
+    in an exit handler of its own, registered later and so run first; a context that can
+    no longer be made current then is freed with the process, so that error is no news."""
+    try:
+        resources.close()
+    except Exception:  # noqa: BLE001 (see above: the process is ending)
+        pass
+
+
 def _init_worker(parent_pid: int | None = None) -> None:
     """Sets up a worker process of :func:`_run_pool`: its resources (closed at its exit),
     one thread, the parent's signals left to the parent."""
     global _worker_resources
     _worker_resources = EpisodeResources()
-    atexit.register(_worker_resources.close)
+    atexit.register(_close_at_exit, _worker_resources)
     # One thread per worker: processes, not threads, share the cores.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     # Ctrl-C reaches the whole process group, and so may SIGTERM (`timeout`, a scheduler
