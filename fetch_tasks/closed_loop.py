@@ -1,16 +1,19 @@
-"""The learned estimator in the loop: cameras rendered from the world, perception on the
-frames, and the per-stage record of what it saw (scored against the truth here, in
-``fetch_tasks``, never inside ``perception``).
+"""An estimator in the loop: cameras rendered from the world, perception on the frames,
+and the per-stage record of what it saw (scored against the truth here, in
+``fetch_tasks``, never inside the estimator).
 
-The flow of a learned episode (see :func:`fetch_tasks.episode.run_episode`):
+The estimator is the learned two-stage one or any other on the public interface
+(:class:`perception.estimate.TubeEstimator`, :mod:`fetch_tasks.plugins`). The flow of
+an episode (see :func:`fetch_tasks.episode.run_episode`):
 
 1. NavCam stereo at the stow pose -> estimates of every tube in view;
 2. the target: the most confident estimate the arm can reach;
-3. the arm moves (physically) to the look pose over it; the wrist camera's
-   estimate nearest the NavCam one replaces it;
-4. a second look from over the wrist estimate when its confidence is low or it
-   disagrees with the NavCam estimate; the more confident wrist estimate wins;
+3. the arm moves (physically) to the look pose over it and the wrist camera looks
+   (:func:`settle` fuses what agrees with the NavCam estimate);
+4. a second look when the first contradicts the NavCam estimate or found nothing;
 5. the grasp is planned from the final estimate and executed.
+
+An estimator says how many looks it wants (``wrist_looks``, 0..2; default 2).
 
 The frames come from the renderer of the episode's
 :class:`~fetch_tasks.resources.EpisodeResources`, and so does the loaded estimator.
@@ -27,7 +30,7 @@ import numpy as np
 from fetch_tasks.metrics import errors_to_truth
 from fetch_tasks.resources import EpisodeResources
 from perception.detector.evaluate import match
-from perception.estimate import Observation, TubeEstimate
+from perception.estimate import Observation, TubeEstimate, TubeEstimator, estimate_near, wrist_looks
 from perception.two_stage import TwoStageConfig, TwoStageEstimator
 from perception.uncertainty import agree, fuse
 from sim.camera import CameraModel
@@ -54,15 +57,20 @@ class StageLog:
         return {"navcam": self.navcam, "wrist": self.wrist}
 
 
-class LearnedPerception:
-    """Renders the cameras of a world and runs the two-stage estimator on them (both from
-    ``resources``, which stay the caller's)."""
+class CameraPerception:
+    """Renders the cameras of a world (with ``resources``' renderer, which stays the
+    caller's) and runs ``estimator`` on them.
 
-    def __init__(self, world: World, config: TwoStageConfig, resources: EpisodeResources, *,
+    The detection records (``navcam_detected``, ``wrist_detected``) need the estimator's
+    per-camera detections (the two-stage estimator's ``last_views``); for an estimator
+    without them those fields are None.
+    """
+
+    def __init__(self, world: World, estimator: TubeEstimator, resources: EpisodeResources, *,
                  recorder: EpisodeRecorder | None = None) -> None:
         self.world = world
         self.resources = resources
-        self.estimator = resources.estimator(config)
+        self.estimator = estimator
         self.log = StageLog()
         self.wrist_estimates: list[TubeEstimate | None] = []  # one per look
         self.settled: Settled | None = None  # what the looks settled on
@@ -71,6 +79,11 @@ class LearnedPerception:
 
     def observe(self, cameras: tuple[str, ...]) -> Observation:
         return self.resources.observe(self.world, cameras)
+
+    def _views(self) -> dict:
+        """The estimator's detections of its last call, per camera ({} if it keeps none)."""
+        views = getattr(self.estimator, "last_views", None)
+        return views if isinstance(views, dict) else {}
 
     def navcam(self) -> list[TubeEstimate]:
         """Estimates of every tube the NavCam pair sees (most confident first)."""
@@ -82,7 +95,7 @@ class LearnedPerception:
         self.log.navcam = {"estimates": [e.to_json() for e in ests],
                            "detections": self._detection_record(obs, ests)}
         if self.recorder is not None:
-            self.recorder.perception("navcam", obs, self.estimator.last_views, ests)
+            self.recorder.perception("navcam", obs, self._views(), ests)
         return ests
 
     def wrist(self, near: TubeEstimate) -> TubeEstimate | None:
@@ -99,7 +112,7 @@ class LearnedPerception:
                                    obs, [best] if best else [])})
         if self.recorder is not None:
             self.recorder.perception(f"wrist_{len(self.log.wrist)}", obs,
-                                     self.estimator.last_views, [best] if best else [])
+                                     self._views(), [best] if best else [])
         return best
 
     def record(self, target: int, navcam_estimate: TubeEstimate | None,
@@ -115,13 +128,16 @@ class LearnedPerception:
         chosen = settled if settled is not None else (found[-1] if found else None)
         wr = errors_to_truth(chosen, T)
         navdet = self.log.navcam.get("detections", {})
+        scored = bool(navdet)  # the estimator reported its detections
         return {
-            "navcam_detected": any(name in d["tubes_found"] for d in navdet.values()),
+            "navcam_detected": any(name in d["tubes_found"] for d in navdet.values())
+            if scored else None,
             "navcam_position_error_mm": nav["position_error_mm"],
             "navcam_axis_error_deg": nav["axis_error_deg"],
             "wrist_looks": len(self.log.wrist),
             "wrist_detected": any(name in w["detections"].get("wrist", {}).get("tubes_found", [])
-                                  for w in self.log.wrist) if self.log.wrist else None,
+                                  for w in self.log.wrist) if self.log.wrist and scored
+            else None,
             "wrist_position_error_mm": wr["position_error_mm"],
             "wrist_axis_error_deg": wr["axis_error_deg"],
             "estimate_source": used.source if used is not None else None,
@@ -129,12 +145,15 @@ class LearnedPerception:
         }
 
     def _detection_record(self, obs: Observation, ests: list[TubeEstimate]) -> dict:
-        """Per camera: detections, and which true tubes they found (IoU >= 0.5)."""
+        """Per camera: detections, and which true tubes they found (IoU >= 0.5); {} for
+        an estimator that reports no detections."""
+        if not self._views():
+            return {}
         r = self.resources.renderer(self.world)
         out = {}
         views = {v.camera: v for e in ests[:1] for v in e.extras.get("views", [])}
         for cam in obs.frames:
-            dets = [v.detection for v in self.estimator.last_views.get(cam, [])]
+            dets = [v.detection for v in self._views().get(cam, [])]
             tvs = tube_views(self.world, r, cam)
             boxes = np.array([tv.bbox_xyxy for tv in tvs if tv.bbox_xyxy is not None], float)
             names = [self.world.tubes[i].name for i, tv in enumerate(tvs)
@@ -147,7 +166,7 @@ class LearnedPerception:
         return out
 
 
-def wrist_estimate(estimator: TwoStageEstimator, obs: Observation, near: TubeEstimate
+def wrist_estimate(estimator: TubeEstimator, obs: Observation, near: TubeEstimate
                    ) -> tuple[TubeEstimate | None, list[TubeEstimate]]:
     """The wrist frame's estimate of the tube ``near`` points at (within
     :data:`WRIST_MATCH_RADIUS_M`), and all the candidates.
@@ -157,7 +176,7 @@ def wrist_estimate(estimator: TwoStageEstimator, obs: Observation, near: TubeEst
     (:func:`perception.uncertainty.agree`); when none agrees, the nearest PnP pose (else
     the nearest mask pose), for :func:`settle` to weigh.
     """
-    ests = [e for e in estimator.estimate_near(obs, near)
+    ests = [e for e in estimate_near(estimator, obs, near)
             if np.linalg.norm(e.centre_world - near.centre_world) <= WRIST_MATCH_RADIUS_M]
     agreeing = [e for e in ests if agree(e, near)]
     if agreeing:
@@ -234,13 +253,17 @@ def shifted(est: TubeEstimate, dx_m: float) -> TubeEstimate:
                         est.cov_centre, est.cov_axis)
 
 
-def wrist_look(perception: LearnedPerception):
-    """The pickup's look hook: a wrist look, another one when :func:`settle` asks for it,
-    and the estimate the looks settled on (fused with the NavCam estimate where they
-    agree)."""
+def wrist_look(perception: CameraPerception):
+    """The pickup's look hook: a wrist look, another one when :func:`settle` asks for it
+    (and the estimator wants two), and the estimate the looks settled on (fused with the
+    NavCam estimate where they agree); None when the estimator wants no look."""
+    n_looks = wrist_looks(perception.estimator)
+    if n_looks == 0:
+        return None
+
     def look(navcam_est: TubeEstimate, move_to_look) -> TubeEstimate | None:
         first = perception.wrist(navcam_est)
-        settled = settle(navcam_est, [first], final=False)
+        settled = settle(navcam_est, [first], final=n_looks == 1)
         if settled.estimate is None:
             second = perception.wrist(navcam_est) if move_to_look(settled.look_at) else None
             settled = settle(navcam_est, [first, second], final=True)
@@ -250,22 +273,20 @@ def wrist_look(perception: LearnedPerception):
     return look
 
 
-class LearnedAgent:
-    """The learned estimator as the agent of ``fetchbench/TubeFetch-v1`` with
-    ``wrist_looks=2``: the same decisions as ``fetchbench run`` (NavCam estimates in
-    rank order, a wrist look, a re-look when unsure, the grasp), made from the
-    observation's images and the camera models in ``info`` alone.
+class EstimatorAgent:
+    """An estimator (:class:`perception.estimate.TubeEstimator`) as the agent of
+    ``fetchbench/TubeFetch-v1`` with ``wrist_looks=2``: the same decisions as
+    ``fetchbench run`` (NavCam estimates in rank order, a wrist look, a re-look when
+    unsure, the grasp), made from the observation's images, the arm's joints and the
+    camera models in ``info`` alone.
 
     ``run(env, seed)`` plays one episode and returns the last step's info; when the
     agent gives up (no tube seen, or the planner refused every estimate) an info with
     ``success`` False and ``failure`` ``not_detected`` or the refusal's reason.
-
-    ``estimator``: an already loaded one (else it is loaded from ``config``).
     """
 
-    def __init__(self, config: TwoStageConfig | None = None, *,
-                 estimator: TwoStageEstimator | None = None) -> None:
-        self.estimator = estimator or TwoStageEstimator.from_config(config or TwoStageConfig())
+    def __init__(self, estimator: TubeEstimator) -> None:
+        self.estimator = estimator
 
     def run(self, env, seed: int) -> dict:
         obs, info = env.reset(seed=seed)
@@ -286,13 +307,17 @@ class LearnedAgent:
     def policy(self, obs: dict, info: dict):
         """A generator: yields actions, is sent ``(obs, info)`` after each step."""
         cams = info["cameras"]
+        n_looks = wrist_looks(self.estimator)
         targets = self.estimator.estimate(_observation(obs, cams, NAVCAMS))
         for target in targets:  # none: the agent gives up at once
+            if n_looks == 0:  # grasp at the NavCam estimate; refused before moving: the next
+                yield _action(target, look=False)
+                continue
             obs, info = yield _action(target, look=True)
             if not info.get("looked"):
                 continue  # the planner refused this one before the arm moved: the next one
             first = self._wrist(obs, info, target)
-            settled = settle(target, [first], final=False)
+            settled = settle(target, [first], final=n_looks == 1)
             if settled.estimate is None:
                 obs, info = yield _action(settled.look_at, look=True)
                 second = self._wrist(obs, info, target) if info.get("looked") else None
@@ -306,8 +331,18 @@ class LearnedAgent:
         return best
 
 
+class LearnedAgent(EstimatorAgent):
+    """:class:`EstimatorAgent` with the learned two-stage estimator: ``estimator``, an
+    already loaded one, else loaded from ``config`` (default: the shipped weights)."""
+
+    def __init__(self, config: TwoStageConfig | None = None, *,
+                 estimator: TwoStageEstimator | None = None) -> None:
+        super().__init__(estimator or TwoStageEstimator.from_config(config or TwoStageConfig()))
+
+
 def _observation(obs: dict, cameras: dict, names: tuple[str, ...]) -> Observation:
-    return Observation({n: Frame(CameraModel.from_json(n, cameras[n]), obs[n]) for n in names})
+    return Observation({n: Frame(CameraModel.from_json(n, cameras[n]), obs[n]) for n in names},
+                       np.asarray(obs["joints"], float) if "joints" in obs else None)
 
 
 def _action(est: TubeEstimate, *, look: bool) -> np.ndarray:

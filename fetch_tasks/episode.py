@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fetch_tasks.closed_loop import NAVCAMS, LearnedPerception, wrist_look
+from fetch_tasks.closed_loop import NAVCAMS, CameraPerception, wrist_look
 from fetch_tasks.grasp import finger_sweep_points
 from fetch_tasks.ground import GROUNDS, ExactGround, perceived_ground
 from fetch_tasks.oracle import OracleEstimator, OracleNoise
@@ -40,8 +40,8 @@ from sim.transforms import axis_angle_deg
 WORKSPACE_CENTRE_XY = np.array([1.35, 0.0])
 
 
-ESTIMATORS = ("learned", "oracle")
-DEFAULT_GROUND = {"learned": "perceived", "oracle": "exact"}
+ESTIMATORS = ("learned", "oracle", "plugin")
+DEFAULT_GROUND = {"learned": "perceived", "oracle": "exact", "plugin": "perceived"}
 """The ground each estimator plans on unless told: an estimator under test plans on what
 the rover perceives (docs/ground.md); the oracle, which is no estimator, keeps the exact
 world."""
@@ -54,6 +54,9 @@ class EstimatorConfig:
     ``learned``: the two-stage estimator (:mod:`perception.two_stage`) on the rendered
     NavCam pair and wrist camera, with the weights named here ('' = the shipped ones).
     ``oracle``: the true poses plus the oracle errors.
+    ``plugin``: a user's estimator on the public interface, named by ``plugin`` (an
+    installed name or ``module:function``, :mod:`fetch_tasks.plugins`); it runs in the
+    learned estimator's loop (NavCam pair, wrist looks) and its label is ``plugin``.
 
     ``ground``: what the planner knows of the ground and the rocks
     (:mod:`fetch_tasks.ground`): 'perceived' (from the NavCam stereo pair) or 'exact'
@@ -71,10 +74,14 @@ class EstimatorConfig:
     min_pose_confidence: float = 0.0
     uncertainty_calibrated: bool = True
     ground: str = ""
+    plugin: str = ""
 
     def __post_init__(self) -> None:
         if self.kind not in ESTIMATORS:
             raise ValueError(f"unknown estimator {self.kind!r}; allowed: {', '.join(ESTIMATORS)}")
+        if (self.kind == "plugin") != bool(self.plugin):
+            raise ValueError("a plug-in estimator needs kind 'plugin' and its name in plugin "
+                             f"(got kind {self.kind!r}, plugin {self.plugin!r})")
         if not self.ground:
             object.__setattr__(self, "ground", DEFAULT_GROUND[self.kind])
         if self.ground not in GROUNDS:
@@ -97,6 +104,8 @@ class EstimatorConfig:
         return self._label() + ground
 
     def _label(self) -> str:
+        if self.kind == "plugin":
+            return self.plugin
         if self.kind == "learned":
             custom = [Path(w).stem for w in (self.detector_weights, self.keypoint_weights) if w]
             if not self.stereo:
@@ -218,8 +227,10 @@ def _run(world: World, config: EstimatorConfig, recorder,
 
     t1 = time.perf_counter()
     perception = look = None
-    if config.kind == "learned":
-        perception = LearnedPerception(world, config.two_stage, resources, recorder=recorder)
+    if config.kind != "oracle":
+        estimator = resources.plugin(config.plugin) if config.kind == "plugin" else \
+            resources.estimator(config.two_stage)
+        perception = CameraPerception(world, estimator, resources, recorder=recorder)
         estimates = perception.navcam()  # stereo first, then by confidence
         look = wrist_look(perception)
     else:

@@ -9,15 +9,20 @@ given none. Nothing here is kept at module level.
   ground never opens a GL context), sized for the scenario's cameras
   (:meth:`sim.render.Renderer.for_scenario`), and made again, larger, for a world whose
   cameras do not fit.
-- An estimator is loaded once per configuration (the weights load once per process).
+- An estimator is loaded once per configuration (the weights load once per process),
+  and a plug-in once per ``--estimator`` spec (:mod:`fetch_tasks.plugins`).
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from perception.estimate import Observation
+import numpy as np
+
+from fetch_tasks.plugins import load_estimator
+from perception.estimate import Observation, TubeEstimator
 from sim.render import Renderer
+from sim.rover import ARM_JOINTS, FINGER_JOINTS
 from sim.scene import World
 
 if TYPE_CHECKING:
@@ -37,6 +42,7 @@ class EpisodeResources:
     def __init__(self) -> None:
         self._renderer: Renderer | None = None
         self._estimators: dict[TwoStageConfig, TwoStageEstimator] = {}
+        self._plugins: dict[str, TubeEstimator] = {}
 
     def renderer(self, world: World) -> Renderer:
         """The renderer, bound to ``world`` (made, or made again larger, to fit its cameras)."""
@@ -49,9 +55,11 @@ class EpisodeResources:
         return r
 
     def observe(self, world: World, cameras: tuple[str, ...]) -> Observation:
-        """The cameras' frames (RGB + camera model) in the world's current state."""
+        """The cameras' frames (RGB + camera model) and the arm's joints in the world's
+        current state."""
         r = self.renderer(world)
-        return Observation({c: r.frame(c) for c in cameras})
+        joints = np.array([world.data.joint(j).qpos[0] for j in (*ARM_JOINTS, *FINGER_JOINTS)])
+        return Observation({c: r.frame(c) for c in cameras}, joints)
 
     def estimator(self, config: TwoStageConfig) -> TwoStageEstimator:
         """The two-stage estimator for ``config``, loaded at the first call for it."""
@@ -62,13 +70,26 @@ class EpisodeResources:
             self._estimators[config] = TwoStageEstimator.from_config(config)
         return self._estimators[config]
 
+    def plugin(self, spec: str) -> TubeEstimator:
+        """The estimator ``spec`` names (:func:`fetch_tasks.plugins.load_estimator`), made
+        at the first call for it."""
+        if spec not in self._plugins:
+            self._plugins[spec] = load_estimator(spec)
+        return self._plugins[spec]
+
     def close(self) -> None:
-        """Frees the renderer's GL context and drops the estimators; the object stays
-        usable (a later call makes them again)."""
+        """Frees the renderer's GL context and drops the estimators (a plug-in's ``close()``
+        is called if it has one); the object stays usable (a later call makes them
+        again)."""
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
         self._estimators.clear()
+        plugins, self._plugins = list(self._plugins.values()), {}
+        for est in plugins:
+            close = getattr(est, "close", None)
+            if callable(close):
+                close()
 
     def __enter__(self) -> EpisodeResources:
         return self

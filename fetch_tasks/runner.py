@@ -592,12 +592,15 @@ STAGE_KEYS = ("navcam_position_error_mm", "navcam_axis_error_deg", "wrist_positi
 
 
 def _stage_summary(rs: list[dict]) -> dict:
-    """The learned estimator's per-stage figures (absent for oracle runs)."""
-    learned = [r for r in rs if r.get("navcam_detected") is not None]
+    """A camera estimator's per-stage figures (absent for oracle runs); the detection rates
+    are None for an estimator that reports no detections."""
+    learned = [r for r in rs if r.get("navcam_detected") is not None
+               or r.get("perception") is not None]
     if not learned:
         return {}
+    nav = [r for r in learned if r.get("navcam_detected") is not None]
     out: dict = {"navcam_detection_rate": round(float(np.mean(
-        [bool(r["navcam_detected"]) for r in learned])), 4)}
+        [bool(r["navcam_detected"]) for r in nav])), 4) if nav else None}
     wr = [r for r in learned if r.get("wrist_detected") is not None]
     out["wrist_detection_rate"] = round(float(np.mean([bool(r["wrist_detected"]) for r in wr])),
                                         4) if wr else None

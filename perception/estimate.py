@@ -1,15 +1,20 @@
-"""What every tube pose estimator returns, and the interface they share.
+"""What every tube pose estimator returns, and the public interface they share.
 
 An estimate is the 5-DoF grasping pose of DESIGN.md: a centre and a signed
-axis (toward the seal/cap end) in the world frame, plus a confidence. The
-roll about the axis is not observable on a symmetric tube and is not part of
-the estimate.
+axis (toward the seal/cap end) in the world frame, plus a confidence and, where the
+estimator has one, an uncertainty. The roll about the axis is not observable on a
+symmetric tube and is not part of the estimate.
+
+An estimator under test (:class:`TubeEstimator`; ``docs/estimators.md``) receives
+:class:`Observation` objects: camera frames, their camera models and the arm's state,
+never the world. The learned two-stage estimator is one; users plug in their own
+(:mod:`fetch_tasks.plugins`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -97,19 +102,63 @@ def _significant(a: np.ndarray, digits: int = 6) -> list:
 
 @dataclass(frozen=True)
 class Observation:
-    """What an estimator may look at: camera frames and their camera models.
+    """What an estimator may look at: camera frames, their camera models, the arm's state.
 
     Attributes:
-        frames: camera name -> :class:`sim.Frame` (RGB plus its :class:`CameraModel`).
+        frames: camera name -> :class:`sim.Frame` (RGB plus its :class:`CameraModel`):
+            ``navcam_left`` and ``navcam_right`` (the pair, one instant, arm stowed) or
+            ``wrist`` (the wrist camera where the arm is).
+        joints: (8,) the arm's joint positions when the frames were taken (six arm joints
+            in rad, then the two fingers in m), or None where unknown.
     """
 
     frames: dict[str, Frame]
+    joints: np.ndarray | None = None
 
     def camera(self, name: str) -> CameraModel:
         return self.frames[name].camera
 
 
+DEFAULT_WRIST_LOOKS = 2
+"""Wrist looks an estimator gets unless it says otherwise: a look over its NavCam estimate,
+and another when the first contradicts it or found nothing."""
+MAX_WRIST_LOOKS = 2
+
+
+@runtime_checkable
 class TubeEstimator(Protocol):
-    """Frames and camera models in, tube estimates out (most confident first)."""
+    """The public estimator interface: frames and camera models in, tube estimates out.
+
+    Required:
+        ``estimate(observation) -> list[TubeEstimate]``, most confident first. Called
+        with the NavCam pair (stereo is the estimator's to do) and, unless
+        ``estimate_near`` exists, with each wrist look's frame.
+
+    Optional:
+        ``estimate_near(observation, prior) -> list[TubeEstimate]``: a wrist look's
+        frame with the estimate the arm looks at (e.g. its height for a monocular
+        back-projection); the loop takes the candidate that agrees with ``prior``
+        within their uncertainties, else the nearest one within 0.12 m.
+        ``wrist_looks`` (int 0..2, default :data:`DEFAULT_WRIST_LOOKS`): how many
+        wrist looks it asks for; 0 grasps at the NavCam estimate.
+
+    Covariances (``cov_centre``, ``cov_axis``) let the loop fuse a wrist estimate with
+    the NavCam one and refuse one that contradicts it; without them a wrist estimate
+    replaces the NavCam one.
+    """
 
     def estimate(self, observation: Observation) -> list[TubeEstimate]: ...
+
+
+def estimate_near(estimator: TubeEstimator, observation: Observation,
+                  prior: TubeEstimate) -> list[TubeEstimate]:
+    """The estimator's estimates for a look at ``prior`` (its ``estimate_near`` if it has
+    one, else ``estimate``)."""
+    near = getattr(estimator, "estimate_near", None)
+    return near(observation, prior) if near is not None else estimator.estimate(observation)
+
+
+def wrist_looks(estimator: TubeEstimator) -> int:
+    """How many wrist looks the estimator asks for (:data:`DEFAULT_WRIST_LOOKS` unless it
+    says)."""
+    return int(getattr(estimator, "wrist_looks", DEFAULT_WRIST_LOOKS))

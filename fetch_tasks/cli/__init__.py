@@ -1,7 +1,8 @@
 """The ``fetchbench`` command line: parses arguments and calls library code.
 
-One module per command: :mod:`.run`, :mod:`.render`, :mod:`.tolerance`,
-:mod:`.scenarios`, :mod:`.seeds`, :mod:`.dataset`, :mod:`.train` and :mod:`.eval`,
+One module per command: :mod:`.run`, :mod:`.compare`, :mod:`.estimators`,
+:mod:`.render`, :mod:`.tolerance`, :mod:`.scenarios`, :mod:`.seeds`, :mod:`.dataset`,
+:mod:`.train` and :mod:`.eval`,
 each with ``add_parser(sub)``; :mod:`._common` holds the argument types they share
 and :mod:`.errors` the way failures are reported.
 
@@ -19,7 +20,9 @@ import signal
 import sys
 
 from fetch_tasks.cli import (
+    compare,
     dataset,
+    estimators,
     eval,
     render,
     run,
@@ -42,7 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
         "camera-based tube pose estimation.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for command in (run, render, tolerance, scenarios, seeds, dataset, train, eval):
+    for command in (run, compare, estimators, render, tolerance, scenarios, seeds,
+                    dataset, train, eval):
         command.add_parser(sub)
     return parser
 

@@ -54,10 +54,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=seed, default=None,
                    help=f"first seed (default: {REPORT_SEED}, the first report seed; tune on "
                    "the dev seeds instead, see `fetchbench seeds`)")
-    p.add_argument("--estimator", choices=["learned", "oracle"], default=None,
+    p.add_argument("--estimator", metavar="NAME", default=None,
                    help="pose estimator (default: learned, the two-stage detector + keypoint "
                    "estimator on the rendered cameras; oracle: the true poses plus "
-                   "--oracle-noise)")
+                   "--oracle-noise; or an installed plug-in such as classical, or "
+                   "package.module:function returning one: `fetchbench estimators` lists "
+                   "them, docs/estimators.md)")
     p.add_argument("--detector-weights", type=Path, default=None,
                    help="learned: detector checkpoint (default: the shipped one)")
     p.add_argument("--keypoint-weights", type=Path, default=None,
@@ -140,6 +142,10 @@ def _run(args: argparse.Namespace) -> int:
         # Held until the run ends (released by the kernel however it ends).
         lock = lock_out_dir(args.resume) if (args.resume / "config.json").is_file() else None
         plan = RunPlan.load(args.resume)
+        if plan.estimator.kind == "plugin":  # it must still load, before any episode
+            from fetch_tasks.plugins import load_estimator
+
+            load_estimator(plan.estimator.plugin)
         if plan.episodes > MAX_EPISODES:
             raise CommandError(
                 f"cannot resume {args.resume}: its config.json plans {plan.episodes:,} "
@@ -221,7 +227,15 @@ def _estimator_config(args: argparse.Namespace):
         if given:
             raise CommandError(f"--{given[0].replace('_', '-')} applies to --estimator "
                                "learned only")
-        return EstimatorConfig(args.estimator, *args.oracle_noise, ground=args.ground or "")
+        if args.estimator == "oracle":
+            return EstimatorConfig("oracle", *args.oracle_noise, ground=args.ground or "")
+        if args.oracle_noise != (0.0, 0.0):
+            raise CommandError("--oracle-noise applies to --estimator oracle only")
+        from fetch_tasks.plugins import load_estimator
+
+        # Not found, not importable or of the wrong type: stops here, before any episode.
+        load_estimator(args.estimator)
+        return EstimatorConfig("plugin", plugin=args.estimator, ground=args.ground or "")
     if args.oracle_noise != (0.0, 0.0):
         raise CommandError("--oracle-noise applies to --estimator oracle only")
     # A threshold out of range raises a ParameterError naming it; explain() adds its flag.
@@ -369,8 +383,14 @@ def _finish_recording(parts: Path | None, records: list[dict], recording) -> Non
 def _explain(exc: FetchbenchError, args: argparse.Namespace) -> str | None:
     """What ``fetchbench run``'s flags can do about a library error (None: the shared
     message of :func:`~fetch_tasks.cli.errors.explain`)."""
+    from fetch_tasks.plugins import EstimatorPluginError
     from fetch_tasks.runner import RunIncompleteError
     from perception.checkpoint import WeightsNotFoundError
+
+    if isinstance(exc, EstimatorPluginError):
+        hint = "; `fetchbench estimators` lists the installed ones" \
+            if exc.reason == "not_found" else " (docs/estimators.md)"
+        return f"--estimator {exc.spec}: {exc.detail}{hint}"
 
     if isinstance(exc, RunIncompleteError):
         again = f"`fetchbench run --resume {exc.out_dir}`"

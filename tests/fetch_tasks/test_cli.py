@@ -94,7 +94,8 @@ def test_scenarios_lists_and_shows():
     (["run", "--episodes", "many"], "--episodes: expected a positive integer (got 'many')"),
     (["run", "--seed", "-1"], "--seed: expected a non-negative integer (got '-1')"),
     (["run", "--oracle-noise", "5,-2"], "errors must be >= 0"),
-    (["run", "--estimator", "magic"], "invalid choice: 'magic'"),
+    (["run", "--estimator", "magic"], "--estimator magic: no estimator of that name; "
+                                         "installed: learned, oracle"),
     (["run", "--min-pose-confidence", "2"], "--min-pose-confidence: min_pose_confidence must "
                                             "be in [0, 1]"),
     (["run", "--estimator", "oracle", "--no-stereo"], "--no-stereo applies to --estimator "
