@@ -95,8 +95,9 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     if not 1 <= args.seeds <= len(DEV_SEEDS):
         ap.error("--seeds must be in [1, 100] (development seeds only)")
-    from fetch_tasks.resources import EpisodeResources
     from fetchbench_classical import make_estimator
+
+    from fetch_tasks.resources import EpisodeResources
 
     estimator, rng = make_estimator(), np.random.default_rng(0)
     print("| scenario | NavCam det | false | centre mm med | p90 | axis deg med | p90 | z90 c | "

@@ -19,6 +19,7 @@ from fetchbench_classical.geometry import (
     line_plane_normal,
     plane_solve,
     propagate,
+    segment_overlap,
     stereo_solve,
 )
 from fetchbench_classical.segment import Blob, blobs, tube_mask
@@ -36,7 +37,8 @@ RANGE_M = (0.5, 8.0)
 
 MAX_EPIPOLAR_PX = 6.0
 MAX_ANGLE_DIFF_RAD = np.radians(25.0)
-MAX_AREA_RATIO = 2.5
+MIN_OVERLAP = 0.5
+"""Of the shorter segment, along the epipolar lines."""
 MIN_PLANE_SIN = 0.03
 """Below this the two image-line planes are too parallel to intersect."""
 
@@ -46,13 +48,17 @@ SIGMA_CENTROID_PX = 0.7
 SIGMA_END_PX = 2.0
 SIGMA_LINE_PX = 0.7
 """Precision of the image line's position at its ends (sets the angle's sigma)."""
-NAVCAM_CENTRE_SCALE = 1.0
-NAVCAM_AXIS_SCALE = 1.0
-WRIST_CENTRE_SCALE = 1.0
+NAVCAM_CENTRE_SCALE = 2.0
+NAVCAM_AXIS_SCALE = 0.4
+WRIST_CENTRE_SCALE = 2.0
 WRIST_AXIS_SCALE = 1.0
 WRIST_TILT_SIGMA_RAD = np.radians(3.0)
 """A top view does not see the axis's tilt: the tube is taken as lying flat."""
 DEFAULT_PRIOR_SIGMA_Z_M = 0.005
+UNDERSIDE_DROP = 0.8
+"""NavCam: the shaded underside of a tube blends with the ground, so its mask is narrower
+than the tube and its centre line lies high; the centre is lowered by this times the
+missing width (measured on dev seeds: about 4 mm for a mask 11 mm wide)."""
 
 
 class ClassicalEstimator:
@@ -94,21 +100,30 @@ class ClassicalEstimator:
 
 
 def _match(cam_l, cam_r, bl: list[Blob], br: list[Blob]) -> list[tuple[Blob, Blob]]:
-    """Left-right blob pairs: near each other's epipolar line, alike in angle and area;
-    greedy one-to-one by a combined cost."""
+    """Left-right blob pairs whose segments overlap along the epipolar lines (a partly
+    hidden tube's visible parts differ between the views) and whose image lines are alike
+    in angle; greedy one-to-one by a combined cost. Lines along the epipolar lines are
+    matched by their centroids' epipolar distance instead."""
     F = fundamental_matrix(cam_l, cam_r)
     costs = []
     for i, a in enumerate(bl):
         for j, b in enumerate(br):
-            e = epipolar_distance_px(F, a.centroid_px, b.centroid_px)
             dang = abs((a.angle_rad - b.angle_rad + np.pi / 2) % np.pi - np.pi / 2)
-            ratio = max(a.area_px, b.area_px) / min(a.area_px, b.area_px)
-            disparity = a.centroid_px[0] - b.centroid_px[0]
-            if (e > MAX_EPIPOLAR_PX or dang > MAX_ANGLE_DIFF_RAD or ratio > MAX_AREA_RATIO
-                    or disparity <= 0):
+            if dang > MAX_ANGLE_DIFF_RAD or a.centroid_px[0] - b.centroid_px[0] <= 0:
                 continue
-            costs.append((e / MAX_EPIPOLAR_PX + dang / MAX_ANGLE_DIFF_RAD + np.log(ratio),
-                          i, j))
+            obs_l = LineObs.from_blob(a)
+            obs_r = LineObs.from_blob(b, flip=bool(a.direction_px @ b.direction_px < 0))
+            overlap = segment_overlap(cam_l, cam_r, obs_l, obs_r)
+            if overlap is None:
+                e = epipolar_distance_px(F, a.centroid_px, b.centroid_px)
+                if e > MAX_EPIPOLAR_PX:
+                    continue
+                miss = e / MAX_EPIPOLAR_PX
+            elif overlap < MIN_OVERLAP:
+                continue
+            else:
+                miss = 1.0 - overlap
+            costs.append((miss + dang / MAX_ANGLE_DIFF_RAD, i, j))
     used_l, used_r, pairs = set(), set(), []
     for _, i, j in sorted(costs):
         if i not in used_l and j not in used_r:
@@ -147,6 +162,9 @@ def _stereo_estimate(cam_l, cam_r, a: Blob, b: Blob) -> TubeEstimate | None:
     x = np.concatenate([obs_l.to_vector(), obs_r.to_vector()])
     sig = np.concatenate([_sigmas(a), _sigmas(b)])
     cov_c, cov_a = propagate(fn, x, sig)
+    drop = UNDERSIDE_DROP * max(0.0, TUBE_DIAMETER_M - diameter)
+    centre = centre - np.array([0.0, 0.0, drop])
+    cov_c[2, 2] += (0.3 * drop) ** 2
     return TubeEstimate(
         centre, axis, _plausibility(length, diameter), "classical_stereo",
         extras={"length_m": length, "diameter_m": diameter, "axis_from_planes": use_planes,

@@ -90,28 +90,65 @@ def line_plane_normal(camera, obs: LineObs) -> np.ndarray:
     return n / np.linalg.norm(n)
 
 
+def closest_on_line(p_world: np.ndarray, a_world: np.ndarray, camera, uv_px: np.ndarray
+                    ) -> float:
+    """Parameter ``t`` of the point ``p + t a`` of a 3D line nearest the ray through a pixel."""
+    C, r = camera.centre_world, ray_world(camera, uv_px)
+    w = p_world - C
+    b, d, e = a_world @ r, a_world @ w, r @ w
+    den = 1.0 - b * b
+    return 0.0 if den < 1e-9 else float((b * e - d) / den)
+
+
 def stereo_solve(cam_a, cam_b, obs_a: LineObs, obs_b: LineObs, *, use_planes: bool
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Centre, unit axis and the two end points of a tube seen in a stereo pair.
 
-    The centre is the triangulated centroid. The axis is the intersection of the two
-    planes through each camera centre and its image line (``use_planes``; ill-conditioned
-    when the line lies along the epipolar lines) or else the line through the
-    triangulated end points. The axis's sign follows the end points' order.
+    With ``use_planes`` the axis line is the intersection of the two planes through each
+    camera centre and its image line, and the ends are the extremes of what either view
+    sees of it (a tube partly hidden in one view is whole in the union); the centre is
+    their midpoint. Without (the line lies along the epipolar lines and the planes
+    coincide), the ends are triangulated pairwise and the centre is the triangulated
+    centroid. The axis's sign follows the end points' order.
 
     Returns:
         centre_world (3,), axis_world (3,), ends_world (2, 3).
     """
-    centre = triangulate(cam_a, cam_b, obs_a.centroid_px, obs_b.centroid_px)
+    centroid = triangulate(cam_a, cam_b, obs_a.centroid_px, obs_b.centroid_px)
     ends = np.stack([triangulate(cam_a, cam_b, obs_a.ends_px[k], obs_b.ends_px[k])
                      for k in range(2)])
     chord = ends[1] - ends[0]
-    if use_planes:
-        axis = np.cross(line_plane_normal(cam_a, obs_a), line_plane_normal(cam_b, obs_b))
-        axis = axis if axis @ chord >= 0 else -axis
-    else:
-        axis = chord
-    return centre, axis / np.linalg.norm(axis), ends
+    if not use_planes:
+        return centroid, chord / np.linalg.norm(chord), ends
+    N = np.stack([line_plane_normal(cam_a, obs_a), line_plane_normal(cam_b, obs_b)])
+    axis = np.cross(N[0], N[1])
+    axis /= np.linalg.norm(axis)
+    axis = axis if axis @ chord >= 0 else -axis
+    b = np.array([N[0] @ cam_a.centre_world, N[1] @ cam_b.centre_world])
+    p = centroid - N.T @ np.linalg.solve(N @ N.T, N @ centroid - b)
+    t = [closest_on_line(p, axis, cam, uv) for cam, o in ((cam_a, obs_a), (cam_b, obs_b))
+         for uv in o.ends_px]
+    lo, hi = min(t), max(t)
+    return p + axis * (lo + hi) / 2, axis, np.stack([p + axis * lo, p + axis * hi])
+
+
+def segment_overlap(cam_a, cam_b, obs_a: LineObs, obs_b: LineObs) -> float | None:
+    """How much of the shorter of two image segments the other covers, measured along
+    the epipolar lines (in [0, 1]); None when the lines lie along the epipolar lines."""
+    F = fundamental_matrix(cam_a, cam_b)
+    d = np.array([np.cos(obs_a.angle_rad), np.sin(obs_a.angle_rad)])
+    c = obs_a.centroid_px
+    t_a = sorted(float((e - c) @ d) for e in obs_a.ends_px)
+    t_b = []
+    for e in obs_b.ends_px:
+        line = F.T @ np.array([e[0], e[1], 1.0])  # in image a
+        den = line[:2] @ d
+        if abs(den) < 0.2 * np.hypot(line[0], line[1]):
+            return None
+        t_b.append(-float(line @ np.array([c[0], c[1], 1.0])) / den)
+    t_b.sort()
+    inter = min(t_a[1], t_b[1]) - max(t_a[0], t_b[0])
+    return max(0.0, inter) / max(min(t_a[1] - t_a[0], t_b[1] - t_b[0]), 1.0)
 
 
 def plane_solve(camera, obs: LineObs, height_m: float) -> tuple[np.ndarray, np.ndarray,
