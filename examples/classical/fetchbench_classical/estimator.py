@@ -165,11 +165,19 @@ def _stereo_estimate(cam_l, cam_r, a: Blob, b: Blob) -> TubeEstimate | None:
     drop = UNDERSIDE_DROP * max(0.0, TUBE_DIAMETER_M - diameter)
     centre = centre - np.array([0.0, 0.0, drop])
     cov_c[2, 2] += (0.3 * drop) ** 2
+    cov_c = NAVCAM_CENTRE_SCALE**2 * cov_c + _hidden_part_cov(axis, length)
     return TubeEstimate(
         centre, axis, _plausibility(length, diameter), "classical_stereo",
         extras={"length_m": length, "diameter_m": diameter, "axis_from_planes": use_planes,
                 "blob_px": [a.centroid_px.tolist(), b.centroid_px.tolist()]},
-        cov_centre=NAVCAM_CENTRE_SCALE**2 * cov_c, cov_axis=NAVCAM_AXIS_SCALE**2 * cov_a)
+        cov_centre=cov_c, cov_axis=NAVCAM_AXIS_SCALE**2 * cov_a)
+
+
+def _hidden_part_cov(axis: np.ndarray, length_m: float) -> np.ndarray:
+    """Centre covariance along the axis from the part of the tube not seen (dust, rocks):
+    the hidden end is unknown, so the centre is off by up to half the missing length."""
+    h = max(0.0, TUBE_LENGTH_M - length_m)
+    return (h / 2) ** 2 * np.outer(axis, axis)
 
 
 def _sigmas(blob: Blob) -> np.ndarray:
@@ -207,4 +215,5 @@ def _wrist_estimate(camera, blob: Blob, height_m: float, sigma_z_m: float
         centre, axis, _plausibility(length, diameter), "classical_wrist",
         extras={"length_m": length, "diameter_m": diameter,
                 "blob_px": blob.centroid_px.tolist()},
-        cov_centre=WRIST_CENTRE_SCALE**2 * cov_c, cov_axis=cov_a)
+        cov_centre=WRIST_CENTRE_SCALE**2 * cov_c + _hidden_part_cov(axis, length),
+        cov_axis=cov_a)
