@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # One-step set-up on a fresh machine: Debian EGL libraries for headless rendering,
-# a virtual environment in .venv, PyTorch 2.13.0 (the CPU build) and fetchbench.
+# a virtual environment in .venv, PyTorch 2.13.0 (the CPU build), fetchbench and its
+# example plug-in estimator (examples/classical).
 # The packages come at the exact versions of requirements.lock (what CI tested);
 # `bash scripts/refresh_lock.sh` refreshes that file on purpose.
 # Safe to run again: it only reinstalls when pyproject.toml or the lock changed.
@@ -33,7 +34,10 @@ if [ ! -x .venv/bin/python ]; then
   "$PYTHON" -m venv .venv
 fi
 stamp=".venv/.fetchbench-installed"
-want="$(cat pyproject.toml requirements.lock | sha256sum | cut -d' ' -f1)"
+# The classical baseline (examples/classical) is installed as a plug-in from outside the
+# package, so that `fetchbench estimators` lists it; its files are part of the stamp.
+example_files="$(find examples/classical -name '*.py' -o -name pyproject.toml | sort)"
+want="$(cat pyproject.toml requirements.lock $example_files | sha256sum | cut -d' ' -f1)"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   .venv/bin/python -m pip install --quiet --upgrade pip
   # torch first: 2.13.0 is the CPU build; a bare "torch" would pull a CUDA build.
@@ -41,6 +45,9 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   .venv/bin/python -m pip install --quiet -r requirements.lock
   # fetchbench itself, from this tree; its dependencies are the lock's, installed above.
   .venv/bin/python -m pip install --quiet --no-deps -e ".[dev]"
+  # The example plug-in, built with the venv's setuptools (no download): a regular install,
+  # so that a copy installed elsewhere (tests/examples) is not shadowed by an editable hook.
+  .venv/bin/python -m pip install --quiet --no-deps --no-build-isolation ./examples/classical
   .venv/bin/python -m pip check
   echo "$want" > "$stamp"
 fi

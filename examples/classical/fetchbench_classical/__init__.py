@@ -15,5 +15,6 @@ __all__ = ["ClassicalEstimator", "make_estimator"]
 
 
 def make_estimator() -> ClassicalEstimator:
-    """A new classical estimator (it holds no state and no resources)."""
+    """Classical baseline, nothing learned: colour segmentation, NavCam stereo lines, wrist
+    back-projection."""
     return ClassicalEstimator()
