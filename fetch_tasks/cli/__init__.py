@@ -1,7 +1,7 @@
 """The ``fetchbench`` command line: parses arguments and calls library code.
 
 One module per command: :mod:`.run`, :mod:`.compare`, :mod:`.estimators`,
-:mod:`.render`, :mod:`.tolerance`, :mod:`.scenarios`, :mod:`.seeds`, :mod:`.dataset`,
+:mod:`.sweep`, :mod:`.render`, :mod:`.tolerance`, :mod:`.scenarios`, :mod:`.seeds`, :mod:`.dataset`,
 :mod:`.train` and :mod:`.eval`,
 each with ``add_parser(sub)``; :mod:`._common` holds the argument types they share
 and :mod:`.errors` the way failures are reported.
@@ -28,6 +28,7 @@ from fetch_tasks.cli import (
     run,
     scenarios,
     seeds,
+    sweep,
     tolerance,
     train,
 )
@@ -45,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
         "camera-based tube pose estimation.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for command in (run, compare, estimators, render, tolerance, scenarios, seeds,
+    for command in (run, sweep, compare, estimators, render, tolerance, scenarios, seeds,
                     dataset, train, eval):
         command.add_parser(sub)
     return parser

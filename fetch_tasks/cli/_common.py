@@ -11,7 +11,11 @@ import math
 import os
 import shlex
 import sys
+from pathlib import Path
 
+from fetch_tasks.cli.errors import CommandError
+from perception.defaults import DETECTOR_THRESHOLD
+from sim.errors import FetchbenchError
 from sim.seeds import report_seed_warning
 
 MAX_EPISODES = 10_000
@@ -112,3 +116,93 @@ def warn_report_seeds(seed_ranges, what: str) -> None:
 def join_and(items: list[str]) -> str:
     """``a``, ``a and b``, ``a, b and c``."""
     return items[0] if len(items) == 1 else f"{', '.join(items[:-1])} and {items[-1]}"
+
+
+def add_estimator_args(p: argparse.ArgumentParser) -> None:
+    """``--estimator`` and its options (``run`` and ``sweep``)."""
+    p.add_argument("--estimator", metavar="NAME", default=None,
+                   help="pose estimator (default: learned, the two-stage detector + keypoint "
+                   "estimator on the rendered cameras; oracle: the true poses plus "
+                   "--oracle-noise; or an installed plug-in such as classical, or "
+                   "package.module:function returning one: `fetchbench estimators` lists "
+                   "them, docs/estimators.md)")
+    p.add_argument("--detector-weights", type=Path, default=None,
+                   help="learned: detector checkpoint (default: the shipped one)")
+    p.add_argument("--keypoint-weights", type=Path, default=None,
+                   help="learned: keypoint U-Net checkpoint (default: the shipped one)")
+    p.add_argument("--detector-threshold", type=float, default=None,
+                   help=f"learned: minimum detection score (default {DETECTOR_THRESHOLD:g})")
+    p.add_argument("--min-pose-confidence", type=float, default=None,
+                   help="learned: drop pose estimates less confident than this (0-1; "
+                   "default 0: keep all, ranked by confidence)")
+    p.add_argument("--no-stereo", action="store_true", default=None,
+                   help="learned: a pose per NavCam view by PnP alone, no stereo fusion "
+                   "(an ablation)")
+    p.add_argument("--ground", choices=["exact", "perceived"], default=None,
+                   help="what the planner knows of the ground and rocks: perceived (an "
+                   "elevation map from the NavCam stereo pair) or exact (the simulator's); "
+                   "default: perceived for the learned estimator, exact for the oracle "
+                   "(docs/ground.md)")
+    p.add_argument("--oracle-noise", type=oracle_noise, default=None,
+                   metavar="POS_MM,AXIS_DEG",
+                   help="oracle errors: centre moved POS_MM in a random horizontal direction, "
+                   "axis turned AXIS_DEG (default: 0,0)")
+
+
+def estimator_config(args: argparse.Namespace):
+    """The episode's estimator from :func:`add_estimator_args`' options; weights and
+    plug-ins are checked before any episode (a command's errors are its own)."""
+    from fetch_tasks.episode import EstimatorConfig
+
+    if args.estimator is None:
+        args.estimator = "learned"
+    if args.oracle_noise is None:
+        args.oracle_noise = (0.0, 0.0)
+    learned = {"detector_weights": args.detector_weights, "keypoint_weights":
+               args.keypoint_weights, "detector_threshold": args.detector_threshold,
+               "min_pose_confidence": args.min_pose_confidence, "no_stereo": args.no_stereo}
+    given = [k for k, v in learned.items() if v is not None]
+    if args.estimator != "learned":
+        if given:
+            raise CommandError(f"--{given[0].replace('_', '-')} applies to --estimator "
+                               "learned only")
+        if args.estimator == "oracle":
+            return EstimatorConfig("oracle", *args.oracle_noise, ground=args.ground or "")
+        if args.oracle_noise != (0.0, 0.0):
+            raise CommandError("--oracle-noise applies to --estimator oracle only")
+        from fetch_tasks.plugins import load_estimator
+
+        # Not found, not importable or of the wrong type: stops here, before any episode.
+        load_estimator(args.estimator)
+        return EstimatorConfig("plugin", plugin=args.estimator, ground=args.ground or "")
+    if args.oracle_noise != (0.0, 0.0):
+        raise CommandError("--oracle-noise applies to --estimator oracle only")
+    # A threshold out of range raises a ParameterError naming it; explain() adds its flag.
+    cfg = EstimatorConfig("learned", detector_weights=str(args.detector_weights or ""),
+                          keypoint_weights=str(args.keypoint_weights or ""),
+                          detector_threshold=(DETECTOR_THRESHOLD
+                                              if args.detector_threshold is None
+                                              else args.detector_threshold),
+                          stereo=not args.no_stereo,
+                          min_pose_confidence=args.min_pose_confidence or 0.0,
+                          ground=args.ground or "")
+    from perception.two_stage import TwoStageEstimator
+
+    # A missing or bad weights file stops here, before any episode (each worker loads its
+    # own copy).
+    TwoStageEstimator.from_config(cfg.two_stage)
+    return cfg
+
+
+def explain_estimator(exc: FetchbenchError) -> str | None:
+    """What the estimator flags can do about a library error (None: not theirs)."""
+    from fetch_tasks.plugins import EstimatorPluginError
+    from perception.checkpoint import WeightsNotFoundError
+
+    if isinstance(exc, EstimatorPluginError):
+        hint = "; `fetchbench estimators` lists the installed ones" \
+            if exc.reason == "not_found" else " (docs/estimators.md)"
+        return f"--estimator {exc.spec}: {exc.detail}{hint}"
+    if isinstance(exc, WeightsNotFoundError):
+        return f"{exc} or omit --{exc.what}-weights for the shipped ones"
+    return None

@@ -17,14 +17,15 @@ from typing import TYPE_CHECKING
 import sim
 from fetch_tasks.cli._common import (
     MAX_EPISODES,
+    add_estimator_args,
     default_workers,
     episode_count,
-    oracle_noise,
+    estimator_config,
+    explain_estimator,
     positive_int,
     seed,
 )
 from fetch_tasks.cli.errors import CommandError
-from perception.defaults import DETECTOR_THRESHOLD
 from sim.errors import FetchbenchError, ResumeError
 from sim.seeds import REPORT_SEED
 
@@ -54,33 +55,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=seed, default=None,
                    help=f"first seed (default: {REPORT_SEED}, the first report seed; tune on "
                    "the dev seeds instead, see `fetchbench seeds`)")
-    p.add_argument("--estimator", metavar="NAME", default=None,
-                   help="pose estimator (default: learned, the two-stage detector + keypoint "
-                   "estimator on the rendered cameras; oracle: the true poses plus "
-                   "--oracle-noise; or an installed plug-in such as classical, or "
-                   "package.module:function returning one: `fetchbench estimators` lists "
-                   "them, docs/estimators.md)")
-    p.add_argument("--detector-weights", type=Path, default=None,
-                   help="learned: detector checkpoint (default: the shipped one)")
-    p.add_argument("--keypoint-weights", type=Path, default=None,
-                   help="learned: keypoint U-Net checkpoint (default: the shipped one)")
-    p.add_argument("--detector-threshold", type=float, default=None,
-                   help=f"learned: minimum detection score (default {DETECTOR_THRESHOLD:g})")
-    p.add_argument("--min-pose-confidence", type=float, default=None,
-                   help="learned: drop pose estimates less confident than this (0-1; "
-                   "default 0: keep all, ranked by confidence)")
-    p.add_argument("--no-stereo", action="store_true", default=None,
-                   help="learned: a pose per NavCam view by PnP alone, no stereo fusion "
-                   "(an ablation)")
-    p.add_argument("--ground", choices=["exact", "perceived"], default=None,
-                   help="what the planner knows of the ground and rocks: perceived (an "
-                   "elevation map from the NavCam stereo pair) or exact (the simulator's); "
-                   "default: perceived for the learned estimator, exact for the oracle "
-                   "(docs/ground.md)")
-    p.add_argument("--oracle-noise", type=oracle_noise, default=None,
-                   metavar="POS_MM,AXIS_DEG",
-                   help="oracle errors: centre moved POS_MM in a random horizontal direction, "
-                   "axis turned AXIS_DEG (default: 0,0)")
+    add_estimator_args(p)
     p.add_argument("--out", type=Path, default=None,
                    help="output folder (default: a new out/run-YYYYmmdd-HHMMSS)")
     p.add_argument("--force", action="store_true", help="replace results already in --out")
@@ -185,7 +160,7 @@ def _run(args: argparse.Namespace) -> int:
         args.out = Path("out") / time.strftime("run-%Y%m%d-%H%M%S")
     recording = _recording_options(args, args.out)
     compare = _load_compare(args.compare)
-    estimator = _estimator_config(args)  # bad options stop before the folder is made
+    estimator = estimator_config(args)  # bad options stop before the folder is made
     with prepare_out_dir(args.out, args.force):  # the folder's lock
         plan = RunPlan(tuple(scenarios), estimator, args.episodes, args.seed,
                        args.workers or default_workers())
@@ -213,46 +188,6 @@ def _recording_options(args: argparse.Namespace, out: Path, *, append: bool = Fa
         raise CommandError(f"--rerun {path}: {existing} is not writable; choose "
                            "another place for the recording")
     return (path, args.rerun_only, append, args.rerun_spawn)
-
-
-def _estimator_config(args: argparse.Namespace):
-    """The episode's estimator from the options; weights are checked before any episode."""
-    from fetch_tasks.episode import EstimatorConfig
-
-    learned = {"detector_weights": args.detector_weights, "keypoint_weights":
-               args.keypoint_weights, "detector_threshold": args.detector_threshold,
-               "min_pose_confidence": args.min_pose_confidence, "no_stereo": args.no_stereo}
-    given = [k for k, v in learned.items() if v is not None]
-    if args.estimator != "learned":
-        if given:
-            raise CommandError(f"--{given[0].replace('_', '-')} applies to --estimator "
-                               "learned only")
-        if args.estimator == "oracle":
-            return EstimatorConfig("oracle", *args.oracle_noise, ground=args.ground or "")
-        if args.oracle_noise != (0.0, 0.0):
-            raise CommandError("--oracle-noise applies to --estimator oracle only")
-        from fetch_tasks.plugins import load_estimator
-
-        # Not found, not importable or of the wrong type: stops here, before any episode.
-        load_estimator(args.estimator)
-        return EstimatorConfig("plugin", plugin=args.estimator, ground=args.ground or "")
-    if args.oracle_noise != (0.0, 0.0):
-        raise CommandError("--oracle-noise applies to --estimator oracle only")
-    # A threshold out of range raises a ParameterError naming it; explain() adds its flag.
-    cfg = EstimatorConfig("learned", detector_weights=str(args.detector_weights or ""),
-                          keypoint_weights=str(args.keypoint_weights or ""),
-                          detector_threshold=(DETECTOR_THRESHOLD
-                                              if args.detector_threshold is None
-                                              else args.detector_threshold),
-                          stereo=not args.no_stereo,
-                          min_pose_confidence=args.min_pose_confidence or 0.0,
-                          ground=args.ground or "")
-    from perception.two_stage import TwoStageEstimator
-
-    # A missing or bad weights file stops here, before any episode (each worker loads its
-    # own copy).
-    TwoStageEstimator.from_config(cfg.two_stage)
-    return cfg
 
 
 def _load_compare(compare: Path | None) -> tuple[Path, list[dict]] | None:
@@ -383,14 +318,10 @@ def _finish_recording(parts: Path | None, records: list[dict], recording) -> Non
 def _explain(exc: FetchbenchError, args: argparse.Namespace) -> str | None:
     """What ``fetchbench run``'s flags can do about a library error (None: the shared
     message of :func:`~fetch_tasks.cli.errors.explain`)."""
-    from fetch_tasks.plugins import EstimatorPluginError
     from fetch_tasks.runner import RunIncompleteError
-    from perception.checkpoint import WeightsNotFoundError
 
-    if isinstance(exc, EstimatorPluginError):
-        hint = "; `fetchbench estimators` lists the installed ones" \
-            if exc.reason == "not_found" else " (docs/estimators.md)"
-        return f"--estimator {exc.spec}: {exc.detail}{hint}"
+    if (text := explain_estimator(exc)) is not None:
+        return text
 
     if isinstance(exc, RunIncompleteError):
         again = f"`fetchbench run --resume {exc.out_dir}`"
@@ -400,6 +331,4 @@ def _explain(exc: FetchbenchError, args: argparse.Namespace) -> str | None:
         return f"{exc}: once fixed, {again} {'runs' if exc.episodes_left else 'writes'} the rest"
     if isinstance(exc, ResumeError) and exc.reason == "damaged":
         return f"{exc} (--out elsewhere, or --force)"
-    if isinstance(exc, WeightsNotFoundError):
-        return f"{exc} or omit --{exc.what}-weights for the shipped ones"
     return None
