@@ -459,7 +459,8 @@ def _stop_pool(pool: ProcessPoolExecutor) -> None:
 def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
                  progress: bool = True, finished: dict[int, dict] | None = None,
                  on_record: Callable[[int, dict], None] | None = None,
-                 record_dir: Path | None = None) -> list[dict]:
+                 record_dir: Path | None = None, backend: str = "local",
+                 ray_address: str | None = None) -> list[dict]:
     """Runs ``specs``, streaming ``out_dir/results.jsonl``; returns the records in spec order.
 
     Args:
@@ -472,6 +473,9 @@ def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
         on_record: called with (spec index, record) after each new record is on disk.
         record_dir: write each new episode's rerun recording here
             (:func:`fetch_tasks.recording.part_path`; merged by the caller).
+        backend: ``"local"`` (this machine's process pool) or ``"ray"`` (one Ray task per
+            episode, :mod:`fetch_tasks.ray_backend`; ``workers`` CPUs of a local Ray
+            instance, or the cluster at ``ray_address``). The records are the same.
 
     Raises:
         RunInterrupted: Ctrl-C (or SIGTERM in :func:`sigterm_as_interrupt`); carries the
@@ -515,7 +519,12 @@ def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
                 bar.set_postfix_str(f"success {ok}/{len(records)}")
                 bar.update(1)
 
-            if workers <= 1 or len(todo) <= 1:
+            if backend == "ray":
+                from fetch_tasks.ray_backend import run_ray  # local: Ray is an extra
+
+                run_ray(specs, todo, done, workers=workers, address=ray_address,
+                        record_dir=record_dir)
+            elif workers <= 1 or len(todo) <= 1:
                 with EpisodeResources() as resources:
                     for i in todo:
                         done(i, _run_one(specs[i], record_dir, resources))

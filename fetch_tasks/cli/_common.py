@@ -206,3 +206,25 @@ def explain_estimator(exc: FetchbenchError) -> str | None:
     if isinstance(exc, WeightsNotFoundError):
         return f"{exc} or omit --{exc.what}-weights for the shipped ones"
     return None
+
+
+def add_backend_args(p: argparse.ArgumentParser) -> None:
+    """``--backend`` and ``--ray-address`` (``run`` and ``sweep``; allowed with ``--resume``)."""
+    p.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="where episodes run: local (this machine's worker processes, the "
+                   "default) or ray (one Ray task per episode: a local Ray instance with "
+                   "--workers CPUs, or the cluster at --ray-address; docs/scale.md)")
+    p.add_argument("--ray-address", metavar="ADDRESS", default=None,
+                   help="with --backend ray: join this running cluster (HOST:PORT of its "
+                   "head, as `ray start --head` prints it)")
+
+
+def backend_options(args: argparse.Namespace) -> dict:
+    """``run_episodes`` keywords of :func:`add_backend_args`' options, checked."""
+    if args.ray_address and args.backend != "ray":
+        raise CommandError("--ray-address needs --backend ray")
+    if args.backend == "ray":
+        from fetch_tasks.ray_backend import import_ray
+
+        import_ray()  # not installed: stops before the folder is made
+    return {"backend": args.backend, "ray_address": args.ray_address}

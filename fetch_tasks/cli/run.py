@@ -17,7 +17,9 @@ from typing import TYPE_CHECKING
 import sim
 from fetch_tasks.cli._common import (
     MAX_EPISODES,
+    add_backend_args,
     add_estimator_args,
+    backend_options,
     default_workers,
     episode_count,
     estimator_config,
@@ -68,6 +70,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=positive_int, default=None,
                    help=f"worker processes (default: {default_workers()}, the CPU count up "
                    "to 4; with --resume, the run's own)")
+    add_backend_args(p)
     p.add_argument("--rerun", type=Path, metavar="PATH.rrd", default=None,
                    help="record the episodes to this rerun file: the 3D world and arm, each "
                    "camera with its frames, detections and keypoints, the estimates, the "
@@ -90,6 +93,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    backend = backend_options(args)
     from fetch_tasks.runner import (
         RunPlan,
         keep_orphans,
@@ -144,7 +148,7 @@ def _run(args: argparse.Namespace) -> int:
               f"running the other {len(specs) - len(finished)}{note}")
         try:
             return _execute_run(args.resume, plan, args.workers or plan.workers, finished,
-                                compare, recording)
+                                compare, recording, backend)
         finally:
             if lock is not None:
                 lock.close()
@@ -165,7 +169,7 @@ def _run(args: argparse.Namespace) -> int:
         plan = RunPlan(tuple(scenarios), estimator, args.episodes, args.seed,
                        args.workers or default_workers())
         plan.save(args.out)
-        return _execute_run(args.out, plan, plan.workers, {}, compare, recording)
+        return _execute_run(args.out, plan, plan.workers, {}, compare, recording, backend)
 
 
 def _recording_options(args: argparse.Namespace, out: Path, *, append: bool = False):
@@ -218,7 +222,8 @@ def _optional(what: str, out: Path, draw) -> bool:
 
 
 def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dict],
-                 compare: tuple[Path, list[dict]] | None = None, recording=None) -> int:
+                 compare: tuple[Path, list[dict]] | None = None, recording=None,
+                 backend: dict | None = None) -> int:
     """Runs (the rest of) ``plan`` in ``out`` and writes its summary; 130 after Ctrl-C,
     143 after SIGTERM (the summary of what finished is written in both cases).
 
@@ -227,7 +232,8 @@ def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dic
     picture, each of which may fail with a warning only.
 
     ``compare``: (DIR, its records) from :func:`_load_compare`;
-    ``recording``: (file, only, append, spawn) from :func:`_recording_options`, or None."""
+    ``recording``: (file, only, append, spawn) from :func:`_recording_options`, or None;
+    ``backend``: ``run_episodes``' backend keywords (default: the local pool)."""
     import signal
 
     from fetch_tasks.runner import RunInterrupted, run_episodes, summary_table, write_summary
@@ -244,7 +250,7 @@ def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dic
     parts = out / "rerun-parts" if recording else None
     try:
         records = run_episodes(specs, out, workers=workers, finished=finished,
-                               record_dir=parts)
+                               record_dir=parts, **(backend or {}))
     except RunInterrupted as stop:
         kept = [stop.records[i] for i in sorted(stop.records)]
         name = signal.Signals(stop.signum).name

@@ -15,7 +15,9 @@ from pathlib import Path
 import sim
 from fetch_tasks.cli._common import (
     MAX_EPISODES,
+    add_backend_args,
     add_estimator_args,
+    backend_options,
     default_workers,
     episode_count,
     estimator_config,
@@ -53,6 +55,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_estimator_args(p)
     p.add_argument("--workers", type=positive_int, default=None,
                    help=f"worker processes (default: {default_workers()})")
+    add_backend_args(p)
     p.add_argument("--out", type=Path, default=None,
                    help="output folder (default: a new out/sweep-YYYYmmdd-HHMMSS)")
     p.add_argument("--force", action="store_true", help="replace results already in --out")
@@ -72,6 +75,7 @@ def _sweep(args: argparse.Namespace) -> int:
     from fetch_tasks.runner import lock_out_dir, prepare_out_dir, read_results, split_finished
     from fetch_tasks.sweep import SweepPlan, parse_vary
 
+    backend = backend_options(args)
     if args.resume is not None:
         given = [flag for flag, value in (
             ("--scenario", args.scenario), ("--vary", args.vary), ("--episodes", args.episodes),
@@ -95,7 +99,8 @@ def _sweep(args: argparse.Namespace) -> int:
                                    "outside the sweep's plan; move them away first")
             print(f"resuming {args.resume}: {len(finished)} of {len(specs)} episodes "
                   "finished")
-            return _execute(args.resume, plan, args.workers or plan.workers, finished)
+            return _execute(args.resume, plan, args.workers or plan.workers, finished,
+                            backend)
         finally:
             if lock is not None:
                 lock.close()
@@ -116,17 +121,18 @@ def _sweep(args: argparse.Namespace) -> int:
         plan.save(out)
         print(f"sweep of {base.name}: {len(plan.cells())} cells x {plan.episodes} episodes = "
               f"{n} episodes, estimator {estimator.label()}")
-        return _execute(out, plan, plan.workers, {})
+        return _execute(out, plan, plan.workers, {}, backend)
 
 
-def _execute(out: Path, plan, workers: int, finished: dict[int, dict]) -> int:
+def _execute(out: Path, plan, workers: int, finished: dict[int, dict], backend: dict) -> int:
     import signal
 
     from fetch_tasks.runner import RunInterrupted, run_episodes
     from fetch_tasks.sweep import markdown, plot, write_summary
 
     try:
-        records = run_episodes(plan.specs(), out, workers=workers, finished=finished)
+        records = run_episodes(plan.specs(), out, workers=workers, finished=finished,
+                               **backend)
     except RunInterrupted as stop:
         kept = [stop.records[i] for i in sorted(stop.records)]
         write_summary(plan, kept, out)

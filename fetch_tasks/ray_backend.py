@@ -1,0 +1,127 @@
+"""Episodes as Ray tasks: ``fetchbench run --backend ray [--ray-address ADDRESS]``.
+
+Each episode is one task (``num_cpus=1``) that runs the runner's ``_run_one`` in
+a Ray worker process; a worker keeps one :class:`~fetch_tasks.resources.EpisodeResources`
+(renderer, loaded estimators) for the tasks it runs, as a local pool worker does. What a
+task sends: the episode's spec (the validated scenario, the seed and the estimator's
+plain-data configuration, a few kB) and, back, its record (one ``results.jsonl`` line).
+Weights, plug-ins and the project itself are not shipped: every node must have them
+installed (docs/scale.md).
+
+The records are those of the local pool for the same seeds (timings aside): they go
+through the same ``done`` callback of :func:`fetch_tasks.runner.run_episodes`, which
+streams them to ``results.jsonl`` as they arrive and orders the file at the end.
+
+- A worker that dies mid-episode (killed, out of memory) has its task retried by Ray
+  (:data:`MAX_RETRIES`); the record is written once, when a try finishes, so an episode
+  is never duplicated or lost. After the last retry the episode is recorded as an
+  ``error`` and the run goes on.
+- Ctrl-C or SIGTERM cancels the outstanding tasks; the caller writes the summary of
+  what finished.
+- Without ``address`` a local Ray instance with ``workers`` CPUs is started for the run
+  (dashboard off) and shut down after it; with one, the run joins that cluster (its
+  token authentication stays on: the token comes from Ray's default file or
+  ``RAY_AUTH_TOKEN``) and uses as many CPUs as it offers.
+"""
+
+from __future__ import annotations
+
+import atexit
+from collections.abc import Callable
+from pathlib import Path
+
+from fetch_tasks.resources import EpisodeResources
+from sim.errors import FetchbenchError
+
+MAX_RETRIES = 3
+"""Retries of an episode whose Ray worker died (Ray's own retry of system failures)."""
+
+
+class RayUnavailableError(FetchbenchError):
+    """``--backend ray`` without Ray installed, or a cluster that cannot be joined.
+
+    Attributes:
+        address: the cluster asked for (None: a local instance).
+        reason: ``"not_installed"`` or ``"cannot_connect"``.
+    """
+
+    def __init__(self, message: str, *, address: str | None = None, reason: str = "") -> None:
+        super().__init__(message)
+        self.address, self.reason = address, reason
+
+
+def import_ray():
+    """The ``ray`` module, or :class:`RayUnavailableError` naming the extra to install."""
+    try:
+        import ray
+    except ImportError:
+        raise RayUnavailableError("Ray is not installed: pip install 'fetchbench[ray]' (the "
+                                  "dev set has it)", reason="not_installed") from None
+    return ray
+
+
+_resources: EpisodeResources | None = None
+"""This Ray worker process's resources (made at its first episode, closed at its exit)."""
+
+
+def _episode_task(spec, record_dir: Path | None) -> dict:
+    global _resources
+    from fetch_tasks.runner import _close_at_exit, _run_one
+
+    if _resources is None:
+        _resources = EpisodeResources()
+        atexit.register(_close_at_exit, _resources)
+    return _run_one(spec, record_dir, _resources)
+
+
+def run_ray(specs: list, todo: list[int], done: Callable[[int, dict], None], *,
+            workers: int, address: str | None = None,
+            record_dir: Path | None = None) -> None:
+    """Runs ``specs[i]`` for every ``i`` in ``todo`` as Ray tasks, calling
+    ``done(i, record)`` as each finishes (in the order they finish)."""
+    ray = import_ray()
+    started = not ray.is_initialized()
+    if started:
+        try:
+            if address:
+                ray.init(address=address, log_to_driver=False)
+            else:
+                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            raise RayUnavailableError(f"cannot start or join the Ray cluster "
+                                      f"{address or '(local)'}: {exc}", address=address,
+                                      reason="cannot_connect") from None
+    task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(
+        _episode_task)
+    pending: dict = {}
+    try:
+        pending = {task.remote(specs[i], record_dir): i for i in todo}
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                i = pending.pop(ref)
+                done(i, _result(ray, ref, specs[i]))
+    except BaseException:  # Ctrl-C, SIGTERM, a render error: nothing outstanding is left
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _result(ray, ref, spec) -> dict:
+    """The task's record; a worker that died on every try gives an ``error`` record."""
+    try:
+        return ray.get(ref)
+    except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError,
+            ray.exceptions.OutOfMemoryError) as exc:
+        from fetch_tasks.episode import Outcome
+
+        return Outcome(spec.scenario.name, spec.seed, spec.estimator.label(), False, "error",
+                       f"the Ray worker died {MAX_RETRIES + 1} times running this episode "
+                       f"({type(exc).__name__})", ground=spec.estimator.ground).to_json()
+    except ray.exceptions.RayTaskError as exc:  # run_one raises only what stops a run
+        cause = exc.as_instanceof_cause() if hasattr(exc, "as_instanceof_cause") else exc
+        raise cause from None
+

@@ -1,0 +1,97 @@
+"""--backend ray: the same records as the local pool, a cluster joined by address, and a
+killed worker's episode retried, never duplicated and never lost."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+import ray
+
+from fetch_tasks.cli import main
+
+
+def _records(folder):
+    rows = [json.loads(x) for x in (folder / "results.jsonl").read_text().splitlines()]
+    for r in rows:
+        r.pop("timings")
+    return rows
+
+
+def test_ray_gives_the_records_of_the_local_pool(tmp_path):
+    common = ["run", "--estimator", "oracle", "--scenario", "nominal", "--episodes", "3",
+              "--seed", "200000", "--workers", "2"]
+    assert main([*common, "--out", str(tmp_path / "local")]) == 0
+    assert main([*common, "--backend", "ray", "--out", str(tmp_path / "ray")]) == 0
+    assert _records(tmp_path / "ray") == _records(tmp_path / "local")
+    assert not ray.is_initialized()  # the run's own local instance is shut down
+
+
+def test_ray_address_needs_the_ray_backend(tmp_path, capsys):
+    assert main(["run", "--ray-address", "127.0.0.1:6379", "--out", str(tmp_path / "x")]) == 2
+    assert "--ray-address needs --backend ray" in capsys.readouterr().err
+
+
+KILLER = textwrap.dedent('''
+    import os, signal
+    from pathlib import Path
+
+    MARK = Path(os.environ["FB_KILL_MARK"])
+
+    class Killer:
+        """Kills its own worker process at its first estimate of the run, then sees nothing."""
+        wrist_looks = 0
+        def estimate(self, observation):
+            if not MARK.exists():
+                MARK.write_text(str(os.getpid()))
+                os.kill(os.getpid(), signal.SIGKILL)
+            return []
+
+    def make():
+        return Killer()
+''')
+
+
+def test_a_killed_worker_s_episode_is_retried_once_and_recorded_once(tmp_path, monkeypatch):
+    (tmp_path / "fb_killer.py").write_text(KILLER)
+    mark = tmp_path / "killed"
+    # The local Ray instance's workers inherit this process's environment.
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path),
+                                                      os.environ.get("PYTHONPATH", "")]))
+    monkeypatch.setenv("FB_KILL_MARK", str(mark))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    out = tmp_path / "run"
+    assert main(["run", "--backend", "ray", "--workers", "1", "--estimator", "fb_killer:make",
+                 "--scenario", "nominal", "--episodes", "2", "--seed", "200000",
+                 "--out", str(out)]) == 0
+    rows = _records(out)
+    assert mark.exists()  # a worker was killed mid-episode
+    assert [r["seed"] for r in rows] == [200000, 200001]  # each episode once
+    assert all(r["failure"] == "not_detected" for r in rows)  # the retry finished it
+
+
+@pytest.mark.slow
+def test_a_run_joins_a_cluster_started_with_ray_start(tmp_path):
+    port = "6391"
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    ray_cli = os.path.join(os.path.dirname(sys.executable), "ray")
+    subprocess.run([ray_cli, "start", "--head", "--node-ip-address", "127.0.0.1", "--port",
+                    port, "--num-cpus", "2", "--include-dashboard", "false",
+                    "--disable-usage-stats"], check=True, env=env, capture_output=True,
+                   timeout=180)
+    try:
+        out = tmp_path / "run"
+        assert main(["run", "--backend", "ray", "--ray-address", f"127.0.0.1:{port}",
+                     "--estimator", "oracle", "--scenario", "nominal", "--episodes", "2",
+                     "--seed", "200000", "--out", str(out)]) == 0
+        local = tmp_path / "local"
+        assert main(["run", "--estimator", "oracle", "--scenario", "nominal", "--episodes",
+                     "2", "--seed", "200000", "--workers", "1", "--out", str(local)]) == 0
+        assert _records(out) == _records(local)
+    finally:
+        subprocess.run([ray_cli, "stop", "--force"], env=env, capture_output=True,
+                       timeout=120)
