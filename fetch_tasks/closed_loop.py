@@ -1,169 +1,44 @@
-"""An estimator in the loop: cameras rendered from the world, perception on the frames,
-and the per-stage record of what it saw (scored against the truth here, in
-``fetch_tasks``, never inside the estimator).
+"""The agents of an episode: an estimator in the loop, and the privileged oracle.
 
-The estimator is the learned two-stage one or any other on the public interface
-(:class:`perception.estimate.TubeEstimator`, :mod:`fetch_tasks.plugins`). The flow of
-an episode (see :func:`fetch_tasks.episode.run_episode`):
+An agent plays :class:`fetch_tasks.env.TubeFetchEnv` (``wrist_looks=2``) from what the
+environment gives it: the frames, the camera models and the arm's joints. This module is
+the one place of the look policy (:func:`settle`) and of the rule that a pose the planner
+refuses before the arm moves makes way for the next estimate. The flow of an episode
+(:meth:`EstimatorAgent.policy`; ``fetchbench run`` plays it through
+:func:`fetch_tasks.episode.run_episode`):
 
 1. NavCam stereo at the stow pose -> estimates of every tube in view;
-2. the target: the most confident estimate the arm can reach;
+2. the target: the first estimate (most confident) the planner does not refuse;
 3. the arm moves (physically) to the look pose over it and the wrist camera looks
    (:func:`settle` fuses what agrees with the NavCam estimate);
 4. a second look when the first contradicts the NavCam estimate or found nothing;
-5. the grasp is planned from the final estimate and executed.
+5. the grasp of the final estimate.
 
-An estimator says how many looks it wants (``wrist_looks``, 0..2; default 2).
-
-The frames come from the renderer of the episode's
-:class:`~fetch_tasks.resources.EpisodeResources`, and so does the loaded estimator.
+An estimator says how many looks it wants (``wrist_looks``, 0..2; default 2). Every
+agent keeps an :class:`AgentLog` of what it saw and estimated per stage; scoring that
+against the truth is the episode's business (:mod:`fetch_tasks.episode`), never the
+agent's.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from fetch_tasks.metrics import errors_to_truth
-from fetch_tasks.resources import EpisodeResources
-from perception.detector.evaluate import match
+from fetch_tasks.oracle import OracleEstimator, OracleNoise
 from perception.estimate import Observation, TubeEstimate, TubeEstimator, estimate_near, wrist_looks
 from perception.two_stage import TwoStageConfig, TwoStageEstimator
 from perception.uncertainty import agree, fuse
 from sim.camera import CameraModel
 from sim.render import Frame
 from sim.scene import World
-from sim.truth import tube_views
-
-if TYPE_CHECKING:
-    from fetch_tasks.recording import EpisodeRecorder
 
 NAVCAMS = ("navcam_left", "navcam_right")
 WRIST_MATCH_RADIUS_M = 0.12
-
-
-@dataclass
-class StageLog:
-    """What perception did in one episode (merged into ``results.jsonl``)."""
-
-    navcam: dict = field(default_factory=dict)
-    wrist: list[dict] = field(default_factory=list)
-    timings: dict[str, float] = field(default_factory=dict)
-
-    def to_json(self) -> dict:
-        return {"navcam": self.navcam, "wrist": self.wrist}
-
-
-class CameraPerception:
-    """Renders the cameras of a world (with ``resources``' renderer, which stays the
-    caller's) and runs ``estimator`` on them.
-
-    The detection records (``navcam_detected``, ``wrist_detected``) need the estimator's
-    per-camera detections (the two-stage estimator's ``last_views``); for an estimator
-    without them those fields are None.
-    """
-
-    def __init__(self, world: World, estimator: TubeEstimator, resources: EpisodeResources, *,
-                 recorder: EpisodeRecorder | None = None) -> None:
-        self.world = world
-        self.resources = resources
-        self.estimator = estimator
-        self.log = StageLog()
-        self.wrist_estimates: list[TubeEstimate | None] = []  # one per look
-        self.settled: Settled | None = None  # what the looks settled on
-        self.recorder = recorder
-        self.navcam_observation: Observation | None = None  # the stereo pair, once taken
-
-    def observe(self, cameras: tuple[str, ...]) -> Observation:
-        return self.resources.observe(self.world, cameras)
-
-    def _views(self) -> dict:
-        """The estimator's detections of its last call, per camera ({} if it keeps none)."""
-        views = getattr(self.estimator, "last_views", None)
-        return views if isinstance(views, dict) else {}
-
-    def navcam(self) -> list[TubeEstimate]:
-        """Estimates of every tube the NavCam pair sees (most confident first)."""
-        t0 = time.perf_counter()
-        obs = self.observe(NAVCAMS)
-        self.navcam_observation = obs
-        ests = self.estimator.estimate(obs)
-        self.log.timings["navcam_perception_s"] = time.perf_counter() - t0
-        self.log.navcam = {"estimates": [e.to_json() for e in ests],
-                           "detections": self._detection_record(obs, ests)}
-        if self.recorder is not None:
-            self.recorder.perception("navcam", obs, self._views(), ests)
-        return ests
-
-    def wrist(self, near: TubeEstimate) -> TubeEstimate | None:
-        """The wrist camera's estimate nearest ``near`` (within 0.12 m), from where the arm is."""
-        t0 = time.perf_counter()
-        obs = self.observe(("wrist",))
-        best, ests = wrist_estimate(self.estimator, obs, near)
-        self.wrist_estimates.append(best)
-        dt = time.perf_counter() - t0
-        self.log.timings["wrist_perception_s"] = self.log.timings.get("wrist_perception_s",
-                                                                      0.0) + dt
-        self.log.wrist.append({"estimate": best.to_json() if best else None,
-                               "n_estimates": len(ests), "detections": self._detection_record(
-                                   obs, [best] if best else [])})
-        if self.recorder is not None:
-            self.recorder.perception(f"wrist_{len(self.log.wrist)}", obs,
-                                     self._views(), [best] if best else [])
-        return best
-
-    def record(self, target: int, navcam_estimate: TubeEstimate | None,
-               used: TubeEstimate | None) -> dict:
-        """Per-stage fields of ``results.jsonl`` for the target tube (index ``target``)."""
-        name = self.world.tubes[target].name
-        T = self.world.tubes[target].T_world_tube_rest
-        nav = errors_to_truth(navcam_estimate, T)
-        found = [e for e in self.wrist_estimates if e is not None]
-        # The wrist estimate the looks settled on (fused into the grasped one, or grasped
-        # itself), else the last one.
-        settled = self.settled.wrist if self.settled is not None else None
-        chosen = settled if settled is not None else (found[-1] if found else None)
-        wr = errors_to_truth(chosen, T)
-        navdet = self.log.navcam.get("detections", {})
-        scored = bool(navdet)  # the estimator reported its detections
-        return {
-            "navcam_detected": any(name in d["tubes_found"] for d in navdet.values())
-            if scored else None,
-            "navcam_position_error_mm": nav["position_error_mm"],
-            "navcam_axis_error_deg": nav["axis_error_deg"],
-            "wrist_looks": len(self.log.wrist),
-            "wrist_detected": any(name in w["detections"].get("wrist", {}).get("tubes_found", [])
-                                  for w in self.log.wrist) if self.log.wrist and scored
-            else None,
-            "wrist_position_error_mm": wr["position_error_mm"],
-            "wrist_axis_error_deg": wr["axis_error_deg"],
-            "estimate_source": used.source if used is not None else None,
-            "perception": self.log.to_json(),
-        }
-
-    def _detection_record(self, obs: Observation, ests: list[TubeEstimate]) -> dict:
-        """Per camera: detections, and which true tubes they found (IoU >= 0.5); {} for
-        an estimator that reports no detections."""
-        if not self._views():
-            return {}
-        r = self.resources.renderer(self.world)
-        out = {}
-        views = {v.camera: v for e in ests[:1] for v in e.extras.get("views", [])}
-        for cam in obs.frames:
-            dets = [v.detection for v in self._views().get(cam, [])]
-            tvs = tube_views(self.world, r, cam)
-            boxes = np.array([tv.bbox_xyxy for tv in tvs if tv.bbox_xyxy is not None], float)
-            names = [self.world.tubes[i].name for i, tv in enumerate(tvs)
-                     if tv.bbox_xyxy is not None]
-            found = match(boxes.reshape(-1, 4), dets) if len(boxes) else np.zeros(0, bool)
-            out[cam] = {"n_detections": len(dets),
-                        "tubes_in_view": names,
-                        "tubes_found": [n for n, f in zip(names, found, strict=True) if f],
-                        "used": views[cam].to_json() if cam in views else None}
-        return out
+WORKSPACE_CENTRE_XY = np.array([1.35, 0.0])
 
 
 def wrist_estimate(estimator: TubeEstimator, obs: Observation, near: TubeEstimate
@@ -253,81 +128,154 @@ def shifted(est: TubeEstimate, dx_m: float) -> TubeEstimate:
                         est.cov_centre, est.cov_axis)
 
 
-def wrist_look(perception: CameraPerception):
-    """The pickup's look hook: a wrist look, another one when :func:`settle` asks for it
-    (and the estimator wants two), and the estimate the looks settled on (fused with the
-    NavCam estimate where they agree); None when the estimator wants no look."""
-    n_looks = wrist_looks(perception.estimator)
-    if n_looks == 0:
-        return None
+@dataclass
+class Stage:
+    """One perception stage of an agent: what it saw and what it estimated.
 
-    def look(navcam_est: TubeEstimate, move_to_look) -> TubeEstimate | None:
-        first = perception.wrist(navcam_est)
-        settled = settle(navcam_est, [first], final=n_looks == 1)
-        if settled.estimate is None:
-            second = perception.wrist(navcam_est) if move_to_look(settled.look_at) else None
-            settled = settle(navcam_est, [first, second], final=True)
-        perception.settled = settled
-        return settled.estimate
+    Attributes:
+        name: ``navcam``, ``wrist_1``, ``wrist_2`` (``oracle`` for the oracle's truth).
+        observation: the frames and joints it was given (None for the oracle).
+        views: the estimator's per-camera detections of the stage (its ``last_views``;
+            {} for an estimator that keeps none).
+        estimates: the NavCam stage's estimates (in the agent's order); a wrist stage's
+            chosen estimate, or none.
+        n_candidates: how many estimates the stage's estimator call returned.
+        seconds: time spent estimating.
+    """
 
-    return look
+    name: str
+    observation: Observation | None
+    views: dict
+    estimates: list[TubeEstimate]
+    n_candidates: int
+    seconds: float
+
+
+@dataclass
+class AgentLog:
+    """What an agent did in one episode (:meth:`EstimatorAgent.policy` starts a new one).
+
+    Attributes:
+        stages: its perception stages in order.
+        target: the NavCam estimate of the attempt under way (the last one tried).
+        settled: what the looks of that attempt settled on (None before a look).
+        commands: every command sent, as (estimate, look?).
+    """
+
+    stages: list[Stage] = field(default_factory=list)
+    target: TubeEstimate | None = None
+    settled: Settled | None = None
+    commands: list[tuple[TubeEstimate, bool]] = field(default_factory=list)
+
+    def wrist(self) -> list[Stage]:
+        return [s for s in self.stages if s.name.startswith("wrist")]
+
+    def wrist_estimates(self) -> list[TubeEstimate | None]:
+        """One per look: its chosen estimate or None."""
+        return [s.estimates[0] if s.estimates else None for s in self.wrist()]
+
+
+def play(env, agent: EstimatorAgent, *, seed: int | None = None, options: dict | None = None,
+         on_decision: Callable[[], None] | None = None) -> dict:
+    """Plays one episode of ``env`` with ``agent`` and returns the last step's info; when
+    the agent gives up (no tube seen, or the planner refused every estimate) an info with
+    ``success`` False and ``failure`` ``not_detected`` or the refusal's reason.
+
+    ``on_decision()`` runs after each of the agent's decisions, before the environment
+    acts on it (the world is still as the agent saw it), and once when the agent gives up.
+    """
+    obs, info = env.reset(seed=seed, options=options)
+    policy = agent.policy(obs, info)
+    refused = None
+    try:
+        action = next(policy)
+        while True:
+            if on_decision is not None:
+                on_decision()
+            obs, _, terminated, truncated, info = env.step(action)
+            if terminated or truncated:
+                return info
+            refused = info.get("failure") or refused
+            action = policy.send((obs, info))
+    except StopIteration:
+        if on_decision is not None:
+            on_decision()
+        return {"success": False, "failure": refused or "not_detected",
+                "detail": "the agent gave up"}
 
 
 class EstimatorAgent:
     """An estimator (:class:`perception.estimate.TubeEstimator`) as the agent of
-    ``fetchbench/TubeFetch-v1`` with ``wrist_looks=2``: the same decisions as
-    ``fetchbench run`` (NavCam estimates in rank order, a wrist look, a re-look when
-    unsure, the grasp), made from the observation's images, the arm's joints and the
-    camera models in ``info`` alone.
+    ``fetchbench/TubeFetch-v1`` with ``wrist_looks=2``: the decisions of ``fetchbench run``
+    (NavCam estimates in order, skipping those refused before the arm moved, a wrist look,
+    a re-look when unsure, the grasp), made from the observation's images, the arm's
+    joints and the camera models in ``info`` alone.
 
-    ``run(env, seed)`` plays one episode and returns the last step's info; when the
-    agent gives up (no tube seen, or the planner refused every estimate) an info with
-    ``success`` False and ``failure`` ``not_detected`` or the refusal's reason.
+    ``run(env, seed)`` plays one episode (:func:`play`). ``log`` is the last episode's
+    :class:`AgentLog`. ``frames`` are the images it reads (the environment's ``frames``
+    argument): the NavCam pair at reset, the wrist camera after a look.
     """
+
+    frames = {"reset": NAVCAMS, "look": ("wrist",), "grasp": ()}
 
     def __init__(self, estimator: TubeEstimator) -> None:
         self.estimator = estimator
+        self.log = AgentLog()
+
+    @property
+    def n_looks(self) -> int:
+        return wrist_looks(self.estimator)
 
     def run(self, env, seed: int) -> dict:
-        obs, info = env.reset(seed=seed)
-        policy = self.policy(obs, info)
-        refused = None
-        try:
-            action = next(policy)
-            while True:
-                obs, _, terminated, truncated, info = env.step(action)
-                if terminated or truncated:
-                    return info
-                refused = info.get("failure") or refused
-                action = policy.send((obs, info))
-        except StopIteration:
-            return {"success": False, "failure": refused or "not_detected",
-                    "detail": "the agent gave up"}
+        return play(env, self, seed=seed)
 
     def policy(self, obs: dict, info: dict):
-        """A generator: yields actions, is sent ``(obs, info)`` after each step."""
-        cams = info["cameras"]
-        n_looks = wrist_looks(self.estimator)
-        targets = self.estimator.estimate(_observation(obs, cams, NAVCAMS))
-        for target in targets:  # none: the agent gives up at once
+        """A generator: yields actions, is sent ``(obs, info)`` after each step that did
+        not end the episode."""
+        self.log = log = AgentLog()
+        n_looks = self.n_looks
+        for target in self._navcam(obs, info):  # none: the agent gives up at once
+            log.target, log.settled = target, None
             if n_looks == 0:  # grasp at the NavCam estimate; refused before moving: the next
-                yield _action(target, look=False)
+                yield self._command(target, look=False)
                 continue
-            obs, info = yield _action(target, look=True)
+            obs, info = yield self._command(target, look=True)
             if not info.get("looked"):
                 continue  # the planner refused this one before the arm moved: the next one
             first = self._wrist(obs, info, target)
-            settled = settle(target, [first], final=n_looks == 1)
+            settled = log.settled = settle(target, [first], final=n_looks == 1)
             if settled.estimate is None:
-                obs, info = yield _action(settled.look_at, look=True)
+                obs, info = yield self._command(settled.look_at, look=True)
                 second = self._wrist(obs, info, target) if info.get("looked") else None
-                settled = settle(target, [first, second], final=True)
-            yield _action(settled.estimate, look=False)
+                settled = log.settled = settle(target, [first, second], final=True)
+            yield self._command(settled.estimate, look=False)
             return
 
+    def _command(self, est: TubeEstimate, *, look: bool) -> np.ndarray:
+        self.log.commands.append((est, look))
+        return np.r_[est.centre_world, est.axis_world, 1.0 if look else 0.0]
+
+    def _views(self) -> dict:
+        """The estimator's detections of its last call, per camera ({} if it keeps none)."""
+        views = getattr(self.estimator, "last_views", None)
+        return dict(views) if isinstance(views, dict) else {}
+
+    def _navcam(self, obs: dict, info: dict) -> list[TubeEstimate]:
+        t0 = time.perf_counter()
+        observation = _observation(obs, info["cameras"], NAVCAMS)
+        ests = self.estimator.estimate(observation)
+        self.log.stages.append(Stage("navcam", observation, self._views(), list(ests),
+                                     len(ests), time.perf_counter() - t0))
+        return ests
+
     def _wrist(self, obs: dict, info: dict, near: TubeEstimate) -> TubeEstimate | None:
-        best, _ = wrist_estimate(self.estimator, _observation(obs, info["cameras"], ("wrist",)),
-                                 near)
+        t0 = time.perf_counter()
+        observation = _observation(obs, info["cameras"], ("wrist",))
+        best, ests = wrist_estimate(self.estimator, observation, near)
+        n = len(self.log.wrist()) + 1
+        self.log.stages.append(Stage(f"wrist_{n}", observation, self._views(),
+                                     [best] if best is not None else [], len(ests),
+                                     time.perf_counter() - t0))
         return best
 
 
@@ -340,10 +288,45 @@ class LearnedAgent(EstimatorAgent):
         super().__init__(estimator or TwoStageEstimator.from_config(config or TwoStageConfig()))
 
 
+def rank_estimates(estimates: list[TubeEstimate]) -> list[TubeEstimate]:
+    """Most confident first; ties go to the one nearest the workspace centre."""
+    return sorted(estimates, key=lambda e: (-round(e.confidence, 6),
+                                            float(np.linalg.norm(e.centre_world[:2]
+                                                                 - WORKSPACE_CENTRE_XY))))
+
+
+class OracleAgent(EstimatorAgent):
+    """The oracle as an agent: a privileged one, not an estimator under test.
+
+    It reads the truth: the episode's :class:`~sim.scene.World`, which whoever runs the
+    episode gives it (the runner does), and no image. It reports every tube's true pose
+    plus :class:`~fetch_tasks.oracle.OracleNoise` (:class:`~fetch_tasks.oracle.OracleEstimator`,
+    drawn from ``rng``; default: the stream ``fetchbench run`` uses for the world's seed),
+    ranked by :func:`rank_estimates`, and grasps them in turn without a look, skipping
+    those refused before the arm moved as every agent does.
+    """
+
+    frames = {"reset": (), "look": (), "grasp": ()}
+
+    def __init__(self, world: World, noise: OracleNoise | None = None,
+                 rng: np.random.Generator | None = None) -> None:
+        oracle = OracleEstimator(noise if noise is not None else OracleNoise())
+        oracle.bind(world, rng if rng is not None else
+                    np.random.default_rng(np.random.SeedSequence([world.seed, 101])))
+        super().__init__(oracle)
+
+    @property
+    def n_looks(self) -> int:
+        return 0
+
+    def _navcam(self, obs: dict, info: dict) -> list[TubeEstimate]:
+        t0 = time.perf_counter()
+        ests = rank_estimates(self.estimator.estimate())
+        self.log.stages.append(Stage("oracle", None, {}, ests, len(ests),
+                                     time.perf_counter() - t0))
+        return ests
+
+
 def _observation(obs: dict, cameras: dict, names: tuple[str, ...]) -> Observation:
     return Observation({n: Frame(CameraModel.from_json(n, cameras[n]), obs[n]) for n in names},
                        np.asarray(obs["joints"], float) if "joints" in obs else None)
-
-
-def _action(est: TubeEstimate, *, look: bool) -> np.ndarray:
-    return np.r_[est.centre_world, est.axis_world, 1.0 if look else 0.0]

@@ -12,9 +12,10 @@ Task:
     With ``wrist_looks=N`` (N >= 1) the agent may first look: a look command
     moves the arm (physically) to the look pose above a pose and returns the wrist
     camera's frame from there; up to N looks (a refused pose does not count), then
-    the grasp command. This is the
-    loop ``fetchbench run`` drives with the learned estimator
-    (:class:`fetch_tasks.closed_loop.LearnedAgent` plays it here, seed for seed).
+    the grasp command. ``fetchbench run`` plays this environment
+    (:func:`fetch_tasks.episode.run_episode`): an estimator as
+    :class:`fetch_tasks.closed_loop.EstimatorAgent`, the oracle as the privileged
+    :class:`fetch_tasks.closed_loop.OracleAgent`.
 
 Randomisations (per world seed, from the scenario file):
     terrain relief, texture, rocks, tube count, placement, dust, burial and
@@ -70,10 +71,31 @@ Arguments (``gymnasium.make("fetchbench/TubeFetch-v1", **kwargs)``):
     of the reset observation (:mod:`fetch_tasks.ground`; what an estimator under test
     plans on), or the simulator's exact world (what an oracle agent plans on).
 
+    For a caller that runs many episodes (``fetchbench run``; keyword-only, none changes
+    the task):
+
+    ``frames`` (dict, default: every image at every phase): the images rendered into the
+    observation at ``"reset"``, after a ``"look"`` and after a ``"grasp"`` (phase ->
+    camera names; a missing phase renders all three). An image not rendered holds the
+    last one rendered in the episode (zeros before), for an agent that reads only some
+    (a NavCam frame costs about a second to render on a CPU).
+    ``replan_after_look`` (bool, default False): a grasp after a look is re-planned from
+    the look pose even at the very pose of the first look (``fetchbench run``'s rule).
+    ``renderer`` (:class:`sim.render.Renderer`): render with this one (the caller's:
+    ``close()`` leaves it open) instead of one made by the environment.
+    ``step_hook`` (``f(world)`` after every control tick) and ``on_plan`` (``f(plan)``
+    with every grasp plan made): what a recording logs.
+
 Seeding:
     ``reset(seed=S)`` builds world seed ``S`` (the same scene ``fetchbench run``
     uses for seed S); ``reset()`` without a seed draws the world seed from the
-    environment's generator.
+    environment's generator. ``reset(options={"world": world})`` plays an already built
+    :class:`sim.scene.World` of the environment's scenario instead (put back in its start
+    state; ``seed``, if given, must be its seed).
+
+Privileged state (for the episode's scoring, never for an agent): ``last_attempt``, the
+:class:`fetch_tasks.pickup.PickupResult` of the last attempt (the one that ended the
+episode, or the last refused pose; None before any), and ``ground_model``.
 
 Version history:
     v0: initial version; ``wrist_looks`` and the ``cameras`` info added later (the
@@ -85,6 +107,7 @@ Version history:
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -95,16 +118,32 @@ from gymnasium.error import ResetNeeded
 
 import sim
 from fetch_tasks.ground import GROUNDS, ExactGround, perceived_ground
-from fetch_tasks.pickup import Pickup
+from fetch_tasks.metrics import pose_errors
+from fetch_tasks.pickup import Pickup, PickupResult
 from perception.estimate import TubeEstimate
 from sim.render import Frame, Renderer
 from sim.rover import ARM_JOINTS, FINGER_JOINTS
+from sim.scenario import Scenario
+from sim.scene import World
 from sim.snapshot import montage
-from sim.transforms import axis_angle_deg
 
 ACTION_LOW = np.array([0.5, -1.0, -0.3, -1.0, -1.0, -1.0], np.float32)
 ACTION_HIGH = np.array([2.5, 1.0, 0.5, 1.0, 1.0, 1.0], np.float32)
 ACTION_NAMES = ("x", "y", "z", "ax", "ay", "az", "look")
+CAMERAS = ("navcam_left", "navcam_right", "wrist")
+PHASES = ("reset", "look", "grasp")
+REFUSED = ("unreachable", "ik_failed")
+"""Failures of a pose the planner refuses before the arm moves (with ``wrist_looks``, the
+episode goes on)."""
+
+
+def action_estimate(action: np.ndarray) -> TubeEstimate:
+    """The pose a (finite) action commands, as the environment plans it: the centre
+    clipped into the action box, the axis normalised (a zero axis is world x)."""
+    a = np.array(action, dtype=np.float64)
+    a[:6] = np.clip(a[:6], ACTION_LOW, ACTION_HIGH)
+    axis = a[3:6] if np.linalg.norm(a[3:6]) > 1e-6 else np.array([1.0, 0.0, 0.0])
+    return TubeEstimate(a[:3], axis, 1.0, "agent")
 
 
 class InvalidActionError(ValueError):
@@ -126,8 +165,12 @@ class TubeFetchEnv(gym.Env):
     __doc__ = __doc__
     metadata = {"render_modes": ["rgb_array"], "render_fps": 1}
 
-    def __init__(self, scenario: str = "nominal", render_mode: str | None = None,
-                 wrist_looks: int = 0, ground: str = "exact") -> None:
+    def __init__(self, scenario: str | Scenario = "nominal", render_mode: str | None = None,
+                 wrist_looks: int = 0, ground: str = "exact", *,
+                 frames: Mapping[str, tuple[str, ...]] | None = None,
+                 replan_after_look: bool = False, renderer: Renderer | None = None,
+                 step_hook: Callable[[World], None] | None = None,
+                 on_plan: Callable | None = None) -> None:
 
         if ground not in GROUNDS:
             raise ValueError(f"ground {ground!r}; allowed: {', '.join(GROUNDS)}")
@@ -139,7 +182,15 @@ class TubeFetchEnv(gym.Env):
         if not isinstance(wrist_looks, int) or wrist_looks < 0:
             raise ValueError(f"wrist_looks {wrist_looks!r}; allowed: an integer >= 0")
         self.wrist_looks = wrist_looks
-        self.scenario = sim.load_scenario(scenario)
+        frames = dict(frames or {})
+        if set(frames) - set(PHASES) or any(set(c) - set(CAMERAS) for c in frames.values()):
+            raise ValueError(f"frames {frames!r}; allowed: phases {', '.join(PHASES)} -> "
+                             f"cameras among {', '.join(CAMERAS)}")
+        self.frames = {p: tuple(frames.get(p, CAMERAS)) for p in PHASES}
+        self.replan_after_look = bool(replan_after_look)
+        self.step_hook, self.on_plan = step_hook, on_plan
+        self.scenario = scenario if isinstance(scenario, Scenario) else \
+            sim.load_scenario(scenario)
         self.render_mode = render_mode
         nav = self.scenario.navcam
         wr = self.scenario.wrist_camera
@@ -160,28 +211,45 @@ class TubeFetchEnv(gym.Env):
                                            dtype=np.float32)
         else:
             self.action_space = spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float32)
-        self._renderer = None  # created lazily: safe under fork-based vector envs
+        # created lazily (safe under fork-based vector envs), unless the caller's
+        self._renderer = renderer
+        self._own_renderer = renderer is None
         self._world = None
         self._last_obs: dict[str, np.ndarray] | None = None
         self._pickup = None  # the attempt under way (looks)
         self._first_look = None
+        self._looked = False  # the attempt under way has looked
+        self.last_attempt: PickupResult | None = None
         self._looks = self._steps = 0
         self._ended = False  # terminated or truncated: step() needs a reset first
 
     # -- helpers -------------------------------------------------------------------------
-    def _render_obs(self, wrist_at_home: bool) -> dict[str, np.ndarray]:
-        if self._renderer is None:
-            self._renderer = Renderer.for_scenario(self.scenario)
-        w = self._world
-        r = self._renderer
-        r.bind(w)
-        obs = {"navcam_left": r.rgb("navcam_left"), "navcam_right": r.rgb("navcam_right")}
-        if wrist_at_home:
-            w.set_arm_pose("home")
-            obs["wrist"] = r.rgb("wrist")
-            w.reset("stow")
+    @property
+    def ground_model(self):
+        """The planner's ground model of the episode (built at reset; privileged)."""
+        return self._ground
+
+    def _render_obs(self, phase: str, also: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+        """The observation after ``phase``: the cameras ``frames`` names for it (and
+        ``also``) rendered, the others as they were last."""
+        cams = [c for c in CAMERAS if c in self.frames[phase] or c in also]
+        if self._last_obs is None or phase == "reset":
+            obs = {c: np.zeros(self.observation_space[c].shape, np.uint8) for c in CAMERAS}
         else:
-            obs["wrist"] = r.rgb("wrist")
+            obs = {c: self._last_obs[c].copy() for c in CAMERAS}
+        w = self._world
+        if cams:
+            if self._renderer is None:
+                self._renderer = Renderer.for_scenario(self.scenario)
+            r = self._renderer
+            r.bind(w)
+            for c in cams:
+                if c == "wrist" and phase == "reset":
+                    w.set_arm_pose("home")
+                    obs[c] = r.rgb(c)
+                    w.reset("stow")
+                else:
+                    obs[c] = r.rgb(c)
         obs["joints"] = self._joints()
         return obs
 
@@ -204,11 +272,26 @@ class TubeFetchEnv(gym.Env):
     # -- gymnasium API -------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        world_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
-        self._world = sim.build_scene(self.scenario, world_seed)
+        world = (options or {}).get("world")
+        if world is not None:
+            if world.scenario is not self.scenario and world.scenario != self.scenario:
+                raise ValueError(f"the world is of scenario {world.scenario.name!r}, the "
+                                 f"environment's is {self.scenario.name!r}")
+            if seed is not None and int(seed) != world.seed:
+                raise ValueError(f"seed {seed} for a world of seed {world.seed}")
+            world.reset("stow")
+            self._world = world
+            world_seed = world.seed
+        else:
+            world_seed = int(seed) if seed is not None else \
+                int(self.np_random.integers(0, 2**31 - 1))
+            self._world = sim.build_scene(self.scenario, world_seed)
         self._pickup, self._first_look, self._looks, self._steps = None, None, 0, 0
+        self._looked, self.last_attempt = False, None
         self._ended = False
-        obs = self._render_obs(wrist_at_home=True)
+        # The perceived ground is mapped from the reset's NavCam pair, whatever is observed.
+        obs = self._render_obs("reset", ("navcam_left", "navcam_right")
+                               if self.ground == "perceived" else ())
         self._last_obs = obs
         w = self._world
         self._ground = self._make_ground(obs)
@@ -233,13 +316,14 @@ class TubeFetchEnv(gym.Env):
         self._ended = bool(result[2] or result[3])
         return result
 
+    def _pickup_for_episode(self) -> Pickup:
+        return Pickup(self._world, ground=self._ground, renderer=self._renderer)
+
     def _step(self, a: np.ndarray):
-        a[:6] = np.clip(a[:6], ACTION_LOW, ACTION_HIGH)
-        axis = a[3:6] if np.linalg.norm(a[3:6]) > 1e-6 else np.array([1.0, 0.0, 0.0])
-        est = TubeEstimate(a[:3], axis, 1.0, "agent")
+        est = action_estimate(a)
         if not self.wrist_looks:
-            pickup = Pickup(self._world, ground=self._ground, renderer=self._renderer)
-            return self._grasp_result(est, pickup.attempt(est))
+            return self._grasp_result(est, self._pickup_for_episode().attempt(
+                est, step_hook=self.step_hook, on_plan=self.on_plan))
         self._steps += 1
         truncated = self._steps >= 4 * (self.wrist_looks + 1)
         if a[6] >= 0.5 and self._looks < self.wrist_looks:
@@ -250,7 +334,8 @@ class TubeFetchEnv(gym.Env):
                 return ended
         keep = self._first_look is not None and np.array_equal(est.centre_world,
                                                                self._first_look.centre_world) \
-            and np.array_equal(est.axis_world, self._first_look.axis_world)
+            and np.array_equal(est.axis_world, self._first_look.axis_world) \
+            and not (self._looked and self.replan_after_look)
         return self._grasp_result(est, self._pickup.finish(None if keep else est))
 
     # -- looks ---------------------------------------------------------------------------
@@ -261,13 +346,15 @@ class TubeFetchEnv(gym.Env):
     def _begin(self, est, truncated: bool):
         """Starts the attempt at ``est`` (the arm goes to its look pose); the step's return
         value if the attempt ended or was refused, else None."""
-        pickup = Pickup(self._world, ground=self._ground, renderer=self._renderer)
-        ended = pickup.begin(est)
+        pickup = self._pickup_for_episode()
+        ended = pickup.begin(est, step_hook=self.step_hook, on_plan=self.on_plan)
         if ended is None:
             self._pickup = pickup
             self._first_look = est
+            self._looked = False
             return None
-        if ended.failure in ("unreachable", "ik_failed") and ended.sim_time_s == 0:
+        if ended.failure in REFUSED and ended.sim_time_s == 0:
+            self.last_attempt = ended
             self._world.reset("stow")  # refused before moving: the agent may try another
             info = {"looked": False, "failure": ended.failure, "detail": ended.detail}
             return self._obs_copy(), 0.0, False, truncated, info
@@ -286,23 +373,26 @@ class TubeFetchEnv(gym.Env):
                 "looked": False, "failure": "unreachable",
                 "detail": "no feasible look pose or route; the arm stayed"}
         self._looks += 1  # a refused pose is not a look
-        obs = self._render_obs(wrist_at_home=False)
+        self._looked = True
+        obs = self._render_obs("look")
         self._last_obs = obs
         info = {"looked": True, "cameras": {"wrist": self._world.camera_model("wrist").to_json()}}
         return obs, 0.0, False, truncated, info
 
     def _grasp_result(self, est, result, truncated: bool = False):
+        self.last_attempt = result
         rest = self._world.tubes[result.target].T_world_tube_rest
+        position_error_mm, axis_error_deg = pose_errors(est, rest)
         info = {
             "success": bool(result.success),
             "failure": result.failure,
             "detail": result.detail,
             "target": self._world.tubes[result.target].name,
-            "position_error_mm": float(np.linalg.norm(est.centre_world - rest[:3, 3]) * 1000),
-            "axis_error_deg": float(axis_angle_deg(est.axis_world, rest[:3, 2])),
+            "position_error_mm": position_error_mm,
+            "axis_error_deg": axis_error_deg,
             "lift_m": float(result.lift_m),
         }
-        obs = self._render_obs(wrist_at_home=False)
+        obs = self._render_obs("grasp")
         self._last_obs = obs
         self._pickup = None
         return obs, (1.0 if result.success else 0.0), True, truncated, info
@@ -315,7 +405,7 @@ class TubeFetchEnv(gym.Env):
                        ["navcam_left", "navcam_right", "wrist"])
 
     def close(self) -> None:
-        if self._renderer is not None:
+        if self._renderer is not None and self._own_renderer:
             self._renderer.close()
-            self._renderer = None
+        self._renderer, self._own_renderer = None, True  # a later reset makes its own
         self._world = None

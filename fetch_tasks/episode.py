@@ -1,5 +1,12 @@
 """One episode: scenario + seed -> world -> estimate -> target -> pickup -> outcome.
 
+The episode is :class:`~fetch_tasks.env.TubeFetchEnv` (``wrist_looks=2``) over the
+built world, played by an agent (:mod:`fetch_tasks.closed_loop`): the estimator under
+test as an :class:`~fetch_tasks.closed_loop.EstimatorAgent`, or the privileged
+:class:`~fetch_tasks.closed_loop.OracleAgent`, which is given the world. What the agent
+saw and estimated (its :class:`~fetch_tasks.closed_loop.AgentLog`) is scored against the
+truth here, stage by stage while the world is as the stage saw it, never in the agent.
+
 ``Outcome.to_json()`` is one line of ``results.jsonl``. Wall-clock timings sit
 under ``"timings"`` and are the only part that differs between two runs of the
 same seeds.
@@ -23,22 +30,23 @@ from pathlib import Path
 
 import numpy as np
 
-from fetch_tasks.closed_loop import NAVCAMS, CameraPerception, wrist_look
+from fetch_tasks.arm import FINGER_OPEN
+from fetch_tasks.closed_loop import NAVCAMS, AgentLog, EstimatorAgent, OracleAgent, Stage, play
+from fetch_tasks.env import TubeFetchEnv, action_estimate
 from fetch_tasks.grasp import finger_sweep_points
-from fetch_tasks.ground import GROUNDS, ExactGround, perceived_ground
-from fetch_tasks.oracle import OracleEstimator, OracleNoise
-from fetch_tasks.pickup import Pickup, PickupResult
+from fetch_tasks.ground import GROUNDS
+from fetch_tasks.metrics import errors_to_truth
+from fetch_tasks.oracle import OracleNoise
+from fetch_tasks.pickup import PickupResult
 from fetch_tasks.resources import EpisodeResources
 from perception.defaults import DETECTOR_THRESHOLD
+from perception.detector.evaluate import match
 from perception.estimate import TubeEstimate
 from perception.two_stage import TwoStageConfig
 from sim.physics import check_physics
 from sim.scenario import Scenario
 from sim.scene import World, build_scene
-from sim.transforms import axis_angle_deg
-
-WORKSPACE_CENTRE_XY = np.array([1.35, 0.0])
-
+from sim.truth import tube_views
 
 ESTIMATORS = ("learned", "oracle", "plugin")
 DEFAULT_GROUND = {"learned": "perceived", "oracle": "exact", "plugin": "perceived"}
@@ -164,13 +172,6 @@ class Outcome:
         return asdict(self)
 
 
-def rank_estimates(estimates: list[TubeEstimate]) -> list[TubeEstimate]:
-    """Most confident first; ties go to the one nearest the workspace centre."""
-    return sorted(estimates, key=lambda e: (-round(e.confidence, 6),
-                                            float(np.linalg.norm(e.centre_world[:2]
-                                                                 - WORKSPACE_CENTRE_XY))))
-
-
 def _round(v: np.ndarray) -> list[float]:
     return [round(float(x), 6) for x in v]
 
@@ -222,72 +223,59 @@ def run_episode(scenario: Scenario, seed: int, config: EstimatorConfig = Estimat
 
 def _run(world: World, config: EstimatorConfig, recorder,
          resources: EpisodeResources) -> Outcome:
+    """Plays the episode of ``world`` (in its start state): :class:`TubeFetchEnv` over it,
+    with the resources' renderer and the recorder's hooks, and the agent of ``config``;
+    then scores what the agent saw and estimated against the truth."""
     timings: dict[str, float] = {}
-    scenario, seed = world.scenario, world.seed
-
-    t1 = time.perf_counter()
-    perception = look = None
-    if config.kind != "oracle":
-        estimator = resources.plugin(config.plugin) if config.kind == "plugin" else \
-            resources.estimator(config.two_stage)
-        perception = CameraPerception(world, estimator, resources, recorder=recorder)
-        estimates = perception.navcam()  # stereo first, then by confidence
-        look = wrist_look(perception)
+    if config.kind == "oracle":
+        agent: EstimatorAgent = OracleAgent(world, config.oracle_noise)
     else:
-        estimator = OracleEstimator(config.oracle_noise)
-        estimator.bind(world, np.random.default_rng(np.random.SeedSequence([seed, 101])))
-        estimates = rank_estimates(estimator.estimate())
-    timings["estimate_s"] = time.perf_counter() - t1
-    navcam_obs = perception.navcam_observation if perception is not None else None
-    if (recorder is not None or config.ground == "perceived") and navcam_obs is None:
-        navcam_obs = resources.observe(world, NAVCAMS)
-    if recorder is not None and perception is None:
-        recorder.observation(navcam_obs)
-        recorder.estimates("oracle", estimates)
-    t_g = time.perf_counter()
-    ground = ExactGround(world) if config.ground == "exact" else perceived_ground(
-        world.model, world.data, world.geometry, navcam_obs.frames["navcam_left"],
-        navcam_obs.frames["navcam_right"])
-    timings["ground_s"] = time.perf_counter() - t_g
-    if recorder is not None and config.ground == "perceived":
-        recorder.ground(ground.map)
+        agent = EstimatorAgent(resources.plugin(config.plugin) if config.kind == "plugin"
+                               else resources.estimator(config.two_stage))
+    env = TubeFetchEnv(world.scenario, wrist_looks=2, ground=config.ground,
+                       frames=agent.frames, replan_after_look=True,
+                       renderer=resources.renderer(world),
+                       step_hook=recorder.step_hook if recorder else None,
+                       on_plan=recorder.plan if recorder else None)
+    scorer = _StageScorer(world, agent, resources, recorder)
+    t_start = t_decided = time.perf_counter()
 
-    base = Outcome(scenario.name, seed, config.label(), False, None, "", ground=config.ground,
-                   n_tubes=len(world.tubes))
-    if not estimates:
+    def on_decision() -> None:
+        nonlocal t_decided
+        if "estimate_s" not in timings:  # the first decision: the reset, then the NavCam
+            t_decided = time.perf_counter()
+            stage = agent.log.stages[0]
+            timings["reset_s"] = t_decided - t_start - stage.seconds  # frames + ground map
+            timings["estimate_s"] = stage.seconds
+            if recorder is not None and config.ground == "perceived":
+                recorder.ground(env.ground_model.map)
+        scorer.score_new()
+
+    try:
+        play(env, agent, seed=world.seed, options={"world": world}, on_decision=on_decision)
+    finally:
+        env.close()  # the renderer stays the resources'
+    timings["pickup_s"] = time.perf_counter() - t_decided  # looks and wrist perception too
+    result = env.last_attempt
+    log = agent.log
+    base = Outcome(world.scenario.name, world.seed, config.label(), False, None, "",
+                   ground=config.ground, n_tubes=len(world.tubes))
+    perceiving = config.kind != "oracle"
+    if perceiving:
+        timings.update(scorer.timings())
+    if result is None:  # nothing to grasp
         base.failure, base.detail = "not_detected", "the estimator reported no tube"
-        if perception is not None:
+        if perceiving:
             base.navcam_detected = False
-            base.perception = perception.log.to_json()
+            base.perception = scorer.log_json()
         base.timings = timings
         if recorder is not None:
             recorder.outcome(base)
         return base
-
-    t2 = time.perf_counter()
-    pickup = Pickup(world, ground=ground,
-                    renderer=resources.renderer(world) if config.ground == "perceived" else None)
-    result: PickupResult | None = None
-    used = estimates[0]
-    for est in estimates:
-        # Skip estimates the arm cannot take; the first feasible one is attempted.
-        result = pickup.attempt(est, look=look,
-                                step_hook=recorder.step_hook if recorder else None,
-                                on_plan=recorder.plan if recorder else None)
-        used = est
-        if result.failure not in ("unreachable", "ik_failed") or result.sim_time_s > 0:
-            break
-        world.reset("stow")
-    timings["pickup_s"] = time.perf_counter() - t2
-    assert result is not None
     check_physics(world.data, "the pickup")  # the executor checks as it steps; this is the end
-    navcam_est = used
-    if result.plan is not None:
-        used = result.plan.estimate  # the wrist camera's, when the look replaced it
-
+    used = _planned_for(log, result)
     T = world.tubes[result.target].T_world_tube_rest
-    pos_err = float(np.linalg.norm(used.centre_world - T[:3, 3]) * 1000)
-    ax_err = axis_angle_deg(used.axis_world, T[:3, 2])
+    errors = errors_to_truth(used, T)
     base.success = result.success
     base.failure = result.failure
     base.detail = result.detail
@@ -296,20 +284,19 @@ def _run(world: World, config: EstimatorConfig, recorder,
     base.true_axis = _round(T[:3, 2])
     base.estimated_centre = _round(used.centre_world)
     base.estimated_axis = _round(used.axis_world)
-    base.position_error_mm = round(pos_err, 3)
-    base.axis_error_deg = round(ax_err, 3)
+    base.position_error_mm = errors["position_error_mm"]
+    base.axis_error_deg = errors["axis_error_deg"]
     if result.plan is not None:
-        pts = finger_sweep_points(result.plan.T_grasp, pickup.finger_open_m)
+        pts = finger_sweep_points(result.plan.T_grasp, FINGER_OPEN)
         true_ground = float(np.max(world.terrain.height_at(pts[:, 0], pts[:, 1])))
         base.grasp_ground_error_mm = round((result.plan.ground_z - true_ground) * 1000, 3)
     base.lift_m = round(result.lift_m, 4)
     base.held_at_close = result.held_at_close
     base.pad_contacts = result.pad_contacts
     base.sim_time_s = round(result.sim_time_s, 3)
-    if perception is not None:
-        for key, value in perception.record(result.target, navcam_est, used).items():
+    if perceiving:
+        for key, value in scorer.record(result.target, log.target, used).items():
             setattr(base, key, value)
-        timings.update(perception.log.timings)
     base.timings = timings
     if recorder is not None:
         recorder.estimates("used", [used])
@@ -317,6 +304,118 @@ def _run(world: World, config: EstimatorConfig, recorder,
             recorder.event(text)
         recorder.outcome(base)
     return base
+
+
+def _planned_for(log: AgentLog, result: PickupResult) -> TubeEstimate:
+    """The agent's estimate the attempt's plan was made for (the environment plans from
+    the commanded pose, :func:`fetch_tasks.env.action_estimate`): the last command of that
+    pose, else the last command."""
+    if result.plan is not None:
+        planned = result.plan.estimate
+        for est, look in reversed(log.commands):
+            e = action_estimate(np.r_[est.centre_world, est.axis_world, float(look)])
+            if np.array_equal(e.centre_world, planned.centre_world) and \
+                    np.array_equal(e.axis_world, planned.axis_world):
+                return est
+    return log.commands[-1][0]
+
+
+class _StageScorer:
+    """Scores an agent's perception stages against the truth as they come (the world is
+    then as the stage saw it), logs them to the recorder, and makes the per-stage fields
+    of the record. It reads the world; the agent never does."""
+
+    def __init__(self, world: World, agent: EstimatorAgent, resources: EpisodeResources,
+                 recorder) -> None:
+        self.world, self.agent, self.resources, self.recorder = world, agent, resources, recorder
+        self.navcam: dict = {}
+        self.wrist: list[dict] = []
+        self._done = 0
+
+    def score_new(self) -> None:
+        stages = self.agent.log.stages
+        for stage in stages[self._done:]:
+            self._score(stage)
+        self._done = len(stages)
+
+    def _score(self, stage: Stage) -> None:
+        rec = self.recorder
+        if stage.name == "oracle":
+            if rec is not None:
+                rec.observation(self.resources.observe(self.world, NAVCAMS))
+                rec.estimates("oracle", stage.estimates)
+            return
+        detections = self._detection_record(stage)
+        if stage.name == "navcam":
+            self.navcam = {"estimates": [e.to_json() for e in stage.estimates],
+                           "detections": detections}
+        else:
+            best = stage.estimates[0] if stage.estimates else None
+            self.wrist.append({"estimate": best.to_json() if best else None,
+                               "n_estimates": stage.n_candidates, "detections": detections})
+        if rec is not None:
+            rec.perception(stage.name, stage.observation, stage.views, stage.estimates)
+
+    def _detection_record(self, stage: Stage) -> dict:
+        """Per camera: detections, and which true tubes they found (IoU >= 0.5); {} for
+        an estimator that reports no detections."""
+        if not stage.views:
+            return {}
+        r = self.resources.renderer(self.world)
+        out = {}
+        views = {v.camera: v for e in stage.estimates[:1] for v in e.extras.get("views", [])}
+        for cam in stage.observation.frames:
+            dets = [v.detection for v in stage.views.get(cam, [])]
+            tvs = tube_views(self.world, r, cam)
+            boxes = np.array([tv.bbox_xyxy for tv in tvs if tv.bbox_xyxy is not None], float)
+            names = [self.world.tubes[i].name for i, tv in enumerate(tvs)
+                     if tv.bbox_xyxy is not None]
+            found = match(boxes.reshape(-1, 4), dets) if len(boxes) else np.zeros(0, bool)
+            out[cam] = {"n_detections": len(dets),
+                        "tubes_in_view": names,
+                        "tubes_found": [n for n, f in zip(names, found, strict=True) if f],
+                        "used": views[cam].to_json() if cam in views else None}
+        return out
+
+    def log_json(self) -> dict:
+        return {"navcam": self.navcam, "wrist": self.wrist}
+
+    def timings(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for stage in self.agent.log.stages:
+            key = "navcam_perception_s" if stage.name == "navcam" else "wrist_perception_s"
+            out[key] = out.get(key, 0.0) + stage.seconds
+        return out
+
+    def record(self, target: int, navcam_estimate: TubeEstimate | None,
+               used: TubeEstimate | None) -> dict:
+        """Per-stage fields of ``results.jsonl`` for the target tube (index ``target``)."""
+        name = self.world.tubes[target].name
+        T = self.world.tubes[target].T_world_tube_rest
+        nav = errors_to_truth(navcam_estimate, T)
+        found = [e for e in self.agent.log.wrist_estimates() if e is not None]
+        # The wrist estimate the looks settled on (fused into the grasped one, or grasped
+        # itself), else the last one.
+        settled = self.agent.log.settled
+        chosen = settled.wrist if settled is not None and settled.wrist is not None else \
+            (found[-1] if found else None)
+        wr = errors_to_truth(chosen, T)
+        navdet = self.navcam.get("detections", {})
+        scored = bool(navdet)  # the estimator reported its detections
+        return {
+            "navcam_detected": any(name in d["tubes_found"] for d in navdet.values())
+            if scored else None,
+            "navcam_position_error_mm": nav["position_error_mm"],
+            "navcam_axis_error_deg": nav["axis_error_deg"],
+            "wrist_looks": len(self.wrist),
+            "wrist_detected": any(name in w["detections"].get("wrist", {}).get("tubes_found", [])
+                                  for w in self.wrist) if self.wrist and scored
+            else None,
+            "wrist_position_error_mm": wr["position_error_mm"],
+            "wrist_axis_error_deg": wr["axis_error_deg"],
+            "estimate_source": used.source if used is not None else None,
+            "perception": self.log_json(),
+        }
 
 
 def _rounded(t: dict[str, float]) -> dict[str, float]:

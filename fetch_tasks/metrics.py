@@ -28,11 +28,18 @@ def wilson_interval(successes: int, n: int) -> tuple[float, float]:
     return (float(ci.low), float(ci.high))
 
 
+def pose_errors(est: TubeEstimate, T_world_tube: np.ndarray) -> tuple[float, float]:
+    """Position (mm) and axis (deg, sign-free: at most 90) errors of an estimate against
+    the true pose ``T_world_tube`` (4x4), unrounded: the one formula of the records, the
+    gymnasium env's info and the recordings."""
+    return (float(np.linalg.norm(est.centre_world - T_world_tube[:3, 3]) * 1000),
+            float(axis_angle_deg(est.axis_world, T_world_tube[:3, 2])))
+
+
 def errors_to_truth(est: TubeEstimate | None, T_world_tube: np.ndarray) -> dict:
-    """Position (mm) and axis (deg, signed: a flipped axis counts 180) errors of an estimate
-    against the true pose ``T_world_tube`` (4x4); None for both without an estimate."""
+    """:func:`pose_errors` to the micrometre and the millidegree, as the records keep them;
+    None for both without an estimate."""
     if est is None:
         return {"position_error_mm": None, "axis_error_deg": None}
-    return {"position_error_mm": round(float(np.linalg.norm(est.centre_world
-                                                            - T_world_tube[:3, 3]) * 1000), 3),
-            "axis_error_deg": round(axis_angle_deg(est.axis_world, T_world_tube[:3, 2]), 3)}
+    position_mm, axis_deg = pose_errors(est, T_world_tube)
+    return {"position_error_mm": round(position_mm, 3), "axis_error_deg": round(axis_deg, 3)}
