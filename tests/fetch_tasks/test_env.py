@@ -208,3 +208,39 @@ def test_a_non_finite_action_is_refused_and_a_step_after_the_end_needs_a_reset(
     with pytest.raises(ResetNeeded):  # the pickup is not run (nor paid) again
         env.step(_truth_action(env))
     env.close()
+
+
+def test_an_env_over_a_built_world_renders_what_it_is_asked_with_the_callers_renderer(
+        tmp_path):
+    import sim
+    from sim.render import Renderer
+
+    (tmp_path / "tiny.yaml").write_text(TINY)
+    scenario = sim.load_scenario(str(tmp_path / "tiny.yaml"))
+    world = sim.build_scene(scenario, 3)
+    renderer = Renderer.for_scenario(scenario)
+    ticks, plans = [], []
+    env = TubeFetchEnv(scenario, wrist_looks=1, frames={"reset": ("navcam_left",), "look": (),
+                                                        "grasp": ()},
+                       renderer=renderer, step_hook=lambda w: ticks.append(w.data.time),
+                       on_plan=plans.append)
+    obs, info = env.reset(seed=3, options={"world": world})
+    assert info["world_seed"] == 3 and env._world is world
+    assert env.observation_space.contains(obs)
+    assert obs["navcam_left"].any() and not obs["navcam_right"].any() and not obs["wrist"].any()
+    plain = TubeFetchEnv(str(tmp_path / "tiny.yaml"))
+    np.testing.assert_array_equal(plain.reset(seed=3)[0]["navcam_left"], obs["navcam_left"])
+    plain.close()
+    obs, _, terminated, _, info = env.step(np.r_[FAR, 1.0])  # refused before moving
+    assert not terminated and env.last_attempt.failure == "unreachable" and not ticks
+    T = world.tube_pose(0)
+    obs, reward, terminated, _, info = env.step(np.r_[T[:3, 3], T[:3, 2], 0.0])
+    assert terminated and reward == 1.0 and env.last_attempt.success
+    assert ticks and len(plans) >= 2  # the refused plan, then the grasp's
+    assert not obs["wrist"].any()  # nothing rendered after the grasp
+    env.close()
+    renderer.bind(world)
+    assert renderer.rgb("wrist").any()  # the caller's renderer stays open
+    renderer.close()
+    with pytest.raises(ValueError, match="seed 4 for a world of seed 3"):
+        env.reset(seed=4, options={"world": world})

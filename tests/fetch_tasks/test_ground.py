@@ -1,6 +1,6 @@
 """The planner's ground models: the perceived map against the truth, its collision check,
 and the point of it all: a learned episode on the perceived ground never reads the
-world's terrain or rocks while it plans and moves."""
+world's terrain or rocks while it perceives, plans and moves."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import pytest
 import sim
 from fetch_tasks.arm import Arm
 from fetch_tasks.closed_loop import NAVCAMS
+from fetch_tasks.env import TubeFetchEnv
 from fetch_tasks.episode import EstimatorConfig, _run
 from fetch_tasks.ground import ExactGround, PerceivedGround, geom_surface_points, perceived_ground
-from fetch_tasks.pickup import Pickup
 from fetch_tasks.resources import EpisodeResources
 
 DEV_SEED = 100_003  # a development seed (docs/seeds.md)
@@ -114,19 +114,22 @@ def test_a_learned_episode_on_the_perceived_ground_never_reads_the_terrain_or_ro
     truth = world.terrain, world.rocks
     attempts = []
 
-    def guarded_attempt(self, *args, **kwargs):
-        # Perceiving, planning and moving with the guards in place; judging the outcome
-        # (and scoring it) is the world's business, after.
-        world.terrain, world.rocks = _Forbidden("terrain"), _Forbidden("rocks")
-        try:
-            result = real_attempt(self, *args, **kwargs)
-        finally:
-            world.terrain, world.rocks = truth
-        attempts.append(result)
-        return result
+    def guarded(real):
+        # The environment's reset (frames, ground map) and steps (planning and moving) with
+        # the guards in place; the agent sees no world; judging the outcome (and scoring
+        # it) is the world's business, after.
+        def call(self, *args, **kwargs):
+            world.terrain, world.rocks = _Forbidden("terrain"), _Forbidden("rocks")
+            try:
+                out = real(self, *args, **kwargs)
+            finally:
+                world.terrain, world.rocks = truth
+            attempts.append(out)
+            return out
+        return call
 
-    real_attempt = Pickup.attempt
-    monkeypatch.setattr(Pickup, "attempt", guarded_attempt)
+    monkeypatch.setattr(TubeFetchEnv, "reset", guarded(TubeFetchEnv.reset))
+    monkeypatch.setattr(TubeFetchEnv, "step", guarded(TubeFetchEnv.step))
     with pytest.raises(AssertionError, match="the planner read the world's terrain"):
         _run(world, EstimatorConfig("learned", ground="exact"), None, resources)  # it bites
     world.reset("stow")

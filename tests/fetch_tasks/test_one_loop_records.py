@@ -1,0 +1,109 @@
+"""``fetchbench run`` plays ``TubeFetchEnv`` with an agent (the one loop), and its records
+are those of the loop before it, seed for seed.
+
+``tests/data/one_loop_records.jsonl`` holds records ``fetchbench run`` wrote before the
+one loop (commit 13a4b86; test seeds 210,000+, and the held-out episodes
+``test_env.py`` plays), trimmed by :func:`trim`: no ``timings``, and the bulky
+``perception`` field as a digest. Each line is ``{"config": EstimatorConfig kwargs,
+"record": trimmed record}``: the learned estimator on the perceived and the exact ground,
+the oracle with and without errors, and plug-ins that take the loop down its rarer paths
+(:mod:`stub_estimators`). They were made with, e.g.::
+
+    fetchbench run --suite default --episodes 2 --seed 210000 [--estimator oracle]
+        [--ground exact] --out DIR
+    python tests/fetch_tasks/test_one_loop_records.py DIR... > tests/data/one_loop_records.jsonl
+
+The default run replays a few (3 learned, 6 oracle); ``-m slow`` replays all.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+DATA = Path(__file__).resolve().parents[1] / "data" / "one_loop_records.jsonl"
+# (estimator label, scenario, seed): a re-look ending at the NavCam estimate on the
+# exact ground (the plan re-made from the look pose), two looks and a mask pose, an
+# estimate out of reach skipped first; the oracle with and without errors, one tube
+# and several.
+FAST = {("learned[exact ground]", "occluded", 210001), ("learned", "dusty", 210000),
+        ("tests.fetch_tasks.stub_estimators:far_first", "multi_tube", 210000),
+        ("oracle", "nominal", 210000), ("oracle", "multi_tube", 210000),
+        ("oracle", "multi_tube", 210001), ("oracle", "occluded", 210000),
+        ("oracle+12mm/15deg(random)", "dusty", 210000),
+        ("oracle+12mm/15deg(random)", "multi_tube", 210002)}
+
+
+def trim(record: dict) -> dict:
+    """A record without its timings, its ``perception`` field as a sha256 digest."""
+    out = {k: v for k, v in record.items() if k not in ("timings", "perception")}
+    if record.get("perception") is not None:
+        text = json.dumps(record["perception"], sort_keys=True)
+        out["perception_sha256"] = hashlib.sha256(text.encode()).hexdigest()[:16]
+    return out
+
+
+def _stored() -> list[tuple[dict, dict]]:
+    return [(e["config"], e["record"]) for e in map(json.loads, DATA.read_text().splitlines())]
+
+
+def _id(entry: tuple[dict, dict]) -> str:
+    r = entry[1]
+    return f"{r['estimator']}-{r['scenario']}-{r['seed']}"
+
+
+def _cases():
+    for entry in _stored():
+        r = entry[1]
+        fast = (r["estimator"], r["scenario"], r["seed"]) in FAST
+        yield pytest.param(entry, id=_id(entry), marks=() if fast else pytest.mark.slow)
+
+
+@pytest.fixture(scope="module")
+def shared_resources():
+    from fetch_tasks.resources import EpisodeResources
+
+    with EpisodeResources() as resources:
+        yield resources
+
+
+def test_the_fast_set_is_stored():
+    stored = {(r["estimator"], r["scenario"], r["seed"]) for _, r in _stored()}
+    assert FAST <= stored
+
+
+@pytest.mark.parametrize("entry", _cases())
+def test_a_stored_record_is_played_again_unchanged(entry, shared_resources):
+    import sim
+    from fetch_tasks.episode import EstimatorConfig, run_episode
+
+    config, stored = entry
+    outcome = run_episode(sim.load_scenario(stored["scenario"]), stored["seed"],
+                          EstimatorConfig(**config), resources=shared_resources)
+    record = trim(outcome.to_json())
+    assert record.keys() == stored.keys()
+    assert {k: v for k, v in record.items() if v != stored[k]} == {}
+
+
+def _main(run_dirs: list[str]) -> None:
+    """Prints the stored lines of the runs in ``run_dirs`` (their config.json and
+    results.jsonl)."""
+    from fetch_tasks.episode import EstimatorConfig
+
+    default = EstimatorConfig("learned").__dict__
+    for run in map(Path, run_dirs):
+        cfg = json.loads((run / "config.json").read_text())["estimator_config"]
+        kwargs = {k: v for k, v in cfg.items() if k == "kind" or v != default.get(k)}
+        ground = kwargs.pop("ground", None)
+        if ground is not None and EstimatorConfig(**kwargs).ground != ground:
+            kwargs["ground"] = ground  # not the estimator's default
+        for line in (run / "results.jsonl").read_text().splitlines():
+            print(json.dumps({"config": kwargs, "record": trim(json.loads(line))}))
+
+
+if __name__ == "__main__":
+    _main(sys.argv[1:])
