@@ -232,9 +232,11 @@ def _run(world: World, config: EstimatorConfig, recorder,
     else:
         agent = EstimatorAgent(resources.plugin(config.plugin) if config.kind == "plugin"
                                else resources.estimator(config.two_stage))
+    # An oracle episode on the exact ground, unrecorded, renders nothing: no GL context.
+    renders = any(agent.frames.values()) or config.ground == "perceived" or recorder
     env = TubeFetchEnv(world.scenario, wrist_looks=2, ground=config.ground,
                        frames=agent.frames, replan_after_look=True,
-                       renderer=resources.renderer(world),
+                       renderer=resources.renderer(world) if renders else None,
                        step_hook=recorder.step_hook if recorder else None,
                        on_plan=recorder.plan if recorder else None)
     scorer = _StageScorer(world, agent, resources, recorder)
