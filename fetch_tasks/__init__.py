@@ -16,13 +16,14 @@ Layout, by concept (a module imports only those listed above it)::
     arm.py           IK, trajectories, execution with contact checks
     grasp.py         grasp planning; oracle.py the oracle estimator
     pickup.py        one grasp attempt on the physics, and its judgement
+    env.py           TubeFetch-v0/v1: the episode as a gymnasium environment
     resources.py     EpisodeResources: the renderer and loaded estimators episodes share
     recording.py     rerun recordings of episodes (meshes from sim.meshes)
-    closed_loop.py   the learned estimator in the loop (looks, settling, the gym agent)
-    episode.py       one episode: scenario + seed -> Outcome
+    closed_loop.py   the agents: an estimator in the loop (looks, settling), the oracle
+    episode.py       one episode: the env over a world, played by an agent -> Outcome
     runner.py        many episodes in worker processes; results, resume, summaries
-    tolerance.py, plots.py, views.py, env.py
-                     the tolerance map, a run's figures, data-set views, TubeFetch-v0/v1
+    tolerance.py, plots.py, views.py
+                     the tolerance map, a run's figures, data-set views
     cli/             the ``fetchbench`` command line, one module per command
 """
 
