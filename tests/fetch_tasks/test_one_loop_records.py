@@ -25,7 +25,8 @@ from pathlib import Path
 
 import pytest
 
-DATA = Path(__file__).resolve().parents[1] / "data" / "one_loop_records.jsonl"
+ROOT = Path(__file__).resolve().parents[2]
+DATA = ROOT / "tests" / "data" / "one_loop_records.jsonl"
 # (estimator label, scenario, seed): a re-look ending at the NavCam estimate on the
 # exact ground (the plan re-made from the look pose), two looks and a mask pose, an
 # estimate out of reach skipped first; the oracle with and without errors, one tube
@@ -77,11 +78,12 @@ def test_the_fast_set_is_stored():
 
 
 @pytest.mark.parametrize("entry", _cases())
-def test_a_stored_record_is_played_again_unchanged(entry, shared_resources):
+def test_a_stored_record_is_played_again_unchanged(entry, shared_resources, monkeypatch):
     import sim
     from fetch_tasks.episode import EstimatorConfig, run_episode
 
     config, stored = entry
+    monkeypatch.syspath_prepend(str(ROOT))  # the stub plug-ins: tests.fetch_tasks.stub_...
     outcome = run_episode(sim.load_scenario(stored["scenario"]), stored["seed"],
                           EstimatorConfig(**config), resources=shared_resources)
     record = trim(outcome.to_json())
