@@ -266,6 +266,7 @@ def _run(world: World, config: EstimatorConfig, recorder,
     if perceiving:
         timings.update(scorer.timings())
     if result is None:  # nothing to grasp
+        del timings["pickup_s"]  # none was attempted
         base.failure, base.detail = "not_detected", "the estimator reported no tube"
         if perceiving:
             base.navcam_detected = False
