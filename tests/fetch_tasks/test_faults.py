@@ -66,14 +66,14 @@ def _inject_tick(monkeypatch, at_tick: int, fault) -> None:
 
 
 def test_an_exception_is_recorded_with_its_traceback(cached_builds, monkeypatch, tmp_path):
-    original = Pickup.attempt
+    original = Pickup.begin  # where every attempt starts (the env's steps begin it)
 
-    def attempt(self, estimate, **kw):
+    def begin(self, estimate, **kw):
         if self.world.seed == FAULTY:
             raise RuntimeError("injected bug")
         return original(self, estimate, **kw)
 
-    monkeypatch.setattr(Pickup, "attempt", attempt)
+    monkeypatch.setattr(Pickup, "begin", begin)
     faulty, _ = _run_two(tmp_path)
     assert faulty["detail"] == "RuntimeError: injected bug"
     assert "RuntimeError: injected bug" in faulty["traceback"]  # a bug keeps its trace
