@@ -154,7 +154,7 @@ def leaderboard(runs: list[Run]) -> dict:
         out["paired"].append({
             "a": a.label, "b": b.label, "a_only": len(a_only), "b_only": len(b_only),
             "difference_points": round(100 * (len(a_only) - len(b_only)) / len(keys), 2),
-            "mcnemar_p": round(mcnemar_p(len(a_only), len(b_only)), 4),
+            "mcnemar_p": float(f"{mcnemar_p(len(a_only), len(b_only)):.3g}"),
             "a_only_episodes": [f"{s}:{n}" for s, n in a_only],
             "b_only_episodes": [f"{s}:{n}" for s, n in b_only]})
     return out
@@ -162,6 +162,10 @@ def leaderboard(runs: list[Run]) -> dict:
 
 def _f(v) -> str:
     return "-" if v is None else f"{v:g}"
+
+
+def _p(p: float) -> str:
+    return "< 0.0001" if p < 1e-4 else f"{p:.2g}"
 
 
 def markdown(board: dict) -> str:
@@ -185,7 +189,7 @@ def markdown(board: dict) -> str:
                   "|---|---|---:|---:|---:|---:|"]
         for p in board["paired"]:
             lines.append(f"| {p['a']} | {p['b']} | {p['a_only']} | {p['b_only']} | "
-                         f"{p['difference_points']:+g} | {p['mcnemar_p']:.3g} |")
+                         f"{p['difference_points']:+g} | {_p(p['mcnemar_p'])} |")
     lines += ["", "**Pose error per stage**, median / p90 (mm, deg; axes sign-free), and "
               "time per estimate (median s)", "",
               "| estimator | NavCam | wrist (settled) | grasped | NavCam time | wrist look "
@@ -229,7 +233,8 @@ def plot(board: dict, runs: list[Run], path: Path) -> None:
              and r.get("position_error_mm") is not None] for run in runs]
     bx.boxplot([d if d else [np.nan] for d in data], whis=(10, 90), showfliers=False)
     bx.set_xticks(np.arange(1, len(labels) + 1), labels, rotation=20, fontsize=8)
-    bx.set_yscale("log")
+    bx.set_yscale("symlog", linthresh=1.0)  # the oracle's errors are 0
+    bx.set_ylim(bottom=0)
     from matplotlib.ticker import NullFormatter, ScalarFormatter
 
     bx.yaxis.set_major_formatter(ScalarFormatter())

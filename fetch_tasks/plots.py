@@ -89,7 +89,8 @@ def stage_errors(records: list[dict], path: Path) -> None:
     ax[1].set_xlabel("axis error (deg; last bin: >= 90)")
     for a in ax:
         a.set_ylabel("episodes")
-        a.legend(fontsize=7)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(fontsize=7)
     fig.suptitle("pose error of the target per stage")
     save_figure(fig, path)
 
@@ -100,7 +101,8 @@ def write_plots(out_dir: Path, records: list[dict]) -> list[Path]:
     paths = [out_dir / "success.png", out_dir / "failures.png"]
     compare_success({label: records}, paths[0])
     failure_reasons(records, paths[1])
-    if any(r.get("navcam_detected") is not None for r in records):
+    if any(r.get("navcam_detected") is not None or r.get("navcam_position_error_mm")
+           is not None for r in records):  # a camera estimator's (a plug-in: no detections)
         paths.append(out_dir / "errors.png")
         stage_errors(records, paths[-1])
     return paths

@@ -1,7 +1,8 @@
 """Episodes as Ray tasks: ``fetchbench run --backend ray [--ray-address ADDRESS]``.
 
-Each episode is one task (``num_cpus=1``) that runs the runner's ``_run_one`` in
-a Ray worker process; a worker keeps one :class:`~fetch_tasks.resources.EpisodeResources`
+Each episode is one task (``num_cpus=1``) that runs the runner's episode function (passed
+in by :func:`fetch_tasks.runner.run_episodes`, which imports this module) in a Ray worker
+process; a worker keeps one :class:`~fetch_tasks.resources.EpisodeResources`
 (renderer, loaded estimators) for the tasks it runs, as a local pool worker does. What a
 task sends: the episode's spec (the validated scenario, the seed and the estimator's
 plain-data configuration, a few kB) and, back, its record (one ``results.jsonl`` line).
@@ -30,6 +31,7 @@ import atexit
 from collections.abc import Callable
 from pathlib import Path
 
+from fetch_tasks.episode import Outcome
 from fetch_tasks.resources import EpisodeResources
 from sim.errors import FetchbenchError
 
@@ -64,21 +66,23 @@ _resources: EpisodeResources | None = None
 """This Ray worker process's resources (made at its first episode, closed at its exit)."""
 
 
-def _episode_task(spec, record_dir: Path | None) -> dict:
+def _episode_task(run_one, close_at_exit, spec, record_dir: Path | None) -> dict:
     global _resources
-    from fetch_tasks.runner import _close_at_exit, _run_one
-
     if _resources is None:
         _resources = EpisodeResources()
-        atexit.register(_close_at_exit, _resources)
-    return _run_one(spec, record_dir, _resources)
+        atexit.register(close_at_exit, _resources)
+    return run_one(spec, record_dir, _resources)
 
 
 def run_ray(specs: list, todo: list[int], done: Callable[[int, dict], None], *,
-            workers: int, address: str | None = None,
-            record_dir: Path | None = None) -> None:
+            run_one: Callable, close_at_exit: Callable, workers: int,
+            address: str | None = None, record_dir: Path | None = None) -> None:
     """Runs ``specs[i]`` for every ``i`` in ``todo`` as Ray tasks, calling
-    ``done(i, record)`` as each finishes (in the order they finish)."""
+    ``done(i, record)`` as each finishes (in the order they finish).
+
+    ``run_one(spec, record_dir, resources) -> record`` plays one episode in a worker and
+    ``close_at_exit(resources)`` closes a worker's resources as it exits (the runner's;
+    module-level functions, which Ray sends by reference)."""
     ray = import_ray()
     started = not ray.is_initialized()
     if started:
@@ -95,7 +99,8 @@ def run_ray(specs: list, todo: list[int], done: Callable[[int, dict], None], *,
         _episode_task)
     pending: dict = {}
     try:
-        pending = {task.remote(specs[i], record_dir): i for i in todo}
+        pending = {task.remote(run_one, close_at_exit, specs[i], record_dir): i
+                   for i in todo}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:
@@ -116,8 +121,6 @@ def _result(ray, ref, spec) -> dict:
         return ray.get(ref)
     except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError,
             ray.exceptions.OutOfMemoryError) as exc:
-        from fetch_tasks.episode import Outcome
-
         return Outcome(spec.scenario.name, spec.seed, spec.estimator.label(), False, "error",
                        f"the Ray worker died {MAX_RETRIES + 1} times running this episode "
                        f"({type(exc).__name__})", ground=spec.estimator.ground).to_json()

@@ -522,8 +522,8 @@ def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
             if backend == "ray":
                 from fetch_tasks.ray_backend import run_ray  # local: Ray is an extra
 
-                run_ray(specs, todo, done, workers=workers, address=ray_address,
-                        record_dir=record_dir)
+                run_ray(specs, todo, done, run_one=_run_one, close_at_exit=_close_at_exit,
+                        workers=workers, address=ray_address, record_dir=record_dir)
             elif workers <= 1 or len(todo) <= 1:
                 with EpisodeResources() as resources:
                     for i in todo:
