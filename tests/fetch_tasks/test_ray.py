@@ -31,6 +31,16 @@ def test_ray_gives_the_records_of_the_local_pool(tmp_path):
     assert not ray.is_initialized()  # the run's own local instance is shut down
 
 
+def test_ray_gives_the_learned_estimator_s_records_bit_for_bit(tmp_path):
+    """The networks' sums depend on PyTorch's thread count: a Ray worker sets a local
+    worker's (the perception log's covariances differ in the 6th digit otherwise)."""
+    common = ["run", "--scenario", "multi_tube", "--episodes", "2", "--seed", "200000",
+              "--workers", "2"]
+    assert main([*common, "--out", str(tmp_path / "local")]) == 0
+    assert main([*common, "--backend", "ray", "--out", str(tmp_path / "ray")]) == 0
+    assert _records(tmp_path / "ray") == _records(tmp_path / "local")
+
+
 def test_ray_address_needs_the_ray_backend(tmp_path, capsys):
     assert main(["run", "--ray-address", "127.0.0.1:6379", "--out", str(tmp_path / "x")]) == 2
     assert "--ray-address needs --backend ray" in capsys.readouterr().err
