@@ -41,6 +41,17 @@ def test_ray_gives_the_learned_estimator_s_records_bit_for_bit(tmp_path):
     assert _records(tmp_path / "ray") == _records(tmp_path / "local")
 
 
+def test_a_local_run_is_resumed_on_ray(tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", "--estimator", "oracle", "--scenario", "nominal", "--episodes", "3",
+                 "--seed", "200000", "--workers", "1", "--out", str(out)]) == 0
+    whole = _records(out)
+    lines = (out / "results.jsonl").read_text().splitlines()
+    (out / "results.jsonl").write_text(lines[0] + "\n")  # as if killed after one episode
+    assert main(["run", "--resume", str(out), "--backend", "ray", "--workers", "2"]) == 0
+    assert _records(out) == whole
+
+
 def test_ray_address_needs_the_ray_backend(tmp_path, capsys):
     assert main(["run", "--ray-address", "127.0.0.1:6379", "--out", str(tmp_path / "x")]) == 2
     assert "--ray-address needs --backend ray" in capsys.readouterr().err
