@@ -54,7 +54,14 @@ class RayUnavailableError(FetchbenchError):
 
 
 def import_ray():
-    """The ``ray`` module, or :class:`RayUnavailableError` naming the extra to install."""
+    """The ``ray`` module, or :class:`RayUnavailableError` naming the extra to install.
+
+    Token authentication is turned on (``RAY_AUTH_MODE=token``) unless the environment
+    says otherwise, before Ray is first imported (Ray reads it then): a cluster started
+    with ``ray start`` in Ray 2.60 asks for the token, and a client that is not in token
+    mode sends none. The token is Ray's default file (``~/.ray/auth_token``) or
+    ``RAY_AUTH_TOKEN``."""
+    os.environ.setdefault("RAY_AUTH_MODE", "token")
     try:
         import ray
     except ImportError:

@@ -10,9 +10,11 @@ import sys
 import textwrap
 
 import pytest
-import ray
 
 from fetch_tasks.cli import main
+from fetch_tasks.ray_backend import import_ray
+
+ray = import_ray()  # the dev set installs it: a missing Ray is a failure, not a skip
 
 
 def _records(folder):
@@ -98,6 +100,9 @@ def test_a_killed_worker_s_episode_is_retried_once_and_recorded_once(tmp_path, m
 @pytest.mark.slow
 def test_a_run_joins_a_cluster_started_with_ray_start(tmp_path):
     port = "6391"
+    # The head inherits RAY_AUTH_MODE=token (import_ray sets it): token authentication on
+    # the head and on the driver, with Ray's default token file.
+    assert os.environ["RAY_AUTH_MODE"] == "token"
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
     ray_cli = os.path.join(os.path.dirname(sys.executable), "ray")
     subprocess.run([ray_cli, "start", "--head", "--node-ip-address", "127.0.0.1", "--port",
