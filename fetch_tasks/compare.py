@@ -22,7 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from fetch_tasks.metrics import wilson_interval
+from fetch_tasks.plots import success_bars
 from fetch_tasks.runner import read_results, write_text_atomic
+from perception.figures import pyplot, save_figure
 from sim.errors import FetchbenchError
 
 
@@ -207,36 +209,22 @@ def markdown(board: dict) -> str:
 def plot(board: dict, runs: list[Run], path: Path) -> None:
     """Success per scenario with intervals (left) and the grasped position error's
     distribution per run (right), on the shared episodes."""
-    from perception.figures import pyplot, save_figure
+    from matplotlib.ticker import NullFormatter, ScalarFormatter  # local: matplotlib is slow
 
     plt = pyplot()
     labels = [r["label"] for r in board["runs"]]
     names = board["scenarios"]
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(1.2 * len(names) + 7.5, 3.8),
                                  gridspec_kw={"width_ratios": [max(2, len(names)), 2]})
-    width = 0.8 / max(1, len(labels))
-    for k, label in enumerate(labels):
-        rows = board["success"][label]
-        p = np.array([100 * rows[n]["rate"] for n in names])
-        lo = np.array([100 * rows[n]["ci95"][0] for n in names])
-        hi = np.array([100 * rows[n]["ci95"][1] for n in names])
-        x = np.arange(len(names)) + (k - (len(labels) - 1) / 2) * width
-        ax.bar(x, p, width, yerr=[np.maximum(p - lo, 0), np.maximum(hi - p, 0)], capsize=3,
-               label=label)
-    ax.set_xticks(np.arange(len(names)), names, rotation=20)
-    ax.set_ylabel("pick success (%)")
-    ax.set_ylim(0, 105)
-    ax.grid(axis="y", alpha=0.3)
-    ax.legend(loc="lower left", fontsize=8)
     shared = set(shared_episodes(runs))
-    data = [[r["position_error_mm"] for r in run.records if _key(r) in shared
-             and r.get("position_error_mm") is not None] for run in runs]
+    by_run = {run.label: [r for r in run.records if _key(r) in shared] for run in runs}
+    success_bars(ax, by_run)
+    data = [[r["position_error_mm"] for r in rs if r.get("position_error_mm") is not None]
+            for rs in by_run.values()]
     bx.boxplot([d if d else [np.nan] for d in data], whis=(10, 90), showfliers=False)
     bx.set_xticks(np.arange(1, len(labels) + 1), labels, rotation=20, fontsize=8)
     bx.set_yscale("symlog", linthresh=1.0)  # the oracle's errors are 0
     bx.set_ylim(bottom=0)
-    from matplotlib.ticker import NullFormatter, ScalarFormatter
-
     bx.yaxis.set_major_formatter(ScalarFormatter())
     bx.yaxis.set_minor_formatter(NullFormatter())
     bx.set_ylabel("grasped position error (mm)")

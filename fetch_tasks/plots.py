@@ -28,6 +28,13 @@ def compare_success(runs: dict[str, list[dict]], path: Path) -> None:
     plt = pyplot()
     names = list(dict.fromkeys(r["scenario"] for rs in runs.values() for r in rs))
     fig, ax = plt.subplots(figsize=(1.3 * len(names) + 2.5, 3.6))
+    success_bars(ax, runs)
+    save_figure(fig, path)
+
+
+def success_bars(ax, runs: dict[str, list[dict]]) -> None:
+    """On ``ax``: success rate per scenario, one bar per run, with 95 % Wilson intervals."""
+    names = list(dict.fromkeys(r["scenario"] for rs in runs.values() for r in rs))
     width = 0.8 / max(1, len(runs))
     for k, (label, rs) in enumerate(runs.items()):
         by = _by_scenario(rs)
@@ -48,7 +55,6 @@ def compare_success(runs: dict[str, list[dict]], path: Path) -> None:
     ax.set_ylim(0, 105)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(loc="lower left", fontsize=8)
-    save_figure(fig, path)
 
 
 def failure_reasons(records: list[dict], path: Path) -> None:
