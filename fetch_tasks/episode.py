@@ -171,6 +171,13 @@ class Outcome:
     def to_json(self) -> dict:
         return asdict(self)
 
+    @classmethod
+    def error(cls, scenario: str, seed: int, config: EstimatorConfig, detail: str,
+              traceback: str | None = None) -> Outcome:
+        """The record of an episode that could not finish (failure ``error``)."""
+        return cls(scenario, seed, config.label(), False, "error", detail,
+                   ground=config.ground, traceback=traceback)
+
 
 def _round(v: np.ndarray) -> list[float]:
     return [round(float(x), 6) for x in v]

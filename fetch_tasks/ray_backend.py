@@ -142,9 +142,9 @@ def _result(ray, ref, spec) -> dict:
         return ray.get(ref)
     except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError,
             ray.exceptions.OutOfMemoryError) as exc:
-        return Outcome(spec.scenario.name, spec.seed, spec.estimator.label(), False, "error",
-                       f"the Ray worker died {MAX_RETRIES + 1} times running this episode "
-                       f"({type(exc).__name__})", ground=spec.estimator.ground).to_json()
+        return Outcome.error(spec.scenario.name, spec.seed, spec.estimator,
+                             f"the Ray worker died {MAX_RETRIES + 1} times running this "
+                             f"episode ({type(exc).__name__})").to_json()
     except ray.exceptions.RayTaskError as exc:  # run_one raises only what stops a run
         cause = exc.as_instanceof_cause() if hasattr(exc, "as_instanceof_cause") else exc
         raise cause from None

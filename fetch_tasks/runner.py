@@ -262,9 +262,8 @@ def _run_one(spec: EpisodeSpec, record_dir: Path | None = None,
     except Exception as exc:  # one broken episode must not end the run
         # Expected faults (physics, scene) explain themselves; anything else keeps its trace.
         trace = None if isinstance(exc, FetchbenchError) else traceback.format_exc()[-2000:]
-        return Outcome(spec.scenario.name, spec.seed, spec.estimator.label(), False, "error",
-                       f"{type(exc).__name__}: {exc}", ground=spec.estimator.ground,
-                       traceback=trace).to_json()
+        return Outcome.error(spec.scenario.name, spec.seed, spec.estimator,
+                             f"{type(exc).__name__}: {exc}", trace).to_json()
     finally:
         release_freed_memory()
 
