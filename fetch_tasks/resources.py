@@ -1,4 +1,5 @@
-"""What episodes reuse, owned by whoever runs them: the renderer and the loaded estimators.
+"""What episodes reuse, owned by whoever runs them: the renderer, the loaded estimators
+and the last world built.
 
 An :class:`EpisodeResources` is made by its user and closed by it, as Gymnasium's
 ``MujocoEnv`` owns its renderer: the runner makes one per worker process (and one for a
@@ -11,6 +12,9 @@ given none. Nothing here is kept at module level.
   cameras do not fit.
 - An estimator is loaded once per configuration (the weights load once per process),
   and a plug-in once per ``--estimator`` spec (:mod:`fetch_tasks.plugins`).
+- :meth:`EpisodeResources.world` keeps the last world it built, for runs that play one
+  scene many times (``fetchbench tolerance``: every cell of a seed): the same scenario and
+  seed again get it back reset, which behaves exactly like a freshly built one.
 """
 
 from __future__ import annotations
@@ -23,14 +27,16 @@ from fetch_tasks.plugins import load_estimator
 from perception.estimate import Observation, TubeEstimator
 from sim.render import Renderer
 from sim.rover import ARM_JOINTS, FINGER_JOINTS
-from sim.scene import World
+from sim.scenario import Scenario
+from sim.scene import World, build_scene
 
 if TYPE_CHECKING:
     from perception.two_stage import TwoStageConfig, TwoStageEstimator
 
 
 class EpisodeResources:
-    """The renderer and the estimators a run of episodes shares; :meth:`close` frees them.
+    """The renderer, the estimators and the last world a run of episodes shares;
+    :meth:`close` frees them.
 
     Usage::
 
@@ -43,6 +49,19 @@ class EpisodeResources:
         self._renderer: Renderer | None = None
         self._estimators: dict[TwoStageConfig, TwoStageEstimator] = {}
         self._plugins: dict[str, TubeEstimator] = {}
+        self._world: World | None = None
+
+    def world(self, scenario: Scenario, seed: int) -> World:
+        """The world of ``scenario`` and ``seed`` in its start state: the one the last call
+        built if that was for the same scenario and seed (reset), else a new one, which
+        replaces it (one world is kept)."""
+        w = self._world
+        if w is not None and w.seed == seed and w.scenario == scenario:
+            w.reset("stow")
+            return w
+        self._world = None  # the old one is freed before the next is built
+        self._world = build_scene(scenario, seed)
+        return self._world
 
     def renderer(self, world: World) -> Renderer:
         """The renderer, bound to ``world`` (made, or made again larger, to fit its cameras)."""
@@ -85,6 +104,7 @@ class EpisodeResources:
             self._renderer.close()
             self._renderer = None
         self._estimators.clear()
+        self._world = None
         plugins, self._plugins = list(self._plugins.values()), {}
         for est in plugins:
             close = getattr(est, "close", None)

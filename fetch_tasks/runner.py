@@ -75,9 +75,14 @@ from sim.scenario import Scenario
 
 @dataclass(frozen=True)
 class EpisodeSpec:
+    """One episode of a run. ``reuse_world``: play it on the world its worker built last
+    when that was for the same scenario and seed (reset; :meth:`EpisodeResources.world`),
+    for plans that play one scene many times in a row (``fetchbench tolerance``)."""
+
     scenario: Scenario
     seed: int
     estimator: EstimatorConfig
+    reuse_world: bool = False
 
 
 @dataclass(frozen=True)
@@ -255,8 +260,10 @@ def _run_one(spec: EpisodeSpec, record_dir: Path | None = None,
             # one recording per run (named after its folder), a timeline per episode
             recording = {"record_to": part_path(record_dir, spec.scenario.name, spec.seed),
                          "recording_id": record_dir.parent.name}
-        return run_episode(spec.scenario, spec.seed, spec.estimator,
-                           resources=resources or _worker_resources, **recording).to_json()
+        resources = resources or _worker_resources
+        world = resources.world(spec.scenario, spec.seed) if spec.reuse_world else None
+        return run_episode(spec.scenario, spec.seed, spec.estimator, world=world,
+                           resources=resources, **recording).to_json()
     except RenderError:
         raise  # no renderer: every later episode would fail alike, so stop the run
     except Exception as exc:  # one broken episode must not end the run

@@ -4,30 +4,31 @@ For each horizontal error direction ('across' the tube, the way the jaws close,
 and 'along' it), position error (mm) and axis error (deg) are swept on a grid.
 The z row sweeps the height error ('up': the estimated centre above the true
 one, 'down': below it), by default with no axis error. Each cell runs the same
-seeds, so cells differ only in the error. A world is built once per seed and
-reset between attempts (a reset world behaves exactly like a freshly built one).
+seeds, so cells differ only in the error. The attempts run on the runner of
+``fetchbench run`` (:class:`TolerancePlan`); a world is built once per seed and worker
+and reset between attempts (a reset world behaves exactly like a freshly built one).
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
-from multiprocessing import get_context
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
-from fetch_tasks.episode import EstimatorConfig, run_episode
+from fetch_tasks.episode import EstimatorConfig
 from fetch_tasks.metrics import wilson_interval
 from fetch_tasks.oracle import VERTICAL_DIRECTIONS
+from fetch_tasks.runner import EpisodeSpec, write_text_atomic
+from sim.errors import ResumeError
 from sim.scenario import Scenario
-from sim.scene import build_scene
 
 HORIZONTAL_DIRECTIONS = ("across", "along")
 DIRECTIONS = HORIZONTAL_DIRECTIONS + VERTICAL_DIRECTIONS  # the map's ('random' is not)
+PLAN_FILE = "tolerance.json"
 
 
 @dataclass(frozen=True)
@@ -62,70 +63,115 @@ class ToleranceGrid:
         return [(p, a) for p in self.position_mm for a in self.axis_deg]
 
 
-def _seed_task(scenario: Scenario, seed: int, grid: ToleranceGrid) -> list[dict]:
-    world = build_scene(scenario, seed)
-    rows = []
-    for direction in grid.directions:
-        for pos, ax in grid.errors(direction):
-            cfg = EstimatorConfig("oracle", pos, ax, direction)
-            o = run_episode(scenario, seed, cfg, world=world)
-            rows.append({"direction": direction, "position_mm": pos, "axis_deg": ax,
-                         "seed": seed, "success": o.success, "failure": o.failure})
-    return rows
+@dataclass(frozen=True)
+class TolerancePlan:
+    """A tolerance map: every cell of ``grid`` on seeds ``first_seed ..`` of ``scenario``.
 
-
-def sweep(scenario: Scenario, seeds: list[int], grid: ToleranceGrid, *, workers: int = 1,
-          progress: bool = True) -> list[dict]:
-    """Every (direction, position error, axis error, seed) attempt as a row.
-
-    For 'up' and 'down' the row's ``position_mm`` is the height error.
+    The attempts run on the runner of ``fetchbench run``
+    (:func:`fetch_tasks.runner.run_episodes`: worker pool or Ray, streamed
+    ``results.jsonl``, an attempt that raises becomes an error record, Ctrl-C,
+    ``--resume``), seed-major, each attempt on the world its worker built for the seed
+    (reset between attempts: ``EpisodeSpec.reuse_world``), so a seed's scene is built
+    once per worker, not once per cell.
     """
-    rows: list[dict] = []
-    bar = tqdm(total=len(seeds), desc="seeds", unit="seed", disable=not progress)
-    if workers <= 1:
-        for s in seeds:
-            rows += _seed_task(scenario, s, grid)
-            bar.update(1)
-    else:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            futs = [pool.submit(_seed_task, scenario, s, grid) for s in seeds]
-            for fut in as_completed(futs):
-                rows += fut.result()
-                bar.update(1)
-    bar.close()
-    return sorted(rows, key=lambda r: (r["direction"], r["position_mm"], r["axis_deg"],
-                                       r["seed"]))
+
+    scenario: Scenario
+    grid: ToleranceGrid
+    episodes: int
+    first_seed: int
+    workers: int = 1
+
+    def attempts(self) -> list[tuple[int, str, float, float]]:
+        """(seed, direction, position error, axis error) of each attempt, in run order."""
+        return [(self.first_seed + i, d, pos, ax) for i in range(self.episodes)
+                for d in self.grid.directions for pos, ax in self.grid.errors(d)]
+
+    def specs(self) -> list[EpisodeSpec]:
+        return [EpisodeSpec(self.scenario, seed, EstimatorConfig("oracle", pos, ax, d),
+                            reuse_world=True) for seed, d, pos, ax in self.attempts()]
+
+    def to_json(self) -> dict:
+        return {"scenario": self.scenario.name, "scenario_file": self.scenario.source,
+                "scenario_config": self.scenario.model_dump(mode="json"),
+                "grid": asdict(self.grid), "episodes": self.episodes,
+                "first_seed": self.first_seed, "workers": self.workers}
+
+    def save(self, out_dir: Path) -> None:
+        write_text_atomic(out_dir / PLAN_FILE, json.dumps(self.to_json(), indent=1) + "\n")
+
+    @classmethod
+    def load(cls, out_dir: Path) -> TolerancePlan:
+        """Reads ``out_dir/tolerance.json``.
+
+        Raises:
+            ResumeError: no such file (``"no_config"``) or a damaged one (``"damaged"``).
+        """
+        path = out_dir / PLAN_FILE
+        if not path.is_file():
+            raise ResumeError(f"{out_dir} holds no {PLAN_FILE}: not the folder of a "
+                              "`fetchbench tolerance` (or one from before --resume)",
+                              path=out_dir, reason="no_config")
+        try:
+            data = json.loads(path.read_text())
+            grid = ToleranceGrid(**{k: tuple(v) for k, v in data["grid"].items()})
+            return cls(Scenario.model_validate(data["scenario_config"]), grid,
+                       int(data["episodes"]), int(data["first_seed"]), int(data["workers"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ResumeError(f"{path} is damaged ({type(exc).__name__}: {exc})", path=path,
+                              reason="damaged") from None
+
+
+def rows(plan: TolerancePlan, records: dict[int, dict]) -> list[dict]:
+    """The attempts finished (``records``: spec index -> record) as rows, sorted by cell.
+
+    For 'up' and 'down' the row's ``position_mm`` is the height error. An attempt that
+    raised keeps ``failure`` "error" (its record holds the message).
+    """
+    attempts = plan.attempts()
+    out = [{"direction": d, "position_mm": pos, "axis_deg": ax, "seed": seed,
+            "success": bool(records[i]["success"]), "failure": records[i]["failure"]}
+           for i, (seed, d, pos, ax) in enumerate(attempts) if i in records]
+    return sorted(out, key=lambda r: (r["direction"], r["position_mm"], r["axis_deg"],
+                                      r["seed"]))
 
 
 def cells(rows: list[dict]) -> list[dict]:
-    """Success rate (with a 95 % interval) per (direction, position, axis) cell."""
-    by: dict[tuple, list[bool]] = {}
+    """Success rate (with a 95 % interval) per (direction, position, axis) cell, over its
+    attempts that played to the end (``errors``: those that raised, left out of the rate)."""
+    by: dict[tuple, list[dict]] = {}
     for r in rows:
-        by.setdefault((r["direction"], r["position_mm"], r["axis_deg"]), []).append(r["success"])
+        by.setdefault((r["direction"], r["position_mm"], r["axis_deg"]), []).append(r)
     out = []
-    for (d, p, a), ok in sorted(by.items()):
+    for (d, p, a), rs in sorted(by.items()):
+        ok = [r["success"] for r in rs if r["failure"] != "error"]
         lo, hi = wilson_interval(sum(ok), len(ok))
         out.append({"direction": d, "position_mm": p, "axis_deg": a, "episodes": len(ok),
-                    "successes": sum(ok), "success_rate": round(sum(ok) / len(ok), 4),
-                    "ci95_low": round(lo, 4), "ci95_high": round(hi, 4)})
+                    "successes": sum(ok),
+                    "success_rate": round(sum(ok) / len(ok), 4) if ok else None,
+                    "ci95_low": round(lo, 4), "ci95_high": round(hi, 4),
+                    "errors": len(rs) - len(ok)})
     return out
 
 
-def write_outputs(out_dir: Path, rows: list[dict], grid: ToleranceGrid, meta: dict) -> list[Path]:
-    """tolerance.csv (cells), attempts.jsonl (every attempt), tolerance.png (heatmaps)."""
-    table = cells(rows)
-    csv_path = out_dir / "tolerance.csv"
-    with open(csv_path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(table[0]))
+def plot_title(plan: TolerancePlan) -> str:
+    last = plan.first_seed + plan.episodes - 1
+    return f"{plan.scenario.name}: pick success vs oracle error (seeds {plan.first_seed}-{last})"
+
+
+def write_tables(out_dir: Path, plan: TolerancePlan, records: dict[int, dict]) -> list[dict]:
+    """tolerance.csv (the cells) and attempts.jsonl (every finished attempt), written
+    atomically; returns the cells. The plot (:func:`plot`) is the caller's, after."""
+    attempts = rows(plan, records)
+    table = cells(attempts)
+    text = io.StringIO()
+    if table:
+        w = csv.DictWriter(text, fieldnames=list(table[0]), lineterminator="\n")
         w.writeheader()
         w.writerows(table)
-    with open(out_dir / "attempts.jsonl", "w") as f:
-        for r in rows:
-            f.write(json.dumps(r) + "\n")
-    (out_dir / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
-    png = out_dir / "tolerance.png"
-    plot(table, grid, png, title=meta.get("title", ""))
-    return [csv_path, out_dir / "attempts.jsonl", png, out_dir / "meta.json"]
+    write_text_atomic(out_dir / "tolerance.csv", text.getvalue())
+    write_text_atomic(out_dir / "attempts.jsonl",
+                      "".join(json.dumps(r) + "\n" for r in attempts))
+    return table
 
 
 def plot(table: list[dict], grid: ToleranceGrid, path: Path, title: str = "") -> None:
@@ -158,6 +204,8 @@ def _heat_map(ax_plot, table: list[dict], grid: ToleranceGrid, direction: str):
     M = np.full((len(grid.axis_deg), len(grid.position_mm)), np.nan)
     n = 0
     for c in table:
+        if c["success_rate"] is None:  # every attempt of the cell raised
+            continue
         i = grid.axis_deg.index(c["axis_deg"])
         j = grid.position_mm.index(c["position_mm"])
         M[i, j] = 100 * c["success_rate"]
@@ -183,7 +231,8 @@ def _z_row(ax_plot, table: list[dict], grid: ToleranceGrid, vertical: list[str])
     for k, direction in enumerate(vertical):
         for m, ax_deg in enumerate(grid.height_axis_deg):
             line = sorted((c for c in table if c["direction"] == direction
-                           and c["axis_deg"] == ax_deg), key=lambda c: c["position_mm"])
+                           and c["axis_deg"] == ax_deg and c["success_rate"] is not None),
+                          key=lambda c: c["position_mm"])
             if not line:
                 continue
             x = np.array([c["position_mm"] for c in line])

@@ -25,6 +25,9 @@ PARAMETER_FLAGS = {"detector_threshold": "--detector-threshold",
 _FORCE_DOES = {"render": "overwrite it"}
 """What ``--force`` does to a non-empty ``--out``, where it is not "replace its results"."""
 
+_RESUMABLE = ("run", "sweep", "tolerance")
+"""The commands whose folder ``--resume DIR`` finishes."""
+
 
 def explain(exc: FetchbenchError, args: argparse.Namespace) -> str:
     """The message for ``exc``: the command's own hook's, else the shared one."""
@@ -55,7 +58,7 @@ def _out_dir(exc: OutDirError, command: str) -> str:
                 "deletes anything else: choose another --out or move those entries away")
     if exc.reason == "not_empty":
         resume = (f"; if a run there was killed or interrupted, `--resume {exc.path}` "
-                  "finishes it") if command == "run" else ""
+                  "finishes it") if command in _RESUMABLE else ""
         return (f"{exc}; choose another --out or pass --force to "
                 f"{_FORCE_DOES.get(command, 'replace its results')}{resume}")
     return str(exc)

@@ -8,7 +8,6 @@ streamed ``results.jsonl``, its fault handling, Ctrl-C and ``--resume``).
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
@@ -25,6 +24,7 @@ from fetch_tasks.cli._common import (
     positive_int,
     seed,
 )
+from fetch_tasks.cli._plans import play, resumed
 from fetch_tasks.cli.errors import CommandError
 from sim.errors import FetchbenchError
 from sim.seeds import REPORT_SEED
@@ -72,8 +72,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from fetch_tasks.runner import lock_out_dir, prepare_out_dir, read_results, split_finished
-    from fetch_tasks.sweep import SweepPlan, parse_vary
+    from fetch_tasks.runner import prepare_out_dir
+    from fetch_tasks.sweep import SWEEP_FILE, SweepPlan, parse_vary
 
     backend = backend_options(args)
     if args.resume is not None:
@@ -81,29 +81,8 @@ def _sweep(args: argparse.Namespace) -> int:
             ("--scenario", args.scenario), ("--vary", args.vary), ("--episodes", args.episodes),
             ("--seed", args.seed), ("--estimator", args.estimator), ("--out", args.out),
             ("--force", args.force)) if value not in (None, False)]
-        if given:
-            raise CommandError(f"--resume DIR finishes the sweep with the plan in "
-                               f"DIR/sweep.json; drop {', '.join(given)}")
-        lock = lock_out_dir(args.resume) if (args.resume / "sweep.json").is_file() else None
-        try:
-            plan = SweepPlan.load(args.resume)
-            if plan.estimator.kind == "plugin":
-                from fetch_tasks.plugins import load_estimator
-
-                load_estimator(plan.estimator.plugin)
-            specs = plan.specs()
-            records, _ = read_results(args.resume / "results.jsonl")
-            finished, left = split_finished(specs, records)
-            if left:
-                raise CommandError(f"{args.resume}/results.jsonl holds {len(left)} episodes "
-                                   "outside the sweep's plan; move them away first")
-            print(f"resuming {args.resume}: {len(finished)} of {len(specs)} episodes "
-                  "finished")
-            return _execute(args.resume, plan, args.workers or plan.workers, finished,
-                            backend)
-        finally:
-            if lock is not None:
-                lock.close()
+        with resumed(args.resume, SWEEP_FILE, SweepPlan.load, given, "sweep") as (plan, done):
+            return _execute(args.resume, plan, args.workers or plan.workers, done, backend)
     if not args.vary:
         raise CommandError("give at least one --vary KEY=V1,V2,... (e.g. --vary "
                            "sun=10,30,60)")
@@ -125,33 +104,12 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def _execute(out: Path, plan, workers: int, finished: dict[int, dict], backend: dict) -> int:
-    import signal
-
-    from fetch_tasks.runner import RunInterrupted, run_episodes
     from fetch_tasks.sweep import markdown, plot, write_summary
 
-    try:
-        records = run_episodes(plan.specs(), out, workers=workers, finished=finished,
-                               **backend)
-    except RunInterrupted as stop:
-        kept = [stop.records[i] for i in sorted(stop.records)]
-        write_summary(plan, kept, out)
-        name = signal.Signals(stop.signum).name
-        print(f"fetchbench sweep: stopped ({name}): {len(kept)} episodes kept in "
-              f"{out}/results.jsonl; `fetchbench sweep --resume {out}` runs the rest",
-              file=sys.stderr)
-        return 128 + stop.signum
-    summary = write_summary(plan, records, out)
-    print(markdown(summary))
-    try:  # optional: the results and summary are on disk
-        plots = plot(summary, out)
-    except Exception as exc:  # a plot must not lose a finished sweep
-        print(f"fetchbench sweep: warning: could not draw the plots ({type(exc).__name__}: "
-              f"{exc}); the results and summary are in {out}", file=sys.stderr)
-        plots = []
-    print(f"results: {out}/results.jsonl, summary: {out}/sweep.md"
-          + (f"; plots: {', '.join(p.name for p in plots)}" if plots else ""))
-    return 0
+    return play(out, plan, workers=workers, finished=finished, backend=backend,
+                command="sweep", summary_file="sweep.md",
+                summarise=lambda rs: write_summary(plan, [rs[i] for i in sorted(rs)], out),
+                report=markdown, plot=lambda summary: plot(summary, out))
 
 
 def _explain(exc: FetchbenchError, args: argparse.Namespace) -> str | None:

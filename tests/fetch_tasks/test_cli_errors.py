@@ -63,7 +63,10 @@ def test_a_dataset_made_otherwise_names_the_flags_that_differ():
 def test_a_busy_out_folder_says_what_force_and_resume_do():
     exc = OutDirError("o holds results", path=Path("o"), reason="not_empty")
     assert explain(exc, _args("render")).endswith("pass --force to overwrite it")
-    assert explain(exc, _args("tolerance")).endswith("pass --force to replace its results")
+    assert explain(exc, _args("dataset", "keypoints", "--seeds", "0:1", "--out", "o")).endswith(
+        "pass --force to replace its results")
+    assert explain(exc, _args("tolerance")).endswith("`--resume o` finishes it")
+    assert explain(exc, _args("sweep")).endswith("`--resume o` finishes it")
     assert explain(exc, _args("run")).endswith("`--resume o` finishes it")
     stopped = RunIncompleteError("cannot write o/results.jsonl", out_dir=Path("o"))
     assert explain(stopped, _args("run")).endswith(

@@ -142,9 +142,63 @@ def test_tolerance_map_files_and_trend(tmp_path):
     attempts = [json.loads(line) for line in open(out / "attempts.jsonl")]
     assert {(a["direction"], a["seed"]) for a in attempts if a["position_mm"] == 30.0} == \
         {("up", 800), ("up", 801)}
-    meta = json.loads((out / "meta.json").read_text())
-    assert meta["directions"] == ["up", "across"] and meta["height_mm"] == [0.0, 30.0]
+    plan = json.loads((out / "tolerance.json").read_text())
+    assert plan["grid"]["directions"] == ["up", "across"]
+    assert plan["grid"]["height_mm"] == [0.0, 30.0]
+    assert len((out / "results.jsonl").read_text().splitlines()) == len(attempts) == 8
     assert (out / "tolerance.png").stat().st_size > 10_000
+
+
+def test_tolerance_resumes_a_killed_map_to_the_same_cells(tmp_path):
+    out = tmp_path / "tol"
+    argv = ["tolerance", "--episodes", "2", "--seed", "800", "--directions", "along",
+            "--position-mm", "0,45", "--axis-deg", "0", "--workers", "1"]
+    assert main([*argv, "--out", str(out)]) == 0
+    whole = (out / "tolerance.csv").read_text()
+    lines = (out / "results.jsonl").read_text().splitlines()
+    (out / "results.jsonl").write_text("\n".join(lines[:1]) + "\n")  # killed after one
+    assert main(["tolerance", "--resume", str(out), "--episodes", "3"]) == 2  # its plan stands
+    assert main(["tolerance", "--resume", str(out)]) == 0
+    assert (out / "tolerance.csv").read_text() == whole
+    assert _records(out / "results.jsonl") == [
+        {k: v for k, v in json.loads(line).items() if k != "timings"} for line in lines]
+
+
+def test_a_tolerance_attempt_that_raises_is_an_error_row_not_the_end(tmp_path, monkeypatch):
+    import fetch_tasks.resources as resources
+    from sim.scene import build_scene
+
+    def build(scenario, seed):
+        if seed == 801:
+            raise RuntimeError("a scene that cannot be built")
+        return build_scene(scenario, seed)
+
+    monkeypatch.setattr(resources, "build_scene", build)
+    out = tmp_path / "tol"
+    assert main(["tolerance", "--episodes", "2", "--seed", "800", "--directions", "across",
+                 "--position-mm", "0", "--axis-deg", "0", "--workers", "1",
+                 "--out", str(out)]) == 0
+    (row,) = csv.DictReader(open(out / "tolerance.csv"))
+    assert (row["episodes"], row["successes"], row["errors"]) == ("1", "1", "1")
+    failures = [json.loads(line)["failure"] for line in open(out / "attempts.jsonl")]
+    assert sorted(map(str, failures)) == ["None", "error"]
+
+
+def test_a_reused_world_plays_every_attempt_as_a_fresh_one(tmp_path):
+    import sim
+    from fetch_tasks.episode import EstimatorConfig
+    from fetch_tasks.runner import EpisodeSpec, run_episodes
+
+    scenario = sim.load_scenario("nominal")
+    configs = [EstimatorConfig("oracle", 20.0, 0.0, "across"), EstimatorConfig("oracle"),
+               EstimatorConfig("oracle", ground="perceived"), EstimatorConfig("oracle")]
+    records = {}
+    for reuse in (False, True):
+        specs = [EpisodeSpec(scenario, 800, c, reuse_world=reuse) for c in configs]
+        records[reuse] = [{k: v for k, v in r.items() if k != "timings"} for r in
+                          run_episodes(specs, tmp_path / str(reuse), progress=False)]
+    assert records[True] == records[False]
+    assert records[True][1] == records[True][3]  # the same attempt after others
 
 
 def test_tolerance_z_row_alone_draws_its_figure(tmp_path):
