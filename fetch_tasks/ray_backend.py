@@ -28,8 +28,11 @@ streams them to ``results.jsonl`` as they arrive and orders the file at the end.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import os
-from collections.abc import Callable
+import signal
+import threading
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from fetch_tasks.episode import Outcome
@@ -60,8 +63,15 @@ def import_ray():
     says otherwise, before Ray is first imported (Ray reads it then): a cluster started
     with ``ray start`` in Ray 2.60 asks for the token, and a client that is not in token
     mode sends none. The token is Ray's default file (``~/.ray/auth_token``) or
-    ``RAY_AUTH_TOKEN``."""
+    ``RAY_AUTH_TOKEN``.
+
+    Workers of a local instance run at normal priority (``RAY_worker_niceness=0``, read by
+    the raylet this process starts), as the local pool's do: Ray's default nices them,
+    and on a machine that runs anything else they got a tenth of their share (a cluster
+    started with ``ray start`` takes the setting from its own environment:
+    docs/scale.md)."""
     os.environ.setdefault("RAY_AUTH_MODE", "token")
+    os.environ.setdefault("RAY_worker_niceness", "0")
     try:
         import ray
     except ImportError:
@@ -120,13 +130,15 @@ def run_ray(specs: list, todo: list[int], done: Callable[[int, dict], None], *,
         _episode_task)
     pending: dict = {}
     try:
-        pending = {task.remote(run_one, close_at_exit, specs[i], record_dir): i
-                   for i in todo}
-        while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            for ref in ready:
-                i = pending.pop(ref)
-                done(i, _result(ray, ref, specs[i]))
+        with _signals_noted() as signalled:
+            pending = {task.remote(run_one, close_at_exit, specs[i], record_dir): i
+                       for i in todo}
+            while pending:
+                signalled()  # Ctrl-C or SIGTERM since the last wait: raised here
+                ready, _ = ray.wait(list(pending), num_returns=1, timeout=_WAIT_S)
+                for ref in ready:
+                    i = pending.pop(ref)
+                    done(i, _result(ray, ref, specs[i]))
     except BaseException:  # Ctrl-C, SIGTERM, a render error: nothing outstanding is left
         for ref in pending:
             ray.cancel(ref, force=True)
@@ -134,6 +146,44 @@ def run_ray(specs: list, todo: list[int], done: Callable[[int, dict], None], *,
     finally:
         if started:
             ray.shutdown()
+
+
+_WAIT_S = 0.5
+"""How long one ``ray.wait`` blocks before the loop looks for a signal."""
+
+
+@contextlib.contextmanager
+def _signals_noted() -> Iterator[Callable[[], None]]:
+    """SIGINT and SIGTERM noted while Ray waits, and raised by the function this yields.
+
+    A KeyboardInterrupt raised while ``ray.wait`` blocks in Ray's own code seems to be lost
+    there: the run played to its end (a test sent SIGINT after the first record). So the
+    handlers only note the signal, and the loop re-raises it between waits through the
+    handler that was there before (``KeyboardInterrupt``, or the runner's ``Terminated``
+    for SIGTERM). Off the main thread nothing is changed.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: None
+        return
+    noted: list[int] = []
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def note(signum: int, frame) -> None:
+        noted.append(signum)
+
+    def raise_noted() -> None:
+        if noted:
+            signum = noted[0]
+            signal.signal(signum, previous[signum])
+            signal.raise_signal(signum)  # the earlier handler runs, here
+
+    for s in previous:
+        signal.signal(s, note)
+    try:
+        yield raise_noted
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 def _result(ray, ref, spec) -> dict:

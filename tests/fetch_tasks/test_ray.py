@@ -121,3 +121,46 @@ def test_a_run_joins_a_cluster_started_with_ray_start(tmp_path):
     finally:
         subprocess.run([ray_cli, "stop", "--force"], env=env, capture_output=True,
                        timeout=120)
+
+
+def test_a_tolerance_map_on_ray_gives_the_local_records(tmp_path):
+    common = ["tolerance", "--episodes", "1", "--seed", "800", "--directions", "across",
+              "--position-mm", "0,45", "--axis-deg", "0"]
+    assert main([*common, "--workers", "1", "--out", str(tmp_path / "local")]) == 0
+    assert main([*common, "--backend", "ray", "--workers", "2",
+                 "--out", str(tmp_path / "ray")]) == 0
+    assert _records(tmp_path / "ray") == _records(tmp_path / "local")
+    assert (tmp_path / "ray" / "tolerance.csv").read_text() == \
+        (tmp_path / "local" / "tolerance.csv").read_text()
+
+
+def test_ctrl_c_on_ray_cancels_the_rest_and_writes_the_summary(tmp_path):
+    """SIGINT, as Ctrl-C sends it, after the first record: the run stops with status 130,
+    keeps what finished and writes the summary."""
+    import signal
+    import time
+
+    out, err_path = tmp_path / "run", tmp_path / "stderr.txt"
+    with open(err_path, "w") as err_file:  # a file, not a pipe: Ray's workers inherit it
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "fetch_tasks.cli", "run", "--estimator", "oracle",
+             "--scenario", "nominal", "--episodes", "12", "--seed", "200000", "--backend",
+             "ray", "--workers", "2", "--out", str(out)],
+            stdout=subprocess.DEVNULL, stderr=err_file)
+    try:
+        deadline = time.monotonic() + 600
+        results = out / "results.jsonl"
+        while not (results.is_file() and results.read_text().strip()):
+            assert proc.poll() is None, err_path.read_text()
+            assert time.monotonic() < deadline, "no episode finished in 10 minutes"
+            time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=120)
+    finally:
+        proc.kill()
+    err = err_path.read_text()
+    assert proc.returncode == 130, err
+    kept = _records(out)
+    assert 1 <= len(kept) < 12 and f"--resume {out}" in err
+    meta = json.loads((out / "summary.json").read_text())["meta"]
+    assert meta["interrupted"] is True and meta["finished"] == len(kept)
