@@ -18,7 +18,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "compare", help="a leaderboard of finished runs on the seeds they share",
         description="Compares finished `fetchbench run` folders (e.g. oracle, learned and a "
         "plug-in on the same --seed and --episodes) on the episodes (scenario, seed) they "
-        "all played: success per scenario with 95 %% intervals, paired differences with "
+        "all played: success per scenario with 95 % intervals, paired differences with "
         "the exact McNemar test, pose errors per stage and time per estimate. Prints the "
         "tables and writes DIR/compare.md, DIR/compare.json and DIR/compare.png.")
     p.add_argument("runs", nargs="+", type=Path, metavar="RUN_DIR",

@@ -33,7 +33,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     k = kinds.add_parser(
         "keypoints", help="128x128 tube crops with keypoints, masks and poses",
         description="Renders every (scenario, seed) scene, cuts crops around each tube that "
-        "is at least 30%% visible in the NavCam pair and in --wrist-views wrist views, with "
+        "is at least 30 % visible in the NavCam pair and in --wrist-views wrist views, with "
         "the true box jittered the way a detector errs, and stores compressed shards plus "
         "manifest.jsonl. Re-running the same command resumes an interrupted generation.")
     k.add_argument("--scenarios", type=scenario_names, default=list(DEFAULT_TRAIN_SCENARIOS),
@@ -51,7 +51,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "detector", help="full NavCam and wrist frames with visible-part tube boxes",
         description="Renders every (scenario, seed) scene: the NavCam pair, --wrist-views "
         "wrist views at look poses and --negatives tube-free frames (rocks only), resized to "
-        "416x312 with each tube's visible-part box; tubes under 30%% visible or under 10 px "
+        "416x312 with each tube's visible-part box; tubes under 30 % visible or under 10 px "
         "are marked ignore. Re-running the same command resumes an interrupted generation.")
     d.add_argument("--scenarios", type=scenario_names, default=list(DEFAULT_TRAIN_SCENARIOS),
                    help="scenario names, comma- or space-separated (default: all shipped)")
