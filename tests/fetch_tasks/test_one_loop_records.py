@@ -13,6 +13,11 @@ the oracle with and without errors, and plug-ins that take the loop down its rar
         [--ground exact] --out DIR
     python tests/fetch_tasks/test_one_loop_records.py DIR... > tests/data/one_loop_records.jsonl
 
+New shipped weights change the learned and plug-in records (not the oracle's); they are
+played again, on the same seeds and configurations, with::
+
+    python tests/fetch_tasks/test_one_loop_records.py --replay oracle > new.jsonl
+
 The default run replays a few (3 learned, 6 oracle); ``-m slow`` replays all.
 """
 
@@ -91,6 +96,25 @@ def test_a_stored_record_is_played_again_unchanged(entry, shared_resources, monk
     assert {k: v for k, v in record.items() if v != stored[k]} == {}
 
 
+def _replay(keep: str) -> None:
+    """Prints the stored lines with every record whose estimator label does not start
+    with ``keep`` played again (for new shipped weights: ``--replay oracle`` keeps the
+    oracle's records, which use no weights, and re-plays the learned and plug-in ones)."""
+    import sim
+    from fetch_tasks.episode import EstimatorConfig, run_episode
+    from fetch_tasks.resources import EpisodeResources
+    from fetch_tasks.runner import finite_or_null
+
+    sys.path.insert(0, str(ROOT))  # the stub plug-ins
+    with EpisodeResources() as resources:
+        for config, stored in _stored():
+            if not stored["estimator"].startswith(keep):
+                outcome = run_episode(sim.load_scenario(stored["scenario"]), stored["seed"],
+                                      EstimatorConfig(**config), resources=resources)
+                stored = trim(finite_or_null(outcome.to_json()))  # as results.jsonl has it
+            print(json.dumps({"config": config, "record": stored}), flush=True)
+
+
 def _main(run_dirs: list[str]) -> None:
     """Prints the stored lines of the runs in ``run_dirs`` (their config.json and
     results.jsonl)."""
@@ -108,4 +132,7 @@ def _main(run_dirs: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    _main(sys.argv[1:])
+    if sys.argv[1:2] == ["--replay"]:
+        _replay(sys.argv[2])
+    else:
+        _main(sys.argv[1:])
