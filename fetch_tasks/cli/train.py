@@ -43,6 +43,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     k.add_argument("--scheme", choices=SCHEMES, default="axis",
                    help="keypoint scheme (default: axis)")
     k.add_argument("--out", type=Path, required=True, help="checkpoint path (.pt)")
+    k.add_argument("--init", type=Path, default=None, metavar="WEIGHTS",
+                   help="start from these weights (a keypoint checkpoint of the same --repr, "
+                   "--scheme and --width; e.g. perception/weights/keypoints.pt) with a fresh "
+                   "optimizer and schedule: fine-tuning (default: a random start)")
     k.add_argument("--epochs", type=int, default=KEYPOINT_EPOCHS,
                    help=f"epochs (default {KEYPOINT_EPOCHS})")
     k.add_argument("--batch-size", type=int, default=32, help="batch size (default 32)")
@@ -146,7 +150,8 @@ def _cmd_train_keypoints(args: argparse.Namespace) -> int:
                         width=args.width, epochs=args.epochs, batch_size=args.batch_size,
                         lr=args.lr, seed=args.seed, threads=args.threads,
                         schedule=args.schedule, patience=args.patience,
-                        time_budget_min=args.time_budget_min, photometric=args.photometric)
+                        time_budget_min=args.time_budget_min, photometric=args.photometric,
+                        init=str(args.init) if args.init else "")
     data = args.data[0] if len(args.data) == 1 else args.data
     history = train(data, args.out, opts, val_data=args.val_data, resume=args.resume,
                     command=command_line())

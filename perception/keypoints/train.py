@@ -11,7 +11,9 @@ Every epoch ends with a validation pass (whole scenes held out, no leakage
 between views of one scene): loss, and the median keypoint error of decoded
 predictions on a fixed subset. ``CKPT`` gets the latest weights each epoch
 (small: weights and history only; with ``patience``, the best epoch's);
-``CKPT.resume.pt`` holds the optimizer for ``--resume``. The loop, resume, schedule
+``CKPT.resume.pt`` holds the optimizer for ``--resume``. With ``init`` (``--init W``) the
+run starts from the weights of checkpoint ``W`` (fine-tuning, with a fresh optimizer and
+schedule), and records ``W``, its command and its training seeds. The loop, resume, schedule
 and checkpoints are :mod:`perception.training`'s, shared with the detector.
 """
 
@@ -23,12 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
+from perception.checkpoint import WeightsError, checkpoint_train_seeds, load_checkpoint
 from perception.defaults import KEYPOINT_EPOCHS
 from perception.keypoints.data import CropSet, load
 from perception.keypoints.encodings import decode, encode_batch
-from perception.keypoints.model import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
+from perception.keypoints.model import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, TRAIN_COMMAND
 from perception.keypoints.unet import KeypointUNet, UNetConfig
-from perception.shards import split_by_scene, training_seeds
+from perception.shards import as_ranges, split_by_scene, training_seeds
 from perception.training import (
     EpochStats,
     budget_spent,
@@ -62,6 +65,7 @@ class TrainOptions:
     patience: int = 0  # stop after this many epochs without a better validation error (0: off)
     time_budget_min: float = 0.0  # stop after the epoch that passes this much training time
     photometric: str = "mild"  # or "mars": dust films, low-sun shadows and gamma as well
+    init: str = ""  # a checkpoint to start from (its weights; a fresh optimizer and schedule)
 
 
 REGOLITH_RGB = (0.62, 0.45, 0.32)
@@ -210,6 +214,7 @@ def train(data_dir: str | Path | list[str | Path], out: str | Path, options: Tra
     config = UNetConfig.for_scheme(options.representation, options.scheme, options.width)
     torch.manual_seed(options.seed)
     net = KeypointUNet(config)
+    init = _init_weights(net, options.init) if options.init else None
     opt = torch.optim.Adam(net.parameters(), lr=options.lr, betas=(0.5, 0.999))
     history: list[dict] = []
     start_epoch = 0
@@ -252,7 +257,10 @@ def train(data_dir: str | Path | list[str | Path], out: str | Path, options: Tra
                 "config": config.to_json(), "history": history, "command": command,
                 "data": [str(d) for d in dirs] if len(dirs) > 1 else str(dirs[0]),
                 "val_data": str(val_data) if val_data is not None else None,
-                "train_seeds": training_seeds(dirs),
+                "train_seeds": as_ranges(
+                    s for a, b in training_seeds(dirs) + (init["train_seeds"] if init else [])
+                    for s in range(a, b)),
+                "init": init,
                 "val_seeds": training_seeds(val_data) if val_data is not None else [],
                 "n_train": int(len(train_idx)), "n_val": int(len(val_idx)),
                 "n_parameters": n_parameters(net), "options": asdict(options)}
@@ -270,6 +278,25 @@ def train(data_dir: str | Path | list[str | Path], out: str | Path, options: Tra
                stop=lambda history: "" if _should_stop(history, options) else None,
                metadata=metadata, plot=plot, report=report, history=history,
                start_epoch=start_epoch, loss_digits=4, progress=progress)
+
+
+def _init_weights(net: KeypointUNet, path: str) -> dict:
+    """Loads the weights of checkpoint ``path`` into ``net`` (fine-tuning starts from
+    them) and returns what the new checkpoint records of it: the file, the command that
+    trained it, its epochs and its training seeds (which the new weights have seen too).
+
+    Raises:
+        WeightsError: ``path`` is no keypoint checkpoint, or one of another network.
+    """
+    ckpt = load_checkpoint(path, CHECKPOINT_FORMAT, "keypoint", TRAIN_COMMAND)
+    if ckpt.get("config") != net.config.to_json():
+        raise WeightsError(f"--init {path} holds a {ckpt.get('config')} network, not the "
+                           f"{net.config.to_json()} this training makes; give the same "
+                           "--repr, --scheme and --width")
+    net.load_state_dict(ckpt["state_dict"])
+    return {"path": str(path), "command": ckpt.get("command", ""),
+            "epochs": len(ckpt.get("history") or []),
+            "train_seeds": checkpoint_train_seeds(ckpt)}
 
 
 def _best_epoch(history: list[dict]) -> int | None:

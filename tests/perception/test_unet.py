@@ -107,6 +107,26 @@ def test_early_stopping_on_a_dev_set_keeps_the_best_epoch(renderer, tmp_path):
     assert len(hist) == len(errs) <= 8 and (len(hist) == 8 or len(hist) - best == 2)
     assert ckpt["train_seeds"] == [[13, 14]] and ckpt["val_seeds"] == [[100013, 100014]]
     assert ckpt["n_val"] == len(load(tmp_path / "dev"))
+    # Fine-tuning (--init) starts from the kept weights: at a negligible learning rate its
+    # one epoch validates as the best epoch did, and it records where it started.
+    from perception.checkpoint import WeightsError
+
+    tuned = train(tmp_path / "dev", tmp_path / "ft.pt",
+                  TrainOptions(representation="heatmap", epochs=1, batch_size=4, lr=1e-12,
+                               threads=1, init=str(tmp_path / "k.pt")),
+                  val_data=tmp_path / "train", progress=False)
+    ft = torch.load(tmp_path / "ft.pt", weights_only=True)
+    assert ft["init"]["path"] == str(tmp_path / "k.pt") and ft["init"]["epochs"] == len(hist)
+    assert ft["train_seeds"] == [[13, 14], [100013, 100014]]  # its own and its start's
+    assert ft["state_dict"].keys() == ckpt["state_dict"].keys()
+    start = train(tmp_path / "dev", tmp_path / "ft0.pt",
+                  TrainOptions(representation="heatmap", epochs=1, batch_size=4, lr=1e-12,
+                               threads=1), val_data=tmp_path / "train", progress=False)
+    assert tuned[0]["val_loss"] < start[0]["val_loss"]  # not a random start
+    with pytest.raises(WeightsError, match="--repr"):
+        train(tmp_path / "dev", tmp_path / "x.pt",
+              TrainOptions(representation="color", epochs=1, threads=1,
+                           init=str(tmp_path / "k.pt")), progress=False)
     # The hard scenarios' augmentation keeps images in range and changes them.
     x = torch.rand(6, 3, 32, 32)
     y = mars_photometric(x, np.random.default_rng(0))
