@@ -1,4 +1,12 @@
-"""Shared fixtures: worlds are built once per session and reused (a build costs ~2 s)."""
+"""Shared fixtures: worlds are built once per session and reused (a build costs ~2 s).
+
+The ``renderer`` marker: a test that renders (in this process or in one it starts) is
+marked ``renderer``; those that take the ``renderer`` fixture are marked here. Every
+other test runs as on a machine without a renderer (``MUJOCO_GL=disabled``: MuJoCo loads
+no OpenGL and fetchbench's renderer refuses to start), so a test that renders without the
+mark fails in the default run, and ``-m "not slow and not renderer"`` is what a machine
+without EGL or OSMesa can run.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +16,20 @@ import pytest
 
 import sim  # first: sets MUJOCO_GL before anything imports mujoco
 from sim.scenario import EARTH_GRAVITY_M_S2, MARS_GRAVITY_M_S2
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if "renderer" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.renderer)
+
+
+@pytest.fixture(autouse=True)
+def _no_renderer_unless_marked(request, monkeypatch):
+    """``MUJOCO_GL=disabled`` for a test not marked ``renderer`` (its subprocesses and
+    worker processes inherit it)."""
+    if request.node.get_closest_marker("renderer") is None:
+        monkeypatch.setenv("MUJOCO_GL", "disabled")
 
 
 @functools.lru_cache(maxsize=32)

@@ -48,6 +48,7 @@ def test_the_installed_plugin_is_listed_and_loads_from_its_install(installed_cop
     assert "fetchbench_classical:make_estimator" in listing.stdout and "[ok]" in listing.stdout
 
 
+@pytest.mark.renderer
 def test_fetchbench_run_plays_the_installed_plugin(installed_copy, tmp_path):
     out = tmp_path / "run"
     done = _run(["-m", "fetch_tasks.cli", "run", "--estimator", "classical", "--scenario",

@@ -30,6 +30,7 @@ def test_help_on_every_subcommand():
         assert "usage: fetchbench" in result.stdout
 
 
+@pytest.mark.renderer
 def test_render_writes_images_depth_segmentation_and_truth(tmp_path, capsys):
     out = tmp_path / "render"
     assert main(["render", "--scenario", "nominal", "--seed", "0", "--out", str(out)]) == 0

@@ -13,6 +13,8 @@ from gymnasium.utils.env_checker import check_env
 import fetch_tasks  # noqa: F401  (registers fetchbench/TubeFetch-v0)
 from fetch_tasks.env import TubeFetchEnv
 
+pytestmark = pytest.mark.renderer  # the env's observations are images
+
 SMALL = """base: nominal
 name: nominal_small
 navcam: {width: 160, height: 120}

@@ -47,6 +47,7 @@ def _perceived(world) -> PerceivedGround:
                             obs.frames["navcam_left"], obs.frames["navcam_right"])
 
 
+@pytest.mark.renderer
 def test_the_perceived_ground_is_within_millimetres_of_the_terrain(world_factory):
     world = world_factory("nominal", DEV_SEED)
     g = _perceived(world)
@@ -65,6 +66,7 @@ def test_the_perceived_ground_is_within_millimetres_of_the_terrain(world_factory
     assert abs(float(m.surface_at(*base))) < 0.02
 
 
+@pytest.mark.renderer
 def test_the_perceived_check_finds_the_ground_and_the_rover_but_not_the_tubes(world_factory):
     world = world_factory("nominal", DEV_SEED)
     g = _perceived(world)
@@ -107,6 +109,7 @@ def test_surface_samples_lie_on_the_geom(geom_type):
     assert len(p) > 20
 
 
+@pytest.mark.renderer
 @pytest.mark.parametrize("scenario", ["nominal", "occluded"])
 def test_a_learned_episode_on_the_perceived_ground_never_reads_the_terrain_or_rocks(
         scenario, monkeypatch, resources):
@@ -139,6 +142,7 @@ def test_a_learned_episode_on_the_perceived_ground_never_reads_the_terrain_or_ro
     assert out.grasp_ground_error_mm is not None
 
 
+@pytest.mark.renderer
 def test_the_ground_choice_is_checked_labelled_and_recorded(tmp_path):
     import json
 
@@ -164,6 +168,7 @@ def test_the_ground_choice_is_checked_labelled_and_recorded(tmp_path):
     assert record["success"], record["detail"]
 
 
+@pytest.mark.renderer
 def test_the_wrist_pair_maps_the_ground_under_it(world_factory):
     from fetch_tasks.ground import WRIST_BASELINE_M
 
@@ -191,6 +196,7 @@ def test_the_wrist_pair_maps_the_ground_under_it(world_factory):
         g.refine(second, first)
 
 
+@pytest.mark.renderer
 def test_a_recording_shows_the_perceived_ground_and_changes_nothing(tmp_path):
     from fetch_tasks.episode import run_episode
     from tests.fetch_tasks.test_recording import read_recordings

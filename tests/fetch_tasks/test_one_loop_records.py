@@ -66,7 +66,10 @@ def _cases():
     for entry in _stored():
         r = entry[1]
         fast = (r["estimator"], r["scenario"], r["seed"]) in FAST
-        yield pytest.param(entry, id=_id(entry), marks=() if fast else pytest.mark.slow)
+        # the oracle looks at nothing, unless it maps the perceived ground
+        renders = not r["estimator"].startswith("oracle") or entry[0].get("ground") == "perceived"
+        marks = ([] if fast else [pytest.mark.slow]) + ([pytest.mark.renderer] if renders else [])
+        yield pytest.param(entry, id=_id(entry), marks=marks)
 
 
 @pytest.fixture(scope="module")

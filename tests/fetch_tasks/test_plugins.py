@@ -113,6 +113,7 @@ def test_run_refuses_a_bad_plugin_before_the_first_episode(plugin_module, tmp_pa
         capsys.readouterr().err
 
 
+@pytest.mark.renderer
 def test_a_raising_plugin_makes_its_episodes_errors_and_the_run_goes_on(plugin_module,
                                                                         tmp_path):
     out = tmp_path / "run"

@@ -33,6 +33,7 @@ def test_ray_gives_the_records_of_the_local_pool(tmp_path):
     assert not ray.is_initialized()  # the run's own local instance is shut down
 
 
+@pytest.mark.renderer
 def test_ray_gives_the_learned_estimator_s_records_bit_for_bit(tmp_path):
     """The networks' sums depend on PyTorch's thread count: a Ray worker sets a local
     worker's (the perception log's covariances differ in the 6th digit otherwise)."""
@@ -79,6 +80,7 @@ KILLER = textwrap.dedent('''
 ''')
 
 
+@pytest.mark.renderer
 def test_a_killed_worker_s_episode_is_retried_once_and_recorded_once(tmp_path, monkeypatch):
     (tmp_path / "fb_killer.py").write_text(KILLER)
     mark = tmp_path / "killed"

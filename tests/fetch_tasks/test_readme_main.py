@@ -14,6 +14,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -25,6 +27,7 @@ def _readme_main_command() -> list[str]:
     return shlex.split(found.group(1))
 
 
+@pytest.mark.renderer
 def test_the_readme_main_command_runs_end_to_end(tmp_path):
     args = _readme_main_command()
     assert args[0] == "run"

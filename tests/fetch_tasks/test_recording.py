@@ -45,6 +45,7 @@ def _column(path, entity: str, suffix: str) -> list:
     return values
 
 
+@pytest.mark.renderer
 def test_a_learned_episode_recorded_reads_back_and_changes_nothing(tmp_path):
     scenario = sim.load_scenario("nominal")
     cfg = EstimatorConfig("learned")
@@ -78,6 +79,7 @@ def test_a_learned_episode_recorded_reads_back_and_changes_nothing(tmp_path):
     assert np.ptp(np.ravel(width)) > 20  # the jaws opened and closed
 
 
+@pytest.mark.renderer
 def test_run_records_every_episode_or_only_failures(tmp_path, capsys):
     args = ["run", "--estimator", "oracle", "--scenario", "nominal", "--episodes", "2",
             "--seed", "720"]

@@ -99,6 +99,7 @@ def test_run_writes_results_and_summary_and_is_deterministic(tmp_path, capsys):
     assert (tmp_path / "a" / "summary.md").read_text().startswith("# fetchbench run")
 
 
+@pytest.mark.renderer
 def test_learned_run_is_the_same_with_one_or_two_workers(tmp_path):
     # The default estimator: each worker loads its own weights and renderer.
     args = ["run", "--scenario", "occluded", "--episodes", "2", "--seed", "1005"]
@@ -184,6 +185,7 @@ def test_a_tolerance_attempt_that_raises_is_an_error_row_not_the_end(tmp_path, m
     assert sorted(map(str, failures)) == ["None", "error"]
 
 
+@pytest.mark.renderer
 def test_a_reused_world_plays_every_attempt_as_a_fresh_one(tmp_path):
     import sim
     from fetch_tasks.episode import EstimatorConfig

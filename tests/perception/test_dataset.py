@@ -39,6 +39,7 @@ def test_crop_truth_is_consistent(renderer):
         assert r["rgb"].shape == (128, 128, 3) and r["rgb"].dtype == np.uint8
 
 
+@pytest.mark.renderer
 def test_generation_resumes_and_skips_corrupt_shards(tmp_path, monkeypatch):
     monkeypatch.setattr(shards, "SCENES_PER_SHARD", 1)
     calls = []

@@ -140,6 +140,7 @@ def test_bad_detector_weights(tmp_path):
     assert isinstance(out, list) and all(isinstance(d, Detection) for d in out)
 
 
+@pytest.mark.renderer
 def test_tiny_training_on_rendered_frames_lowers_the_loss(tmp_path):
     from fetch_tasks.views import wrist_look_qs
     from perception.detector.data import generate, load

@@ -32,6 +32,8 @@ from fetch_tasks.episode import EstimatorConfig
 from fetch_tasks.runner import EpisodeSpec, run_episodes
 from sim.seeds import SLOW_TEST_SEED, TEST_SEED
 
+pytestmark = pytest.mark.renderer
+
 LEARNED = EstimatorConfig("learned")
 # name: (episodes, minimum successes)
 FAST = {"nominal": (12, 11), "low_sun": (6, 4), "dusty": (6, 3), "occluded": (6, 5),
