@@ -18,12 +18,17 @@ moved onto it, and a detection without any pose becomes an estimate at its ancho
 
 Every tube becomes one :class:`TubeEstimate` in the world frame with the
 detections, keypoints and poses behind it in ``extras``.
+
+Importing this module does not import PyTorch (the oracle's runs use its
+:class:`TwoStageConfig` and never load a network): the networks' modules are imported by
+:meth:`TwoStageEstimator.from_config`, which loads the weights.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -33,9 +38,8 @@ from perception.crops import make_crop
 from perception.defaults import DETECTOR_THRESHOLD
 from perception.defaults import DETECTOR_WEIGHTS as DET
 from perception.defaults import KEYPOINT_WEIGHTS as KP
-from perception.detector.model import Detection, TubeDetector, box_iou
+from perception.detector.boxes import Detection, box_iou
 from perception.estimate import Observation, TubeEstimate
-from perception.keypoints.model import KeypointModel
 from perception.pose import solve_pnp, solve_stereo
 from perception.uncertainty import (
     Calibration,
@@ -44,6 +48,10 @@ from perception.uncertainty import (
 )
 from sim.camera import CameraModel
 from sim.errors import ParameterError
+
+if TYPE_CHECKING:
+    from perception.detector.model import TubeDetector
+    from perception.keypoints.model import KeypointModel
 
 NAVCAMS = ("navcam_left", "navcam_right")
 STEREO_MAX_DY_PX = 16.0
@@ -201,6 +209,9 @@ class TwoStageEstimator:
 
     @classmethod
     def from_config(cls, config: TwoStageConfig = TwoStageConfig()) -> TwoStageEstimator:
+        from perception.detector.model import TubeDetector  # PyTorch comes with the weights
+        from perception.keypoints.model import KeypointModel
+
         det = TubeDetector.load(Path(config.detector_weights or DET))
         kp_path = Path(config.keypoint_weights or KP)
         kp = KeypointModel.load(kp_path)

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import ast
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -218,6 +220,28 @@ def test_mujoco_gl_is_chosen_in_one_place_before_mujoco_loads():
             if first is None or _targets(first, top, True, _modules())[0] != "sim":
                 unguarded.append(name)
     assert not unguarded, f"import mujoco before sim has set MUJOCO_GL: {unguarded}"
+
+
+ORACLE_RUN = """
+import sys
+from fetch_tasks.cli import main
+assert main(["run", "--estimator", "oracle", "--scenario", "nominal", "--episodes", "1",
+             "--seed", "200000", "--workers", "1", "--out", sys.argv[1]]) == 0
+import fetch_tasks.env, fetch_tasks.runner, fetch_tasks.sweep, fetch_tasks.tolerance
+print(sorted({m.split(".")[0] for m in sys.modules} & {"torch", "torchvision"}))
+"""
+
+
+def test_an_oracle_run_imports_no_pytorch(tmp_path):
+    """The oracle's path (the CLI, the runner, an episode, the env, sweeps and tolerance
+    maps) loads no PyTorch: the networks' modules come with the weights
+    (``TwoStageEstimator.from_config``), so oracle workers start in a third of the time and
+    hold ~230 MiB less (measured 2026-12-23: 2.3 s against 7.4 s to import, 565 against
+    797 MiB peak, on a loaded machine)."""
+    done = subprocess.run([sys.executable, "-c", ORACLE_RUN, str(tmp_path / "run")],
+                          capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.strip().splitlines()[-1] == "[]", "PyTorch was imported"
 
 
 if __name__ == "__main__":  # print the graph's numbers: python tests/test_layers.py

@@ -17,12 +17,16 @@ import io
 import json
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from perception.cameras import INV_CAMERA_CODES
+from perception.detector.boxes import Detection, box_iou
 from perception.detector.data import FrameSet
-from perception.detector.model import Detection, TubeDetector, box_iou
+
+if TYPE_CHECKING:  # the detector's users pass it in; scoring alone needs no PyTorch
+    from perception.detector.model import TubeDetector
 
 VISIBLE_BINS = ((0.3, 0.5), (0.5, 0.8), (0.8, 1.01))
 DISTANCE_BINS_M = ((0.0, 0.6), (0.6, 1.7), (1.7, 2.2), (2.2, 9.9))

@@ -25,6 +25,7 @@ from torch import nn
 
 from perception.checkpoint import WeightsError, checkpoint_train_seeds, first_line, load_checkpoint
 from perception.defaults import DETECTOR_THRESHOLD, DETECTOR_WEIGHTS, DETECTOR_WIDTH
+from perception.detector.boxes import Detection
 
 PAPER_FILTERS = (16, 32, 64, 128, 256, 512, 1024, 256, 512)
 N_ANCHORS = 6
@@ -152,18 +153,6 @@ def encode_box(box_xyxy: np.ndarray, anchor_wh: tuple[float, float],
     return i, j, t
 
 
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(N, 4) x (M, 4) xyxy -> (N, M) intersection over union."""
-    a = np.asarray(a, float).reshape(-1, 4)
-    b = np.asarray(b, float).reshape(-1, 4)
-    lt = np.maximum(a[:, None, :2], b[None, :, :2])
-    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.prod(np.clip(rb - lt, 0, None), axis=2)
-    area_a = np.prod(a[:, 2:] - a[:, :2], axis=1)
-    area_b = np.prod(b[:, 2:] - b[:, :2], axis=1)
-    return inter / np.maximum(area_a[:, None] + area_b[None, :] - inter, 1e-12)
-
-
 def nms(boxes: np.ndarray, scores: np.ndarray, *, score_threshold: float = DETECTOR_THRESHOLD,
         iou_threshold: float = NMS_IOU, max_detections: int = 100) -> np.ndarray:
     """Indices kept by OpenCV's non-maximum suppression, best score first."""
@@ -233,17 +222,6 @@ def kmeans_anchors(wh: np.ndarray, k: int = N_ANCHORS, *, seed: int = 0,
             break
         centres = new
     return centres[np.argsort(centres.prod(axis=1))]
-
-
-@dataclass(frozen=True)
-class Detection:
-    """One detected tube: ``box_xyxy`` in the frame's pixels, ``score`` in [0, 1]."""
-
-    box_xyxy: np.ndarray
-    score: float
-
-    def to_json(self) -> dict:
-        return {"box_xyxy": np.round(self.box_xyxy, 2).tolist(), "score": round(self.score, 4)}
 
 
 class TubeDetector:

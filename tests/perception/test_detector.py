@@ -7,10 +7,10 @@ import pytest
 import torch
 
 from perception.checkpoint import WeightsError
+from perception.detector.boxes import Detection
 from perception.detector.evaluate import coco_ap, match
 from perception.detector.model import (
     CHECKPOINT_FORMAT,
-    Detection,
     DetectorConfig,
     TinyYolo,
     TubeDetector,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from perception.detector.model import Detection
+from perception.detector.boxes import Detection
 from perception.estimate import Observation
 from perception.two_stage import TwoStageConfig, TwoStageEstimator, ViewResult
 from sim.transforms import axis_angle_deg
