@@ -34,7 +34,8 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 from sim.seeds import BENCH_SEED  # noqa: E402
 
-STAGES = ("build_s", "navcam_perception_s", "wrist_perception_s", "motion_s", "total_s")
+STAGES = ("build_s", "navcam_perception_s", "wrist_perception_s", "motion_s", "scoring_s",
+          "total_s")
 
 
 def _child(workers: int, episodes: int, seed: int, record: bool) -> dict:
@@ -103,14 +104,16 @@ def main() -> None:
     if a.rerun_episodes:
         rows.append(run_config(1, a.rerun_episodes, a.seed, record=True))
     print("| workers | recorded | episodes | successes | episodes/min | build | NavCam "
-          "perception | wrist perception | motion + physics | episode | peak RSS / worker |")
-    print("|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "perception | wrist perception | motion + physics | scoring | episode | "
+          "peak RSS / worker |")
+    print("|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         s = r["stage_median_s"]
         print(f"| {r['workers']} | {'yes' if r['recorded'] else 'no'} | {r['episodes']} | "
               f"{r['successes']} | {r['episodes_per_min']:.1f} | {s['build_s']:.2f} s | "
               f"{s['navcam_perception_s']:.2f} s | {s.get('wrist_perception_s', 0):.2f} s | "
-              f"{s['motion_s']:.2f} s | {s['total_s']:.2f} s | "
+              f"{s['motion_s']:.2f} s | {s.get('scoring_s', 0):.2f} s "
+              f"({s.get('scoring_s', 0) / s['total_s']:.0%}) | {s['total_s']:.2f} s | "
               f"{r['peak_rss_per_worker_mib']:.0f} MiB |")
     rec = [r for r in rows if r["recorded"]]
     if rec:

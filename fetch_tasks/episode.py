@@ -264,7 +264,8 @@ def _run(world: World, config: EstimatorConfig, recorder,
         play(env, agent, seed=world.seed, options={"world": world}, on_decision=on_decision)
     finally:
         env.close()  # the renderer stays the resources'
-    timings["pickup_s"] = time.perf_counter() - t_decided  # looks and wrist perception too
+    # looks and wrist perception too, not the scoring that ran meanwhile (scoring_s)
+    timings["pickup_s"] = time.perf_counter() - t_decided - scorer.seconds
     result = env.last_attempt
     log = agent.log
     base = Outcome(world.scenario.name, world.seed, config.label(), False, None, "",
@@ -272,6 +273,7 @@ def _run(world: World, config: EstimatorConfig, recorder,
     perceiving = config.kind != "oracle"
     if perceiving:
         timings.update(scorer.timings())
+        timings["scoring_s"] = scorer.seconds
     if result is None:  # nothing to grasp
         del timings["pickup_s"]  # none was attempted
         base.failure, base.detail = "not_detected", "the estimator reported no tube"
@@ -341,12 +343,17 @@ class _StageScorer:
         self.navcam: dict = {}
         self.wrist: list[dict] = []
         self._done = 0
+        self.seconds = 0.0
+        """Time spent scoring (the truth's segmentation renders, matching, logging): the
+        judge's, not the estimator's, so it is left out of the stages' timings."""
 
     def score_new(self) -> None:
+        t0 = time.perf_counter()
         stages = self.agent.log.stages
         for stage in stages[self._done:]:
             self._score(stage)
         self._done = len(stages)
+        self.seconds += time.perf_counter() - t0
 
     def _score(self, stage: Stage) -> None:
         rec = self.recorder

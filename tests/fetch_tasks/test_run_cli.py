@@ -108,6 +108,11 @@ def test_learned_run_is_the_same_with_one_or_two_workers(tmp_path):
     a, b = _records(tmp_path / "a" / "results.jsonl"), _records(tmp_path / "b" / "results.jsonl")
     assert a == b
     assert all(r["estimator"] == "learned" and r["perception"] for r in a)
+    # Scoring against the truth is timed apart from the estimator's stages and the pickup.
+    for line in (tmp_path / "a" / "results.jsonl").read_text().splitlines():
+        t = json.loads(line)["timings"]
+        parts = ("build_s", "reset_s", "estimate_s", "pickup_s", "scoring_s")
+        assert 0 < t["scoring_s"] and sum(t[k] for k in parts) <= t["total_s"] + 0.01, t
 
 
 def test_run_refuses_to_overwrite_and_checks_options(tmp_path, capsys):
