@@ -117,6 +117,7 @@ def run_ray(specs: list, todo: list[int], done: Callable[[int, dict], None], *,
     ray = import_ray()
     started = not ray.is_initialized()
     if started:
+        on_sigterm = signal.getsignal(signal.SIGTERM)
         try:
             if address:
                 ray.init(address=address, log_to_driver=False)
@@ -126,6 +127,11 @@ def run_ray(specs: list, todo: list[int], done: Callable[[int, dict], None], *,
             raise RayUnavailableError(f"cannot start or join the Ray cluster "
                                       f"{address or '(local)'}: {exc}", address=address,
                                       reason="cannot_connect") from None
+        finally:
+            # ray.init sets a SIGTERM handler of its own (sys.exit) in the main thread:
+            # the run's (the runner's Terminated, which writes the summary) is put back.
+            if threading.current_thread() is threading.main_thread() and on_sigterm is not None:
+                signal.signal(signal.SIGTERM, on_sigterm)
     task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(
         _episode_task)
     pending: dict = {}
@@ -156,11 +162,15 @@ _WAIT_S = 0.5
 def _signals_noted() -> Iterator[Callable[[], None]]:
     """SIGINT and SIGTERM noted while Ray waits, and raised by the function this yields.
 
-    A KeyboardInterrupt raised while ``ray.wait`` blocks in Ray's own code seems to be lost
-    there: the run played to its end (a test sent SIGINT after the first record). So the
-    handlers only note the signal, and the loop re-raises it between waits through the
+    The handlers only note the signal, and the loop raises it between waits through the
     handler that was there before (``KeyboardInterrupt``, or the runner's ``Terminated``
-    for SIGTERM). Off the main thread nothing is changed.
+    for SIGTERM), so it is raised in fetchbench's code at a known point, never inside
+    Ray's compiled code (where an exception raised by a Python callback can be swallowed:
+    ray-project/ray#7734). Off the main thread nothing is changed.
+
+    (A run started as a background job of a script inherits SIGINT *ignored*, and then no
+    Ctrl-C reaches it at all: that, not Ray, is why a test's SIGINT once went unheard; the
+    tests start their runs with a terminal's SIGINT.)
     """
     if threading.current_thread() is not threading.main_thread():
         yield lambda: None

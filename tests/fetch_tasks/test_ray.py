@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import textwrap
@@ -136,10 +137,18 @@ def test_a_tolerance_map_on_ray_gives_the_local_records(tmp_path):
         (tmp_path / "local" / "tolerance.csv").read_text()
 
 
-def test_ctrl_c_on_ray_cancels_the_rest_and_writes_the_summary(tmp_path):
-    """SIGINT, as Ctrl-C sends it, after the first record: the run stops with status 130,
-    keeps what finished and writes the summary."""
-    import signal
+def _terminal_sigint() -> None:
+    # A run of the tests launched as a background job (`cmd &` in a script) inherits
+    # SIGINT ignored, and so would the child: give it a terminal's disposition.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl_c", "sigterm"])
+def test_a_signal_on_ray_cancels_the_rest_and_writes_the_summary(tmp_path, signum):
+    """SIGINT (as Ctrl-C sends it) or SIGTERM after the first record: the run stops with
+    status 128 + the signal, keeps what finished and writes the summary. (``ray.init``
+    replaces the SIGTERM handler with its own ``sys.exit``; the backend puts the runner's
+    back.)"""
     import time
 
     out, err_path = tmp_path / "run", tmp_path / "stderr.txt"
@@ -148,7 +157,7 @@ def test_ctrl_c_on_ray_cancels_the_rest_and_writes_the_summary(tmp_path):
             [sys.executable, "-m", "fetch_tasks.cli", "run", "--estimator", "oracle",
              "--scenario", "nominal", "--episodes", "12", "--seed", "200000", "--backend",
              "ray", "--workers", "2", "--out", str(out)],
-            stdout=subprocess.DEVNULL, stderr=err_file)
+            stdout=subprocess.DEVNULL, stderr=err_file, preexec_fn=_terminal_sigint)
     try:
         deadline = time.monotonic() + 600
         results = out / "results.jsonl"
@@ -156,12 +165,12 @@ def test_ctrl_c_on_ray_cancels_the_rest_and_writes_the_summary(tmp_path):
             assert proc.poll() is None, err_path.read_text()
             assert time.monotonic() < deadline, "no episode finished in 10 minutes"
             time.sleep(0.5)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signum)
         proc.wait(timeout=120)
     finally:
         proc.kill()
     err = err_path.read_text()
-    assert proc.returncode == 130, err
+    assert proc.returncode == 128 + signum, err
     kept = _records(out)
     assert 1 <= len(kept) < 12 and f"--resume {out}" in err
     meta = json.loads((out / "summary.json").read_text())["meta"]
