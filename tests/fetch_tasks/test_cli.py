@@ -20,14 +20,18 @@ def _fetchbench(*args: str) -> subprocess.CompletedProcess:
                           text=True, timeout=300)
 
 
-def test_help_on_every_subcommand():
+def test_help_on_every_subcommand(capsys):
     parser = build_parser()
     commands = parser._subparsers._group_actions[0].choices
     assert {"render", "scenarios"} <= set(commands)
-    for name in [None, *commands]:
-        result = _fetchbench(*([name] if name else []), "--help")
-        assert result.returncode == 0, result.stderr
-        assert "usage: fetchbench" in result.stdout
+    result = _fetchbench("--help")  # the installed entry point, once
+    assert result.returncode == 0, result.stderr
+    assert "usage: fetchbench" in result.stdout
+    for name in commands:  # each command's parser, in this process
+        with pytest.raises(SystemExit) as stop:
+            main([name, "--help"])
+        assert stop.value.code == 0
+        assert f"usage: fetchbench {name}" in capsys.readouterr().out
 
 
 @pytest.mark.renderer

@@ -43,24 +43,37 @@ SLOW = {"nominal": (100, 94), "low_sun": (50, 46), "dusty": (50, 44), "occluded"
         "multi_tube": (50, 48), "high_mast": (50, 48)}
 
 
-def _rate(name: str, n: int, first_seed: int, out_dir) -> tuple[float, list]:
-    """Success rate of ``n`` learned episodes through ``fetchbench run``'s runner (as many
-    workers as cores, up to 2; the outcomes do not depend on it) and the failures."""
-    scenario = sim.load_scenario(name)
-    specs = [EpisodeSpec(scenario, first_seed + i, LEARNED) for i in range(n)]
-    records = run_episodes(specs, out_dir, workers=min(2, os.cpu_count() or 1), progress=False)
-    failures = [(r["seed"], r["failure"], r["detail"], r["navcam_position_error_mm"],
-                 r["wrist_position_error_mm"]) for r in records if not r["success"]]
-    rate = sum(r["success"] for r in records) / n
-    print(f"learned {name} seeds {first_seed}..{first_seed + n - 1}: "
-          f"{round(rate * n)}/{n}; failures {failures}")
-    return rate, failures
+def _rates(plan: dict[str, tuple[int, int]], first_seed: int,
+           out_dir) -> dict[str, tuple[float, list]]:
+    """Success rate and failures per scenario of ``plan`` (name: episodes, least), all
+    played in one run of ``fetchbench run``'s runner (as many workers as cores, up to 2;
+    the outcomes do not depend on it)."""
+    specs = [EpisodeSpec(sim.load_scenario(name), first_seed + i, LEARNED)
+             for name, (n, _) in sorted(plan.items()) for i in range(n)]
+    records = run_episodes(specs, out_dir, workers=min(2, os.cpu_count() or 1),
+                           progress=False)
+    out = {}
+    for name, (n, _) in plan.items():
+        rs = [r for r in records if r["scenario"] == name]
+        assert len(rs) == n
+        failures = [(r["seed"], r["failure"], r["detail"], r["navcam_position_error_mm"],
+                     r["wrist_position_error_mm"]) for r in rs if not r["success"]]
+        rate = sum(r["success"] for r in rs) / n
+        print(f"learned {name} seeds {first_seed}..{first_seed + n - 1}: "
+              f"{round(rate * n)}/{n}; failures {failures}")
+        out[name] = (rate, failures)
+    return out
+
+
+@pytest.fixture(scope="module")
+def fast_rates(tmp_path_factory):
+    return _rates(FAST, TEST_SEED, tmp_path_factory.mktemp("learned"))
 
 
 @pytest.mark.parametrize("name", sorted(FAST))
-def test_learned_pick_success(name, tmp_path):
+def test_learned_pick_success(name, fast_rates):
     n, least = FAST[name]
-    rate, failures = _rate(name, n, TEST_SEED, tmp_path)
+    rate, failures = fast_rates[name]
     assert round(rate * n) >= least, failures
 
 
@@ -68,5 +81,5 @@ def test_learned_pick_success(name, tmp_path):
 @pytest.mark.parametrize("name", sorted(SLOW))
 def test_learned_pick_success_slow(name, tmp_path):
     n, least = SLOW[name]
-    rate, failures = _rate(name, n, SLOW_TEST_SEED, tmp_path)
+    rate, failures = _rates({name: SLOW[name]}, SLOW_TEST_SEED, tmp_path)[name]
     assert round(rate * n) >= least, failures

@@ -9,7 +9,9 @@ import pytest
 import sim
 from sim import rover
 
-SEEDS = (0, 1, 2)
+# seed 0 of every scenario in the default run, two more with -m slow (each build and
+# second of physics costs ~3 s; the regression tests build hundreds of other scenes)
+SEEDS = (0, pytest.param(1, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow))
 
 
 def _warnings(data: mujoco.MjData) -> dict[str, int]:
