@@ -41,6 +41,16 @@ def explain(exc: FetchbenchError, args: argparse.Namespace) -> str:
 def _shared(exc: FetchbenchError, command: str) -> str:
     if isinstance(exc, OutDirError):
         return _out_dir(exc, command)
+    if command in _RESUMABLE:
+        from fetch_tasks.runner import RunIncompleteError  # local: only once a run failed
+
+        if isinstance(exc, RunIncompleteError):
+            again = f"`fetchbench {command} --resume {exc.out_dir}`"
+            if exc.worker_died:
+                return (f"{exc}: run {again} to run the rest (with --workers 1 to see which "
+                        "episode crashes)")
+            return (f"{exc}: once fixed, {again} "
+                    f"{'runs' if exc.episodes_left else 'writes'} the rest")
     if isinstance(exc, ParameterError) and exc.key in PARAMETER_FLAGS:
         return f"{PARAMETER_FLAGS[exc.key]}: {exc}"
     if isinstance(exc, ResumeError) and exc.reason == "other_options":

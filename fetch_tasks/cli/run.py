@@ -324,17 +324,8 @@ def _finish_recording(parts: Path | None, records: list[dict], recording) -> Non
 def _explain(exc: FetchbenchError, args: argparse.Namespace) -> str | None:
     """What ``fetchbench run``'s flags can do about a library error (None: the shared
     message of :func:`~fetch_tasks.cli.errors.explain`)."""
-    from fetch_tasks.runner import RunIncompleteError
-
     if (text := explain_estimator(exc)) is not None:
         return text
-
-    if isinstance(exc, RunIncompleteError):
-        again = f"`fetchbench run --resume {exc.out_dir}`"
-        if exc.worker_died:
-            return f"{exc}: run {again} to run the rest (with --workers 1 to see which " \
-                   "episode crashes)"
-        return f"{exc}: once fixed, {again} {'runs' if exc.episodes_left else 'writes'} the rest"
     if isinstance(exc, ResumeError) and exc.reason == "damaged":
         return f"{exc} (--out elsewhere, or --force)"
     return None

@@ -69,5 +69,9 @@ def test_a_busy_out_folder_says_what_force_and_resume_do():
     assert explain(exc, _args("sweep")).endswith("`--resume o` finishes it")
     assert explain(exc, _args("run")).endswith("`--resume o` finishes it")
     stopped = RunIncompleteError("cannot write o/results.jsonl", out_dir=Path("o"))
-    assert explain(stopped, _args("run")).endswith(
-        ": once fixed, `fetchbench run --resume o` runs the rest")
+    for command in ("run", "sweep", "tolerance"):  # each names its own --resume
+        assert explain(stopped, _args(command)).endswith(
+            f": once fixed, `fetchbench {command} --resume o` runs the rest")
+    died = RunIncompleteError("a worker process died", out_dir=Path("o"), worker_died=True)
+    assert "`fetchbench tolerance --resume o` to run the rest" in explain(died,
+                                                                         _args("tolerance"))
