@@ -15,7 +15,14 @@ from fetch_tasks.cli._common import (
 )
 from fetch_tasks.cli._plans import play, resumed
 from fetch_tasks.cli.errors import CommandError
+from fetch_tasks.tolerance import ToleranceGrid
 from sim.seeds import REPORT_SEED
+
+_GRID = ToleranceGrid()  # the defaults the help names
+
+
+def _listed(values) -> str:
+    return ",".join(v if isinstance(v, str) else f"{v:g}" for v in values)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -37,18 +44,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help=f"first seed (default: {REPORT_SEED}, the report seeds)")
     p.add_argument("--position-mm", default=None,
                    help="horizontal (across, along) position errors, comma-separated "
-                   "(default: 0,5,10,15,20,25,30,40)")
+                   f"(default: {_listed(_GRID.position_mm)})")
     p.add_argument("--axis-deg", default=None,
                    help="axis errors swept against --position-mm, comma-separated "
-                   "(default: 0,5,10,15,20,30,40)")
+                   f"(default: {_listed(_GRID.axis_deg)})")
     p.add_argument("--directions", default=None,
                    help="error directions, comma-separated: across, along (the heat maps), "
-                   "up, down (the z row) (default: across,along,up,down)")
+                   f"up, down (the z row) (default: {_listed(_GRID.directions)})")
     p.add_argument("--height-mm", default=None,
                    help="height errors of up and down, comma-separated "
-                   "(default: 0,2,5,10,15,20,30)")
+                   f"(default: {_listed(_GRID.height_mm)})")
     p.add_argument("--height-axis-deg", default=None,
-                   help="axis errors swept against the height errors (default: 0)")
+                   help="axis errors swept against the height errors "
+                   f"(default: {_listed(_GRID.height_axis_deg)})")
     p.add_argument("--out", type=Path, default=None,
                    help="output folder (default: out/tolerance)")
     p.add_argument("--force", action="store_true", help="replace results already in --out")
