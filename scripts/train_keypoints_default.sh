@@ -1,25 +1,28 @@
 #!/usr/bin/env bash
-# The shipped stage-2 weights, perception/weights/keypoints.pt: heatmap + axis scheme (the
-# comparison's winner, docs/keypoints.md), trained from scratch on training seeds of every
-# shipped scenario (0..119) plus more of the hard ones (120..239 of low_sun, dusty and
-# occluded), validated each epoch on development seeds (100000..100011), with the Mars
-# photometric augmentation (dust films, low-sun shadows, gamma). Early stopping after 4
-# epochs without a lower validation keypoint error; at most 60 minutes of training on 2
-# cores. Then the uncertainty calibration on development seeds (the covariances belong to
-# the weights). Rendering ~1.5 h, training <= 1 h, calibration ~15 min on 2 cores.
+# Regenerates the shipped stage-2 weights, perception/weights/keypoints.pt, with the recipe
+# that made them (2026-12-13; the command each checkpoint records): the comparison's best
+# (heatmap + axis scheme, 6 epochs, as scripts/train_keypoint_comparison.sh trains it)
+# trained on to 24 epochs. The cosine schedule is recomputed for 24 epochs on resume (a warm
+# restart at 0.75e-3 that decays to 1e-5). Then the uncertainty calibration on development
+# seeds (perception/weights/uncertainty.json; the covariances belong to the weights).
+# Rendering ~50 min, training ~35 min after the comparison, calibration ~15 min on 2 cores.
+# The scenes have changed since the weights were made (Mars gravity settles the tubes
+# differently), so a run today trains on today's scenes: the same recipe, not the same bytes.
+# scripts/train_keypoints_candidate.sh is the recipe under test (not what ships).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 FB=".venv/bin/fetchbench"
-ALL=nominal,low_sun,dusty,occluded,multi_tube,high_mast,mars_yard
-$FB dataset keypoints --scenarios $ALL --seeds 0:120 --out data/kp-train
-$FB dataset keypoints --scenarios low_sun,dusty,occluded --seeds 120:240 --out data/kp-train-hard
-$FB dataset keypoints --scenarios $ALL --seeds 100000:100012 --out data/kp-dev
+$FB dataset keypoints --seeds 0:96 --out data/kp-train
+if [ ! -f runs/keypoints/heatmap-axis.pt ]; then
+  $FB train keypoints --data data/kp-train --repr heatmap --scheme axis --epochs 6 \
+    --batch-size 8 --lr 1e-3 --schedule cosine --threads 1 --out runs/keypoints/heatmap-axis.pt
+fi
 mkdir -p runs/ship
-$FB train keypoints --data data/kp-train data/kp-train-hard --val-data data/kp-dev \
-  --repr heatmap --scheme axis --epochs 16 --patience 4 --time-budget-min 60 \
-  --batch-size 8 --lr 1e-3 --schedule cosine --photometric mars --threads 2 \
-  --out runs/ship/keypoints.pt "$@"
+cp runs/keypoints/heatmap-axis.pt runs/ship/keypoints.pt
+cp runs/keypoints/heatmap-axis.resume.pt runs/ship/keypoints.resume.pt
+$FB train keypoints --data data/kp-train --repr heatmap --scheme axis --epochs 24 \
+  --batch-size 8 --lr 1e-3 --schedule cosine --threads 2 --resume --out runs/ship/keypoints.pt
 cp runs/ship/keypoints.pt perception/weights/keypoints.pt
 cp runs/ship/keypoints.png docs/images/keypoints_training.png
-.venv/bin/python scripts/calibrate_uncertainty.py --seed 100100 --episodes 15 \
+.venv/bin/python scripts/calibrate_uncertainty.py --seed 100000 --episodes 20 --workers 2 \
   --out-run out/calibration-run
