@@ -13,7 +13,9 @@ alternate build by build (which one goes first alternates too), so machine noise
 hits both alike; medians and 90th percentiles of the wall time are reported, with
 the process CPU time beside them (steadier on a loaded machine).
 
-``--check`` compares what each build produced, byte for byte (SHA-256 of the
+"drawn" adds what the first draw of the world costs (``World.ensure_textures``: the
+ground textures, made on first use since 2026-12-23; zero for an older tree, whose
+build made them). ``--check`` compares what each build produced, byte for byte (SHA-256 of the
 terrain heights, every texture image, the compiled model as ``mj_saveModel``
 writes it and the ``stow`` keyframe's state); ``--render`` adds an RGB render of
 ``navcam_left``. ``--profile N`` prints the top N functions by own time of a
@@ -84,7 +86,11 @@ def _worker() -> None:
         c0, t0 = time.process_time(), time.perf_counter()
         world = sim.build_scene(scenarios[name], int(seed))
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-        reply = {"wall_s": wall, "cpu_s": cpu}
+        # A world whose ground textures are made when it is first drawn (2026-12-23):
+        # what drawing it adds, so that a drawn build compares with an eager one.
+        t1 = time.perf_counter()
+        getattr(world, "ensure_textures", lambda: None)()
+        reply = {"wall_s": wall, "cpu_s": cpu, "textures_s": time.perf_counter() - t1}
         if check == "1":
             reply["fingerprint"] = fingerprint(world, render == "1")
         del world
@@ -122,7 +128,8 @@ def bench(scenarios: list[str], first_seed: int, n_seeds: int, baseline: Path | 
     try:
         for w in workers.values():  # imports, the rover model, first-call caches
             w.build(scenarios[0], first_seed, False, False)
-        samples = {name: {s: {"wall_s": [], "cpu_s": []} for s in scenarios} for name in trees}
+        samples = {name: {s: {"wall_s": [], "cpu_s": [], "drawn_s": []} for s in scenarios}
+                   for name in trees}
         mismatches = []
         order = list(workers)
         for i, seed in enumerate(range(first_seed, first_seed + n_seeds)):
@@ -133,6 +140,7 @@ def bench(scenarios: list[str], first_seed: int, n_seeds: int, baseline: Path | 
                 for name, r in replies.items():
                     samples[name][scenario]["wall_s"].append(r["wall_s"])
                     samples[name][scenario]["cpu_s"].append(r["cpu_s"])
+                    samples[name][scenario]["drawn_s"].append(r["wall_s"] + r["textures_s"])
                 if check and baseline:
                     a, b = replies["baseline"]["fingerprint"], replies["current"]["fingerprint"]
                     diff = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
@@ -150,7 +158,8 @@ def bench(scenarios: list[str], first_seed: int, n_seeds: int, baseline: Path | 
             s = samples[name][scenario]
             row[name] = {"median_s": round(statistics.median(s["wall_s"]), 3),
                          "p90_s": round(_p90(s["wall_s"]), 3),
-                         "cpu_median_s": round(statistics.median(s["cpu_s"]), 3)}
+                         "cpu_median_s": round(statistics.median(s["cpu_s"]), 3),
+                         "drawn_median_s": round(statistics.median(s["drawn_s"]), 3)}
         results["scenarios"][scenario] = row
     if check and baseline:
         compared = ["heights", "texture_*", "model", "qpos", "xpos"] + (
@@ -181,15 +190,15 @@ def profile(scenarios: list[str], seed: int, top: int) -> str:
 
 def to_markdown(r: dict) -> str:
     names = sorted(r["trees"], key=lambda n: n != "baseline")  # before, then after
-    head = " | ".join(f"{n} median s | {n} p90 s | {n} CPU s" for n in names)
+    head = " | ".join(f"{n} median s | {n} p90 s | {n} CPU s | {n} drawn s" for n in names)
     lines = [f"Seeds {r['first_seed']}..{r['first_seed'] + r['seeds'] - 1} per scenario; "
              f"{r['machine']}; wall-clock medians and 90th percentiles, process CPU medians.",
              "", f"| scenario | {head} |" + (" speed-up | CPU speed-up |" if len(names) == 2
                                               else ""),
-             "|---|" + "---:|" * (3 * len(names) + 2 * (len(names) == 2))]
+             "|---|" + "---:|" * (4 * len(names) + 2 * (len(names) == 2))]
     for scenario, row in r["scenarios"].items():
         cells = " | ".join(f"{row[n]['median_s']} | {row[n]['p90_s']} | {row[n]['cpu_median_s']}"
-                           for n in names)
+                           f" | {row[n]['drawn_median_s']}" for n in names)
         ratio = (f" {row['baseline']['median_s'] / row['current']['median_s']:.2f}x |"
                  f" {row['baseline']['cpu_median_s'] / row['current']['cpu_median_s']:.2f}x |"
                  if len(names) == 2 else "")

@@ -147,6 +147,7 @@ class Renderer:
         self._world = world
         if world.model is self._model:
             return
+        world.ensure_textures()  # uploaded with the context below
         self._gl.make_current()
         if self._ctx is not None:
             self._ctx.free()

@@ -137,6 +137,25 @@ class World:
     camera_sizes: dict[str, tuple[int, int]]  # name -> (width, height)
     geometry: TubeGeometry
     label_names: dict[int, str] = field(default_factory=dict)
+    _textures_written: bool = field(default=False, repr=False)
+
+    # -- drawing -----------------------------------------------------------------------
+    def ensure_textures(self) -> None:
+        """Writes the regolith images into the model's textures if they are not there yet.
+
+        A world is built with its ground textures black (making them is most of a build,
+        and physics never reads them); whatever draws it (:class:`sim.Renderer` when bound,
+        a bare ``mujoco.Renderer``) calls this first. The images are the same bytes an
+        eager build gave (their random stream is drawn at the same point of the build).
+        """
+        if self._textures_written:
+            return
+        for k, patch in enumerate(self.terrain.textures):
+            tid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_TEXTURE, f"regolith_{k}")
+            adr = int(self.model.tex_adr[tid])
+            img = patch.image
+            self.model.tex_data[adr:adr + img.size] = img.reshape(-1)
+        self._textures_written = True
 
     # -- state -------------------------------------------------------------------------
     def reset(self, keyframe: str = "stow") -> None:
@@ -599,11 +618,14 @@ def _add_mesh_geom(spec: mujoco.MjSpec, parent: mujoco.MjsBody, name: str, mesh:
                     **geom_kwargs)
 
 
-def _add_texture(spec: mujoco.MjSpec, name: str, image: np.ndarray) -> None:
-    h, w, _ = image.shape
+def _add_texture(spec: mujoco.MjSpec, name: str, image: np.ndarray | None,
+                 size_px: tuple[int, int] | None = None) -> None:
+    """An RGB texture of ``image``, or, with ``image`` None, a black one of ``size_px``
+    (height, width) whose bytes :meth:`World.ensure_textures` writes in later."""
+    h, w = image.shape[:2] if image is not None else size_px
     tex = spec.add_texture(name=name, type=mujoco.mjtTexture.mjTEXTURE_2D, width=w, height=h,
                            nchannel=3)
-    tex.data = np.ascontiguousarray(image).tobytes()
+    tex.data = np.ascontiguousarray(image).tobytes() if image is not None else bytes(h * w * 3)
 
 
 def _assemble(scenario: Scenario, params: SceneParams, terrain: Terrain, rocks: list[Rock],
@@ -615,8 +637,9 @@ def _assemble(scenario: Scenario, params: SceneParams, terrain: Terrain, rocks: 
 
     # Ground: heightfield collides (group 3, hidden); a textured mesh is drawn.
     _add_ground(spec, terrain, collision_group=3)
-    for k, patch in enumerate(terrain.textures):
-        _add_texture(spec, f"regolith_{k}", patch.image)
+    for k, patch in enumerate(terrain.textures):  # made when the world is first drawn
+        _add_texture(spec, f"regolith_{k}", patch.image if patch.is_made else None,
+                     patch.size_px)
         mat = spec.add_material(name=f"regolith_{k}", specular=0.05, shininess=0.05)
         mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = f"regolith_{k}"
     for mesh, k in terrain.meshes():

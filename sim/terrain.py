@@ -46,14 +46,35 @@ class TexturePatch:
     """A regolith image draped over an axis-aligned ground rectangle.
 
     Image row 0 lies along y0 and rows run toward +y; column 0 lies at x0
-    (MuJoCo maps texture row 0 to v = 0).
+    (MuJoCo maps texture row 0 to v = 0). ``source`` is the image, or the
+    :class:`LazyRegolith` that makes it (with ``index``, which of its images) the first
+    time :attr:`image` is read: a scene that is never drawn never pays for its textures.
     """
 
     x0: float
     y0: float
     x1: float
     y1: float
-    image: np.ndarray  # (H, W, 3) uint8
+    source: np.ndarray | LazyRegolith  # (H, W, 3) uint8, or what makes it
+    index: int = 0
+
+    @property
+    def image(self) -> np.ndarray:
+        """(H, W, 3) uint8, made on first use when the patch is lazy."""
+        if isinstance(self.source, np.ndarray):
+            return self.source
+        return self.source.images()[self.index]
+
+    @property
+    def size_px(self) -> tuple[int, int]:
+        """(height, width) of the image, known without making it."""
+        if isinstance(self.source, np.ndarray):
+            return self.source.shape[0], self.source.shape[1]
+        return self.source.size_px(self.index)
+
+    @property
+    def is_made(self) -> bool:
+        return isinstance(self.source, np.ndarray) or self.source.made
 
     def texcoords(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         return _texcoords((self.x0, self.y0, self.x1, self.y1), x, y)
@@ -233,7 +254,10 @@ def generate_terrain(p: TerrainParams, rng: np.random.Generator,
     h = level + (h - level) * w
     h -= level  # the rover's ground is z = 0
 
-    textures = regolith_textures(p, rng, ripple_seed, to_sun)
+    # The textures' own stream is drawn here, where they were made when they were made
+    # at once, so every draw and every texture byte is what it was; the images are made
+    # on first use (LazyRegolith).
+    textures = LazyRegolith(p, int(rng.integers(2**31)), ripple_seed, to_sun).patches()
     return Terrain(h.astype(float), x0, y0, x1, y1, textures)
 
 
@@ -273,9 +297,50 @@ def _crater(X: np.ndarray, Y: np.ndarray, cx: float, cy: float, radius: float) -
     return bowl + ejecta
 
 
-def regolith_textures(p: TerrainParams, rng: np.random.Generator, ripple_seed: int,
-                      to_sun: np.ndarray | None = None) -> tuple[TexturePatch, ...]:
-    """Procedural regolith images: the whole extent, then a fine patch over the workspace.
+def _patch_rects(p: TerrainParams) -> list[tuple[tuple[float, float, float, float], int]]:
+    """(rectangle, image size px) of each regolith patch: the whole extent, then the fine
+    patch over the workspace (a patch of size 0 or an empty rectangle is left out)."""
+    x0, x1 = p.x_range_m
+    y0, y1 = p.y_range_m
+    return [(rect, size) for rect, size in (((x0, y0, x1, y1), p.texture_px),
+                                            (p.detail_rect_m, p.detail_texture_px))
+            if size > 0 and rect[2] > rect[0] and rect[3] > rect[1]]
+
+
+class LazyRegolith:
+    """The regolith images of one terrain, made together the first time one is asked for
+    (:func:`regolith_images`, from the texture stream's seed) and kept."""
+
+    def __init__(self, p: TerrainParams, seed: int, ripple_seed: int,
+                 to_sun: np.ndarray | None) -> None:
+        self._args = (p, seed, ripple_seed, to_sun)
+        self._rects = _patch_rects(p)
+        self._images: tuple[np.ndarray, ...] | None = None
+
+    @property
+    def made(self) -> bool:
+        return self._images is not None
+
+    def size_px(self, index: int) -> tuple[int, int]:
+        size = self._rects[index][1]
+        return size, size
+
+    def images(self) -> tuple[np.ndarray, ...]:
+        if self._images is None:
+            p, seed, ripple_seed, to_sun = self._args
+            self._images = regolith_images(p, np.random.default_rng(seed), ripple_seed,
+                                           to_sun)
+        return self._images
+
+    def patches(self) -> tuple[TexturePatch, ...]:
+        return tuple(TexturePatch(*rect, source=self, index=k)
+                     for k, (rect, _) in enumerate(self._rects))
+
+
+def regolith_images(p: TerrainParams, tr: np.random.Generator, ripple_seed: int,
+                    to_sun: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+    """Procedural regolith images (H, W, 3) uint8 of :func:`_patch_rects`' patches: the
+    whole extent, then a fine patch over the workspace; ``tr`` is the textures' stream.
 
     Both sample the same world-space albedo fields and pebble list, so they
     agree where they meet. Albedo varies at several scales (bright dust-rich
@@ -285,7 +350,6 @@ def regolith_textures(p: TerrainParams, rng: np.random.Generator, ripple_seed: i
     """
     x0, x1 = p.x_range_m
     y0, y1 = p.y_range_m
-    tr = np.random.default_rng(rng.integers(2**31))
     F = 1024  # albedo fields over the whole extent (~1 cm per cell on 10 m)
     broad = fractal_noise((F, F), tr, base_cells=4, octaves=3) - 0.5
     lags = fractal_noise((F, F), tr, base_cells=40, octaves=3) - 0.5
@@ -295,10 +359,8 @@ def regolith_textures(p: TerrainParams, rng: np.random.Generator, ripple_seed: i
     light = light / max(np.linalg.norm(light), 1e-9)
 
     out = []
-    for rect, size in (((x0, y0, x1, y1), p.texture_px), (p.detail_rect_m, p.detail_texture_px)):
+    for rect, size in _patch_rects(p):
         rx0, ry0, rx1, ry1 = rect
-        if size <= 0 or rx1 <= rx0 or ry1 <= ry0:
-            continue
         u = rx0 + (np.arange(size, dtype=np.float32) + 0.5) * (rx1 - rx0) / size
         v = ry0 + (np.arange(size, dtype=np.float32) + 0.5) * (ry1 - ry0) / size
         map_x = np.broadcast_to(((u - x0) / (x1 - x0) * F - 0.5)[None, :], (size, size))
@@ -329,7 +391,7 @@ def regolith_textures(p: TerrainParams, rng: np.random.Generator, ripple_seed: i
             shade *= crest
         img = _regolith_rgb(t, shade)
         _draw_pebbles(img, pebbles, rect, light)
-        out.append(TexturePatch(rx0, ry0, rx1, ry1, img))
+        out.append(img)
     return tuple(out)
 
 

@@ -168,3 +168,29 @@ def test_same_seed_same_images(renderer):
     other = sim.build_scene(scenario, 6)
     renderer.bind(other)
     assert not np.array_equal(renderer.rgb("navcam_left"), images[0][0])
+
+
+def test_a_world_makes_its_ground_textures_when_first_drawn(renderer):
+    """A build leaves the regolith textures black (physics never reads them); binding a
+    renderer writes the images in, the same bytes the patches hold, and the render shows
+    them."""
+    from fetch_tasks.episode import EstimatorConfig, run_episode
+
+    world = sim.build_scene(sim.load_scenario("nominal"), 5)
+    patches = world.terrain.textures
+    assert len(patches) == 2 and not any(p.is_made for p in patches)
+
+    def texture_bytes(k: int) -> np.ndarray:
+        tid = mujoco.mj_name2id(world.model, mujoco.mjtObj.mjOBJ_TEXTURE, f"regolith_{k}")
+        adr, (h, w) = int(world.model.tex_adr[tid]), patches[k].size_px
+        return world.model.tex_data[adr:adr + h * w * 3]
+
+    assert not texture_bytes(0).any()
+    # An oracle episode on the exact ground draws nothing, so it never makes them.
+    run_episode(world.scenario, world.seed, EstimatorConfig("oracle"), world=world)
+    assert not any(p.is_made for p in patches) and not texture_bytes(1).any()
+    renderer.bind(world)
+    for k, patch in enumerate(patches):
+        assert patch.is_made and patch.image.shape == (*patch.size_px, 3)
+        np.testing.assert_array_equal(texture_bytes(k), patch.image.reshape(-1))
+    assert renderer.rgb("navcam_left").std() > 10  # the ground is not black
