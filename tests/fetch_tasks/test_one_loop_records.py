@@ -85,7 +85,7 @@ def test_the_fast_set_is_stored():
     assert FAST <= stored
 
 
-@pytest.mark.parametrize("entry", _cases())
+@pytest.mark.parametrize("entry", list(_cases()))
 def test_a_stored_record_is_played_again_unchanged(entry, shared_resources, monkeypatch):
     import sim
     from fetch_tasks.episode import EstimatorConfig, run_episode
