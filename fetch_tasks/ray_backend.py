@@ -86,23 +86,10 @@ _resources: EpisodeResources | None = None
 
 def _episode_task(run_one, close_at_exit, spec, record_dir: Path | None) -> dict:
     global _resources
-    if _resources is None:
-        _match_local_threads()
+    if _resources is None:  # its estimators set PyTorch's threads as a local worker's
         _resources = EpisodeResources()
         atexit.register(close_at_exit, _resources)
     return run_one(spec, record_dir, _resources)
-
-
-def _match_local_threads() -> None:
-    """PyTorch's thread count as a local pool worker has it, so that the networks' sums
-    come out bit for bit the same: a local worker imports torch before it sets
-    ``OMP_NUM_THREADS=1``, so torch keeps its default, one thread per CPU of the machine;
-    Ray sets ``OMP_NUM_THREADS=1`` before its workers start. (That a local worker does not
-    run torch on one thread is a known wrinkle: changing it changes the records, so it is
-    left for a round that re-measures them.)"""
-    import torch
-
-    torch.set_num_threads(os.cpu_count() or 1)
 
 
 def run_ray(specs: list, todo: list[int], done: Callable[[int, dict], None], *,

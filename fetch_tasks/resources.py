@@ -19,6 +19,7 @@ given none. Nothing here is kept at module level.
 
 from __future__ import annotations
 
+import os
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -32,6 +33,18 @@ from sim.scene import World, build_scene
 
 if TYPE_CHECKING:
     from perception.two_stage import TwoStageConfig, TwoStageEstimator
+
+
+def _networks_on_every_cpu() -> None:
+    """PyTorch on one thread per CPU in every process that plays learned episodes (this
+    one, a local pool worker, a Ray worker), so that the networks' sums, and with them the
+    records, do not depend on which process plays an episode: a pool worker sets
+    ``OMP_NUM_THREADS=1`` and Ray sets it for its workers, and a torch imported after that
+    would start on one thread. (One thread everywhere would be the better pin; it changes
+    every learned record, so it waits for a round that re-measures them.)"""
+    import torch
+
+    torch.set_num_threads(os.cpu_count() or 1)
 
 
 class EpisodeResources:
@@ -81,12 +94,14 @@ class EpisodeResources:
         return Observation({c: r.frame(c) for c in cameras}, joints)
 
     def estimator(self, config: TwoStageConfig) -> TwoStageEstimator:
-        """The two-stage estimator for ``config``, loaded at the first call for it."""
+        """The two-stage estimator for ``config``, loaded at the first call for it, with
+        PyTorch on one thread per CPU (:func:`_networks_on_every_cpu`)."""
         if config not in self._estimators:
             # local: torch loads with it, and an oracle run never asks for one
             from perception.two_stage import TwoStageEstimator
 
             self._estimators[config] = TwoStageEstimator.from_config(config)
+        _networks_on_every_cpu()  # each episode: something else may have changed it
         return self._estimators[config]
 
     def plugin(self, spec: str) -> TubeEstimator:

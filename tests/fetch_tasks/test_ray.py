@@ -36,8 +36,9 @@ def test_ray_gives_the_records_of_the_local_pool(tmp_path):
 
 @pytest.mark.renderer
 def test_ray_gives_the_learned_estimator_s_records_bit_for_bit(tmp_path):
-    """The networks' sums depend on PyTorch's thread count: a Ray worker sets a local
-    worker's (the perception log's covariances differ in the 6th digit otherwise)."""
+    """The networks' sums depend on PyTorch's thread count: every process that plays
+    learned episodes sets the same one (the perception log's covariances differ in the
+    6th digit otherwise)."""
     common = ["run", "--scenario", "multi_tube", "--episodes", "2", "--seed", "200000",
               "--workers", "2"]
     assert main([*common, "--out", str(tmp_path / "local")]) == 0
