@@ -23,13 +23,9 @@ than the margin fails.
 
 from __future__ import annotations
 
-import os
-
 import pytest
 
-import sim
 from fetch_tasks.episode import EstimatorConfig
-from fetch_tasks.runner import EpisodeSpec, run_episodes
 from sim.seeds import SLOW_TEST_SEED, TEST_SEED
 
 pytestmark = pytest.mark.renderer
@@ -43,19 +39,12 @@ SLOW = {"nominal": (100, 94), "low_sun": (50, 46), "dusty": (50, 44), "occluded"
         "multi_tube": (50, 48), "high_mast": (50, 48)}
 
 
-def _rates(plan: dict[str, tuple[int, int]], first_seed: int,
+def _rates(play, plan: dict[str, tuple[int, int]], first_seed: int,
            out_dir) -> dict[str, tuple[float, list]]:
-    """Success rate and failures per scenario of ``plan`` (name: episodes, least), all
-    played in one run of ``fetchbench run``'s runner (as many workers as cores, up to 2;
-    the outcomes do not depend on it)."""
-    specs = [EpisodeSpec(sim.load_scenario(name), first_seed + i, LEARNED)
-             for name, (n, _) in sorted(plan.items()) for i in range(n)]
-    records = run_episodes(specs, out_dir, workers=min(2, os.cpu_count() or 1),
-                           progress=False)
+    """Success rate and failures per scenario of ``plan`` (name: episodes, least)."""
     out = {}
-    for name, (n, _) in plan.items():
-        rs = [r for r in records if r["scenario"] == name]
-        assert len(rs) == n
+    for name, rs in play(LEARNED, plan, first_seed, out_dir).items():
+        n = len(rs)
         failures = [(r["seed"], r["failure"], r["detail"], r["navcam_position_error_mm"],
                      r["wrist_position_error_mm"]) for r in rs if not r["success"]]
         rate = sum(r["success"] for r in rs) / n
@@ -66,8 +55,8 @@ def _rates(plan: dict[str, tuple[int, int]], first_seed: int,
 
 
 @pytest.fixture(scope="module")
-def fast_rates(tmp_path_factory):
-    return _rates(FAST, TEST_SEED, tmp_path_factory.mktemp("learned"))
+def fast_rates(play_per_scenario, tmp_path_factory):
+    return _rates(play_per_scenario, FAST, TEST_SEED, tmp_path_factory.mktemp("learned"))
 
 
 @pytest.mark.parametrize("name", sorted(FAST))
@@ -79,7 +68,8 @@ def test_learned_pick_success(name, fast_rates):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SLOW))
-def test_learned_pick_success_slow(name, tmp_path):
+def test_learned_pick_success_slow(name, play_per_scenario, tmp_path):
     n, least = SLOW[name]
-    rate, failures = _rates({name: SLOW[name]}, SLOW_TEST_SEED, tmp_path)[name]
+    rate, failures = _rates(play_per_scenario, {name: SLOW[name]}, SLOW_TEST_SEED,
+                            tmp_path)[name]
     assert round(rate * n) >= least, failures

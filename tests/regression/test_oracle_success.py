@@ -7,13 +7,9 @@ versions run with ``-m slow``.
 
 from __future__ import annotations
 
-import os
-
 import pytest
 
-import sim
 from fetch_tasks.episode import EstimatorConfig
-from fetch_tasks.runner import EpisodeSpec, run_episodes
 from sim.seeds import SLOW_TEST_SEED, TEST_SEED
 
 OTHERS = ("low_sun", "dusty", "occluded", "multi_tube", "high_mast", "mars_yard")
@@ -22,27 +18,17 @@ SLOW = {"nominal": (100, 0.95)} | {s: (50, 0.85) for s in OTHERS}
 ORACLE = EstimatorConfig("oracle")
 
 
-def _rates(plan: dict[str, tuple[int, float]], first_seed: int,
+def _rates(play, plan: dict[str, tuple[int, float]], first_seed: int,
            out_dir) -> dict[str, tuple[float, list]]:
-    """Success rate and failures per scenario of ``plan`` (name: episodes, threshold),
-    all played in one run of ``fetchbench run``'s runner (as many workers as cores, up
-    to 2; the outcomes do not depend on it)."""
-    specs = [EpisodeSpec(sim.load_scenario(name), first_seed + i, ORACLE)
-             for name, (n, _) in sorted(plan.items()) for i in range(n)]
-    records = run_episodes(specs, out_dir, workers=min(2, os.cpu_count() or 1),
-                           progress=False)
-    out = {}
-    for name, (n, _) in plan.items():
-        rs = [r for r in records if r["scenario"] == name]
-        assert len(rs) == n
-        out[name] = (sum(r["success"] for r in rs) / n,
-                     [(r["seed"], r["failure"], r["detail"]) for r in rs if not r["success"]])
-    return out
+    """Success rate and failures per scenario of ``plan`` (name: episodes, threshold)."""
+    return {name: (sum(r["success"] for r in rs) / len(rs),
+                   [(r["seed"], r["failure"], r["detail"]) for r in rs if not r["success"]])
+            for name, rs in play(ORACLE, plan, first_seed, out_dir).items()}
 
 
 @pytest.fixture(scope="module")
-def fast_rates(tmp_path_factory):
-    return _rates(FAST, TEST_SEED, tmp_path_factory.mktemp("oracle"))
+def fast_rates(play_per_scenario, tmp_path_factory):
+    return _rates(play_per_scenario, FAST, TEST_SEED, tmp_path_factory.mktemp("oracle"))
 
 
 @pytest.mark.parametrize("name", sorted(FAST))
@@ -53,7 +39,8 @@ def test_oracle_pick_success(name, fast_rates):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SLOW))
-def test_oracle_pick_success_slow(name, tmp_path):
+def test_oracle_pick_success_slow(name, play_per_scenario, tmp_path):
     n, threshold = SLOW[name]
-    rate, failures = _rates({name: SLOW[name]}, SLOW_TEST_SEED, tmp_path)[name]
+    rate, failures = _rates(play_per_scenario, {name: SLOW[name]}, SLOW_TEST_SEED,
+                            tmp_path)[name]
     assert rate >= threshold, failures
