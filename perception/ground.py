@@ -491,6 +491,9 @@ class RangeView:
 
     camera: CameraModel
     depth_m: np.ndarray
+    blind: np.ndarray | None = None
+    """(H, W) bool: where the camera sees the rover's own body. What lies behind it the
+    camera cannot tell; it is taken as the ground around, as out of the image is."""
 
 
 SHADOW_TOP_M = 0.30
@@ -505,7 +508,8 @@ def _ray_bound(view: RangeView, x: np.ndarray, y: np.ndarray, z0: np.ndarray) ->
     passed over it). A cell seen through nowhere because something in the scene stands
     in front of it gets ``z0 +`` :data:`SHADOW_TOP_M`; one out of the image, or behind a
     stretch the matcher could not match, gets ``z0`` (the ground around: the map cannot
-    tell, and the arm works inside the NavCams' view)."""
+    tell, and the arm works inside the NavCams' view); so does one behind the rover's
+    own body (``view.blind``) down to where something else hides it."""
     levels = np.arange(0.0, SHADOW_TOP_M + 1e-9, 0.01)
     cam = view.camera
     T = cam.T_cam_world
@@ -521,13 +525,25 @@ def _ray_bound(view: RangeView, x: np.ndarray, y: np.ndarray, z0: np.ndarray) ->
     measured = np.full(zc.shape, np.nan)
     measured[inside] = view.depth_m[v[inside], u[inside]]
     free = measured > zc + FREE_MARGIN_M  # NaN compares False: not known to be free
-    # Free from the top down to the first level that is not.
-    free_above = np.flip(np.cumprod(np.flip(free, axis=1), axis=1), axis=1).astype(bool)
+    # A level is blocked when the ray through it ended at or before it; it is unknown
+    # when nothing was measured there (unmatched, out of the image) or the rover's own
+    # body hides it (``view.blind``). Unknown levels neither free nor block: a speck the
+    # matcher left empty, or the rover's deck in front of the ground beside it, made
+    # false obstacles up to 30 cm high on the arm's way out of its stow.
+    blocked = np.isfinite(measured) & ~free
+    if view.blind is not None:
+        blind = np.zeros(zc.shape, bool)
+        blind[inside] = view.blind[v[inside], u[inside]]
+        blocked &= ~blind
+    # From the top down to the first blocked level; it bounds the cell where a ray
+    # passed over it (a known-free level on the way).
+    open_above = np.flip(np.cumprod(np.flip(~blocked, axis=1), axis=1), axis=1).astype(bool)
+    passed = (open_above & free).any(axis=1)
     # Seen through nowhere: hidden by something in the scene (a tall rock) counts as
     # high; out of the image, or behind the rover's own body (the ground it stands
     # on), as the ground around.
     hidden = (measured[:, 0] < zc[:, 0] - FREE_MARGIN_M)
-    lowest = np.where(free_above.any(axis=1), np.argmax(free_above, axis=1),
+    lowest = np.where(passed, np.argmax(open_above, axis=1),
                       np.where(hidden, len(levels) - 1, 0))
     return z0 + levels[lowest]
 
@@ -655,16 +671,44 @@ def perceive_ground(left: Frame, right: Frame, tubes: list[TubeFootprint] = (), 
         v, u = np.nonzero(np.isfinite(disp))
         ur = np.round(u - disp[v, u]).astype(int)
         on_rover = right_self[v, np.clip(ur, 0, right.camera.width - 1)]
-        disp[v[on_rover], u[on_rover]] = np.nan
+        exclude[v[on_rover], u[on_rover]] = True
     b = baseline_m(left.camera, right.camera)
     with np.errstate(divide="ignore", invalid="ignore"):
         depth = (left.camera.K[0, 0] * b / disp).astype(np.float32)
+    if rover:
+        # A pixel measured on the rover's body (grown for the matcher's fattening) is the
+        # rover: it hides what lies behind it as the boxes' own pixels do.
+        exclude |= _on_boxes(left.camera, depth, list(rover), ON_SELF_M)
     if exclude is not None:
         # Rays that end on the rover's own body see nothing beyond it (and so free none).
         depth[exclude] = np.nan
     emap = elevation_map(stereo_points(left, right, disp, exclude=exclude), bounds=bounds,
-                         tubes=list(tubes), view=RangeView(left.camera, depth))
+                         tubes=list(tubes), view=RangeView(left.camera, depth, exclude))
     return emap.on_ground(_under_boxes(emap, list(rover)), rover_plane)
+
+
+ON_SELF_M = 0.03
+"""A pixel whose measured point lies this close to one of the rover's own boxes (in
+each box's frame, per axis) is on the rover."""
+
+
+def _on_boxes(camera: CameraModel, depth: np.ndarray, boxes: list[SelfBox], grow_m: float
+              ) -> np.ndarray:
+    """(H, W) bool: pixels whose measured point (``depth`` along the optical axis, NaN
+    where nothing was matched) lies inside one of ``boxes`` grown by ``grow_m``."""
+    v, u = np.nonzero(np.isfinite(depth))
+    z = depth[v, u].astype(float)
+    K = camera.K
+    p_cam = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=1)
+    R, t = camera.T_world_cam[:3, :3], camera.T_world_cam[:3, 3]
+    p = p_cam @ R.T + t
+    inside = np.zeros(len(p), bool)
+    for b in boxes:
+        local = (p - b.centre_world) @ np.asarray(b.R_world_box)
+        inside |= (np.abs(local) <= np.asarray(b.half_m) + grow_m).all(axis=1)
+    out = np.zeros(depth.shape, bool)
+    out[v[inside], u[inside]] = True
+    return out
 
 
 ROVER_FOOT_M = 0.10

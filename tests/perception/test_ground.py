@@ -12,6 +12,7 @@ from perception.ground import (
     SelfBox,
     StereoPoints,
     TubeFootprint,
+    _on_boxes,
     _ray_bound,
     baseline_m,
     elevation_map,
@@ -85,10 +86,11 @@ def test_a_tube_footprint_is_cut_out_and_refilled_from_the_ground():
         assert m.excluded.any() and not m.obstacle.any()
 
 
-def test_unseen_cells_are_bounded_by_the_rays_that_passed_over_them():
-    # A camera 1 m up looking along +x, tilted down; the ground is z = 0 with a thin
-    # 10 cm tall wall across x = 1.0. The ray grazing its top, from (0, 1) over (1.0, 0.1),
-    # is 5.5 cm up at x = 1.05, 8.2 cm at 1.02, and meets the ground at 1.111.
+def _wall_view() -> tuple[RangeView, np.ndarray]:
+    """A camera 1 m up looking along +x, tilted down; the ground is z = 0 with a thin
+    10 cm tall wall across x = 1.0. The ray grazing its top, from (0, 1) over (1.0, 0.1),
+    is 5.5 cm up at x = 1.05, 8.2 cm at 1.02, and meets the ground at 1.111. Returns the
+    view and the (H, W) pixels on the wall."""
     tilt = np.radians(35)
     R = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float)
     Rx = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
@@ -99,14 +101,44 @@ def test_unseen_cells_are_bounded_by_the_rays_that_passed_over_them():
                      np.ones_like(u, float)], -1) @ cam.T_world_cam[:3, :3].T
     t_ground = -1.0 / rays[..., 2]
     t_wall = (1.0 - 0.0) / rays[..., 0]
-    hits_wall = (1.0 + rays[..., 2] * t_wall) <= 0.1
-    t = np.where(hits_wall & (t_wall > 0), t_wall, t_ground)  # depth along z_cam = t
-    view = RangeView(cam, t.astype(np.float32))
+    z_wall = 1.0 + rays[..., 2] * t_wall
+    hits_wall = (z_wall >= 0.0) & (z_wall <= 0.1)
+    on_wall = hits_wall & (t_wall > 0)
+    t = np.where(on_wall, t_wall, t_ground)  # depth along z_cam = t
+    return RangeView(cam, t.astype(np.float32)), on_wall
+
+
+def test_unseen_cells_are_bounded_by_the_rays_that_passed_over_them():
+    view, _ = _wall_view()
     x = np.array([1.05, 1.02, 1.30])
     bound = _ray_bound(view, x, np.zeros(3), np.zeros(3))
     assert bound[0] == pytest.approx(0.055, abs=0.012)  # in the shadow: under the ray
     assert bound[1] == pytest.approx(0.082, abs=0.012)
     assert bound[2] == pytest.approx(0.0, abs=0.011)  # seen ground: nothing above it
+
+
+def test_cells_the_rovers_own_body_hides_take_the_ground_around():
+    # The same wall, but it is the rover's own body (the camera sees it in its self
+    # mask): what lies behind it is not known, so it is no obstacle. The rays that pass
+    # over the rover's deck made a ramp of false obstacles beside it.
+    view, on_wall = _wall_view()
+    view = RangeView(view.camera, np.where(on_wall, np.nan, view.depth_m).astype(np.float32),
+                     blind=on_wall)
+    x = np.array([1.05, 1.02, 1.30])
+    assert _ray_bound(view, x, np.zeros(3), np.zeros(3)) == pytest.approx(0.0, abs=0.011)
+
+
+def test_points_measured_on_the_rovers_boxes_are_the_rover():
+    view, on_wall = _wall_view()
+    # The wall as a box of the rover's, 2 cm thick, 4 m wide: its measured pixels are on
+    # it; the ground's are not, but for the 1 cm strip at its foot inside the box and,
+    # grown, a few centimetres more.
+    wall = SelfBox(np.array([1.0, 0.0, 0.05]), np.eye(3), np.array([0.01, 2.0, 0.05]))
+    on = _on_boxes(view.camera, view.depth_m, [wall], 0.0)
+    assert on[on_wall].mean() > 0.99
+    assert on[~on_wall].mean() < 0.01
+    grown = _on_boxes(view.camera, view.depth_m, [wall], 0.03)
+    assert on[~on_wall].mean() < grown[~on_wall].mean() < 0.05
 
 
 def _cam(name: str, T_world_cam: np.ndarray) -> CameraModel:
