@@ -374,8 +374,9 @@ class TwoStageEstimator:
         keypoints do (a median 0.7 mm and 0.2 deg against 1.2 mm and 1 deg on development
         seeds); the PnP pose of the same detection gives the position along the axis,
         the height and the tilt. A detection whose PnP refused gets the mask's estimate
-        alone (source ``<camera>_mask``), at ``prior``'s height. Estimates of the NavCam
-        pair, if the observation holds it, are :meth:`estimate`'s."""
+        alone (source ``<camera>_mask``), at ``prior``'s height; so does one whose PnP
+        centre lies more than :data:`PRIOR_HEIGHT_GAP_M` above or below ``prior``'s.
+        Estimates of the NavCam pair, if the observation holds it, are :meth:`estimate`'s."""
         out = []
         pnp_of: dict[int, TubeEstimate] = {}
         for e in self.estimate(observation):
@@ -390,6 +391,9 @@ class TwoStageEstimator:
             cam = observation.camera(name)
             for v in results:
                 pnp = pnp_of.get(id(v))
+                if pnp is not None and abs(float(pnp.centre_world[2] - prior.centre_world[2])) \
+                        > PRIOR_HEIGHT_GAP_M:
+                    pnp = None  # a scale error (a dusty tube's keypoints): the mask alone
                 line = None
                 if v.mask_uv is not None and len(v.mask_uv) >= MIN_MASK_POINTS:
                     line = line_estimate(v, cam, prior, pnp)
@@ -544,6 +548,10 @@ MASK_ALONG_SIGMA_M = 0.015
 """A mask centroid's precision along the tube (a buried or hidden end shifts it)."""
 NO_PNP_TILT_SIGMA_DEG = 8.0
 NO_PNP_DEPTH_SIGMA_M = 0.03
+PRIOR_HEIGHT_GAP_M = 0.15
+"""A top-down view's PnP centre this far above or below the prior's (the NavCam
+estimate's, off by at most about 12 cm on an occluded tube on development seeds) has
+the keypoints' scale wrong: a dusty tube's PnP once put it 29 cm under the ground."""
 
 
 def line_estimate(view: ViewResult, camera: CameraModel, prior: TubeEstimate,

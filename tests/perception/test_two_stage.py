@@ -6,9 +6,12 @@ import numpy as np
 import pytest
 
 from perception.detector.boxes import Detection
-from perception.estimate import Observation
+from perception.estimate import Observation, TubeEstimate
 from perception.two_stage import TwoStageConfig, TwoStageEstimator, ViewResult
-from sim.transforms import axis_angle_deg
+from perception.uncertainty import Calibration
+from sim.camera import CameraModel, intrinsics_from_fovy, project_cam
+from sim.render import Frame
+from sim.transforms import axis_angle_deg, invert_T, make_T
 
 
 def _view(camera: str, box) -> ViewResult:
@@ -169,3 +172,40 @@ def test_estimates_far_from_their_anchor_are_moved_onto_it():
     est = _anchor_estimate(anchor, "navcam_left", cam, _view("navcam_left", (0, 0, 9, 9)))
     assert est.source == "navcam_left_anchor" and est.confidence == pytest.approx(0.045)
     assert source_rank(est.source) == source_rank("navcam_left") > source_rank("navcam_stereo")
+
+
+def test_a_wrist_pnp_far_above_or_below_the_prior_gives_way_to_the_mask():
+    # Development seed dusty 100053: the wrist PnP put the tube 29 cm under the ground
+    # (its keypoints' scale wrong), and the mask line took that height, so the estimate
+    # fell outside the look's reach. Such a PnP is refused; the mask alone, at the prior's
+    # height, remains.
+
+    K = intrinsics_from_fovy(58, 640, 480)
+    R = np.array([[0, -1, 0], [-1, 0, 0], [0, 0, -1.0]])  # straight down
+    T_world_cam = make_T(R, np.array([1.3, 0.1, 0.37]))
+    cam = CameraModel("wrist", K, T_world_cam, 640, 480)
+    centre, axis = np.array([1.32, 0.09, 0.02]), np.array([1.0, 0.0, 0.0])
+    s = np.linspace(-0.07, 0.07, 60)[:, None]
+    pts = [centre + s * axis + o * np.array([0, 1.0, 0]) for o in (-0.005, 0, 0.005)]
+    uv = project_cam(K, (invert_T(T_world_cam) @ np.c_[np.vstack(pts), np.ones(180)].T).T[:, :3])
+    view = ViewResult("wrist", Detection(np.r_[uv.min(0), uv.max(0)], 0.9), np.zeros((7, 2)),
+                      np.ones(7), None, 0.5, mask_uv=uv)
+    prior = TubeEstimate(np.array([1.33, 0.10, 0.025]), axis, 0.5, "navcam_stereo", {},
+                         np.eye(3) * 1e-4, np.eye(3) * 1e-3)
+
+    def estimator_with_pnp_at(z):
+        est = object.__new__(TwoStageEstimator)
+        pnp = TubeEstimate(np.array([1.32, 0.09, z]), axis, 0.5, "wrist", {"views": [view]},
+                           np.eye(3) * 1e-6, np.eye(3) * 1e-4)
+        est.estimate = lambda observation: [pnp]
+        est.last_views = {"wrist": [view]}
+        est.calibration = Calibration()
+        return est
+
+    obs = Observation({"wrist": Frame(cam, np.zeros((480, 640, 3), np.uint8))})
+    (kept,) = estimator_with_pnp_at(0.03).estimate_near(obs, prior)
+    assert kept.source == "wrist" and kept.centre_world[2] == pytest.approx(0.03)
+    (refused,) = estimator_with_pnp_at(-0.26).estimate_near(obs, prior)
+    assert refused.source == "wrist_mask"
+    assert refused.centre_world[2] == pytest.approx(0.025)
+    assert np.linalg.norm(refused.centre_world[:2] - centre[:2]) < 0.005
