@@ -31,28 +31,36 @@ import numpy as np
 from fetch_tasks.oracle import OracleEstimator, OracleNoise
 from perception.estimate import Observation, TubeEstimate, TubeEstimator, estimate_near, wrist_looks
 from perception.two_stage import TwoStageConfig, TwoStageEstimator
-from perception.uncertainty import agree, fuse
+from perception.uncertainty import CHI2_3_AGREE, agree, fuse, mahalanobis2
 from sim.camera import CameraModel
 from sim.render import Frame
 from sim.scene import World
 
 NAVCAMS = ("navcam_left", "navcam_right")
 WRIST_MATCH_RADIUS_M = 0.12
+WRIST_SEARCH_RADIUS_M = 0.25
+"""With no wrist estimate within :data:`WRIST_MATCH_RADIUS_M` of the NavCam estimate, the
+look takes one within this radius (an occluded tube's NavCam estimate can be 10-20 cm
+off while the wrist sees the tube; tubes lie at least 18 cm apart in the shipped
+scenarios, so it may be a neighbour, which is a tube to fetch too)."""
 WORKSPACE_CENTRE_XY = np.array([1.35, 0.0])
 
 
 def wrist_estimate(estimator: TubeEstimator, obs: Observation, near: TubeEstimate
                    ) -> tuple[TubeEstimate | None, list[TubeEstimate]]:
     """The wrist frame's estimate of the tube ``near`` points at (within
-    :data:`WRIST_MATCH_RADIUS_M`), and all the candidates.
+    :data:`WRIST_MATCH_RADIUS_M`, else :data:`WRIST_SEARCH_RADIUS_M`), and all the
+    candidates.
 
     Of the candidates (PnP poses, and mask poses on the plane at ``near``'s height), the
     most certain one that agrees with ``near`` within their uncertainty
     (:func:`perception.uncertainty.agree`); when none agrees, the nearest PnP pose (else
     the nearest mask pose), for :func:`settle` to weigh.
     """
-    ests = [e for e in estimate_near(estimator, obs, near)
-            if np.linalg.norm(e.centre_world - near.centre_world) <= WRIST_MATCH_RADIUS_M]
+    found = estimate_near(estimator, obs, near)
+    dist = [float(np.linalg.norm(e.centre_world - near.centre_world)) for e in found]
+    ests = [e for e, d in zip(found, dist, strict=True) if d <= WRIST_MATCH_RADIUS_M] or \
+        [e for e, d in zip(found, dist, strict=True) if d <= WRIST_SEARCH_RADIUS_M]
     agreeing = [e for e in ests if agree(e, near)]
     if agreeing:
         return min(agreeing, key=_spread), ests
@@ -100,7 +108,7 @@ def settle(navcam_est: TubeEstimate, looks: list[TubeEstimate | None], *,
       estimate, asks for another look from another viewpoint: over the wrist estimate,
       or 4 cm nearer the rover when there was none.
     - After the last look, when no wrist estimate agrees with the NavCam one: two wrist
-      estimates that agree with each other outvote the NavCam (fused); otherwise a
+      estimates whose centres agree outvote the NavCam (fused); otherwise a
       confident NavCam estimate (:data:`CONFIDENT_NAVCAM_SIGMA_M`) stands, else the most
       certain wrist estimate; with none at all, the NavCam estimate.
     """
@@ -111,7 +119,9 @@ def settle(navcam_est: TubeEstimate, looks: list[TubeEstimate | None], *,
                        wrist=agreeing[-1])
     if not final:
         return Settled(None, found[-1] if found else shifted(navcam_est, -0.04))
-    if len(found) >= 2 and agree(found[0], found[1]):
+    if len(found) >= 2 and mahalanobis2(found[0], found[1]) <= CHI2_3_AGREE:
+        # Two looks at one place outvote the NavCam; their axes are fused by their
+        # spreads (a tilt the PnP got wrong in one look need not agree).
         return Settled(fuse(found[:2], "fused_" + found[-1].source), wrist=found[-1])
     sigma = navcam_est.sigma_centre_m
     if not found or (sigma is not None and float(sigma.max()) <= CONFIDENT_NAVCAM_SIGMA_M):
