@@ -18,6 +18,13 @@ played again, on the same seeds and configurations, with::
 
     python tests/fetch_tasks/test_one_loop_records.py --replay oracle > new.jsonl
 
+A change of the loop or of the perceived map is played again the same way with a label
+no record starts with (``--replay none``), so that the oracle's records are checked too.
+On 2026-12-23 (the map's rover blind spot, the wider wrist search, centre-only
+agreement of two looks) that changed 5 of the 109: learned occluded 210001 on both
+grounds (grasped 31.7 -> 2.0 and 6.0 mm), learned dusty 210002 (41.2 -> 36.9 mm) and
+learned occluded 1003 on both grounds (still failed); the oracle's were unchanged.
+
 The default run replays a few (3 learned, 6 oracle); ``-m slow`` replays all.
 """
 
