@@ -5,14 +5,17 @@ run, 250,000+ for the ``slow`` one; never used for training (0-99,999), tuning
 (development seeds 100,000+) or the reported figures (1,000,000+). An episode is
 deterministic for its seed, so the thresholds sit a little under what the pipeline
 reached on exactly these seeds (measured 2026-12-18, planning on the perceived ground,
-the learned estimator's default since then): any regression that loses more episodes
-than the margin fails.
+the learned estimator's default since then; the fast set again on 2026-12-23, after the
+map's rover blind spot and the wider wrist search): any regression that loses more
+episodes than the margin fails.
 
-- fast (default run): nominal 12/12, low_sun 6/6, dusty 4/6 (a tube knocked 2.5 cm
-  away by a grasp 52 mm off, and one not detected), occluded 6/6, multi_tube 6/6,
-  high_mast 5/6 (a descent the perceived map refused after the look); one episode of
-  margin (low_sun two).
-- ``slow`` (100 nominal and 50 per other scenario): nominal 97/100 (2 descents refused
+- fast (default run), 2026-12-23: nominal 12/12, low_sun 6/6, dusty 5/6 (one not
+  detected; a tube knocked 2.5 cm away by a grasp 52 mm off is now picked), occluded
+  6/6, multi_tube 6/6, high_mast 5/6 (a descent the perceived map refused after the
+  look); one episode of margin (low_sun two).
+- ``slow`` (100 nominal and 50 per other scenario; measured 2026-12-18, not again
+  since: the changes of 2026-12-23 lost no development or fast-set episode, so these
+  floors stand): nominal 97/100 (2 descents refused
   by the perceived map, pads 2 mm under its surface, and 1 missed), low_sun 48/50
   (2 missed), dusty 46/50 (3 not detected, 1 slipped), occluded 43/50 (most of the 7
   refused by the perceived map after the looks), multi_tube 50/50, high_mast 50/50; a
@@ -32,7 +35,7 @@ pytestmark = pytest.mark.renderer
 
 LEARNED = EstimatorConfig("learned")
 # name: (episodes, minimum successes)
-FAST = {"nominal": (12, 11), "low_sun": (6, 4), "dusty": (6, 3), "occluded": (6, 5),
+FAST = {"nominal": (12, 11), "low_sun": (6, 4), "dusty": (6, 4), "occluded": (6, 5),
         "multi_tube": (6, 5), "high_mast": (6, 4)}
 # name: (episodes, minimum successes)
 SLOW = {"nominal": (100, 94), "low_sun": (50, 46), "dusty": (50, 44), "occluded": (50, 41),
