@@ -7,18 +7,27 @@ within the arm's reach (1.0-1.7 m from the shoulder) that the NavCams saw and th
 no rock, the error of the map's ground to ``world.terrain`` (scored here, outside the
 planner). Prints the median and p90 per scenario and by distance band, and the share
 of the reach the cameras saw.
+
+Then the map's surface (what the arm is checked against) against the true surface (the
+terrain, and each rock's hull at its top's height: an upper bound, so "missed" counts
+are high), tubes left out (15 cm around each): the cells more than 20 and 50 mm too
+high (false obstacles) and more than 20 mm too low (obstacles missed), within 40 cm of
+the rover's footprint and within 1.8 m of the shoulder, summed over the scenes.
 """
 
 from __future__ import annotations
 
 import argparse
 
+import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 import sim
 from fetch_tasks.closed_loop import NAVCAMS
 from fetch_tasks.ground import perceived_ground
 from fetch_tasks.resources import EpisodeResources
+from sim.scene import ROVER_FOOTPRINT_M
 
 DEFAULT = "nominal,low_sun,dusty,occluded,multi_tube,high_mast"
 BANDS = ((1.0, 1.2), (1.2, 1.45), (1.45, 1.7))
@@ -33,6 +42,7 @@ def main() -> None:
     resources = EpisodeResources()
     rows = []
     all_err, all_view, all_band = [], [], {b: [] for b in BANDS}
+    surface_counts = np.zeros(6, int)
     for name in a.scenarios.split(","):
         errs, seen_frac, view_errs = [], [], []
         for seed in range(a.seed, a.seed + a.n):
@@ -53,6 +63,7 @@ def main() -> None:
                        & (uv[:, 1] < cam.height)).reshape(X.shape)
             view_errs.append(e[reach & in_view])
             seen_frac.append(seen.sum() / reach.sum())
+            surface_counts += _surface_counts(world, m)
             for lo, hi in BANDS:
                 all_band[(lo, hi)].append(e[seen & (dist >= lo) & (dist < hi)])
         e = np.concatenate(errs)
@@ -75,6 +86,40 @@ def main() -> None:
     for (lo, hi), es in all_band.items():
         b = np.concatenate(es)
         print(f"| {lo:.2f}-{hi:.2f} m | {np.median(b):.2f} | {np.percentile(b, 90):.2f} |")
+    near, reach = surface_counts[:3], surface_counts[3:]
+    print("\n| cells (all scenes) | > 20 mm too high | > 50 mm too high | > 20 mm too low |\n"
+          "|---|---:|---:|---:|\n"
+          f"| within 40 cm of the rover's footprint | {near[0]} | {near[1]} | {near[2]} |\n"
+          f"| within 1.8 m of the shoulder | {reach[0]} | {reach[1]} | {reach[2]} |")
+
+
+def _true_surface(world, X: np.ndarray, Y: np.ndarray, m) -> np.ndarray:
+    """The terrain, raised to each rock's top over its hull (seen from above)."""
+    z = world.terrain.height_at(X, Y).copy()
+    for r in world.rocks:
+        q = r.quat  # MuJoCo order: w, x, y, z
+        V = r.vertices @ Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix().T + r.pos
+        hull = cv2.convexHull(((V[:, :2] - [m.x0, m.y0]) / m.cell_m).astype(np.float32))
+        mask = np.zeros(X.shape, np.uint8)
+        cv2.fillConvexPoly(mask, np.round(hull).astype(np.int32), 1)
+        z = np.where(mask.astype(bool), np.maximum(z, V[:, 2].max()), z)
+    return z
+
+
+def _surface_counts(world, m) -> np.ndarray:
+    """Cells too high by 20 / 50 mm and too low by 20 mm, near the rover then in reach."""
+    X, Y = m.cell_centres()
+    e = (m.surface - _true_surface(world, X, Y, m)) * 1000
+    away = np.ones(X.shape, bool)
+    for t in world.tubes:
+        p = world.data.body(t.name).xpos
+        away &= np.hypot(X - p[0], Y - p[1]) > 0.15
+    _, _, x1, y1 = ROVER_FOOTPRINT_M
+    shoulder = world.data.body("shoulder").xpos[:2]
+    near = (X < x1 + 0.4) & (np.abs(Y) < y1 + 0.4) & away
+    reach = (np.hypot(X - shoulder[0], Y - shoulder[1]) < 1.8) & away
+    return np.array([np.sum(r & c) for r in (near, reach)
+                     for c in (e > 20, e > 50, e < -20)])
 
 
 if __name__ == "__main__":
