@@ -39,6 +39,7 @@ from scipy import ndimage
 
 from sim.camera import CameraModel
 from sim.render import Frame
+from sim.transforms import transform_points
 
 CELL_M = 0.01
 """Edge of one elevation cell."""
@@ -187,9 +188,7 @@ def stereo_points(left: Frame, right: Frame, disp: np.ndarray | None = None, *,
         valid &= ~exclude
     v, u = np.nonzero(valid)
     d = disp[v, u].astype(float)
-    K = cam.K
-    z = K[0, 0] * b / d
-    p_cam = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=1)
+    p_cam = _back_project(cam, u, v, cam.K[0, 0] * b / d)
     rng = np.linalg.norm(p_cam, axis=1)
     keep = rng <= max_range_m
     p_cam, rng, d = p_cam[keep], rng[keep], d[keep]
@@ -199,6 +198,13 @@ def stereo_points(left: Frame, right: Frame, disp: np.ndarray | None = None, *,
     sigma_ray = rng / d * DISPARITY_SIGMA_PX
     ray_z = np.abs(p_world[:, 2] - t[2]) / np.maximum(rng, 1e-9)
     return StereoPoints(p_world, rng, sigma_ray * ray_z)
+
+
+def _back_project(camera: CameraModel, u: np.ndarray, v: np.ndarray, z: np.ndarray
+                  ) -> np.ndarray:
+    """(N, 3) camera-frame points of pixels (u, v) at depths ``z`` along the optical axis."""
+    K = camera.K
+    return np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=1)
 
 
 WRIST_RANGE_M = (0.22, 0.9)
@@ -491,9 +497,6 @@ class RangeView:
 
     camera: CameraModel
     depth_m: np.ndarray
-    blind: np.ndarray | None = None
-    """(H, W) bool: where the camera sees the rover's own body. What lies behind it the
-    camera cannot tell; it is taken as the ground around, as out of the image is."""
 
 
 SHADOW_TOP_M = 0.30
@@ -509,7 +512,8 @@ def _ray_bound(view: RangeView, x: np.ndarray, y: np.ndarray, z0: np.ndarray) ->
     in front of it gets ``z0 +`` :data:`SHADOW_TOP_M`; one out of the image, or behind a
     stretch the matcher could not match, gets ``z0`` (the ground around: the map cannot
     tell, and the arm works inside the NavCams' view); so does one behind the rover's
-    own body (``view.blind``) down to where something else hides it."""
+    own body (whose pixels :func:`perceive_ground` leaves unmeasured) down to where
+    something else hides it."""
     levels = np.arange(0.0, SHADOW_TOP_M + 1e-9, 0.01)
     cam = view.camera
     T = cam.T_cam_world
@@ -526,15 +530,11 @@ def _ray_bound(view: RangeView, x: np.ndarray, y: np.ndarray, z0: np.ndarray) ->
     measured[inside] = view.depth_m[v[inside], u[inside]]
     free = measured > zc + FREE_MARGIN_M  # NaN compares False: not known to be free
     # A level is blocked when the ray through it ended at or before it; it is unknown
-    # when nothing was measured there (unmatched, out of the image) or the rover's own
-    # body hides it (``view.blind``). Unknown levels neither free nor block: a speck the
-    # matcher left empty, or the rover's deck in front of the ground beside it, made
-    # false obstacles up to 30 cm high on the arm's way out of its stow.
+    # when nothing was measured there (unmatched, out of the image, or the rover's own
+    # body). Unknown levels neither free nor block: a speck the matcher left empty, or
+    # the rover's deck in front of the ground beside it, made false obstacles up to
+    # 30 cm high on the arm's way out of its stow.
     blocked = np.isfinite(measured) & ~free
-    if view.blind is not None:
-        blind = np.zeros(zc.shape, bool)
-        blind[inside] = view.blind[v[inside], u[inside]]
-        blocked &= ~blind
     # From the top down to the first blocked level; it bounds the cell where a ray
     # passed over it (a known-free level on the way).
     open_above = np.flip(np.cumprod(np.flip(~blocked, axis=1), axis=1), axis=1).astype(bool)
@@ -680,10 +680,10 @@ def perceive_ground(left: Frame, right: Frame, tubes: list[TubeFootprint] = (), 
         # rover: it hides what lies behind it as the boxes' own pixels do.
         exclude |= _on_boxes(left.camera, depth, list(rover), ON_SELF_M)
     if exclude is not None:
-        # Rays that end on the rover's own body see nothing beyond it (and so free none).
+        # Rays that end on the rover's own body tell nothing of what lies beyond it.
         depth[exclude] = np.nan
     emap = elevation_map(stereo_points(left, right, disp, exclude=exclude), bounds=bounds,
-                         tubes=list(tubes), view=RangeView(left.camera, depth, exclude))
+                         tubes=list(tubes), view=RangeView(left.camera, depth))
     return emap.on_ground(_under_boxes(emap, list(rover)), rover_plane)
 
 
@@ -697,11 +697,8 @@ def _on_boxes(camera: CameraModel, depth: np.ndarray, boxes: list[SelfBox], grow
     """(H, W) bool: pixels whose measured point (``depth`` along the optical axis, NaN
     where nothing was matched) lies inside one of ``boxes`` grown by ``grow_m``."""
     v, u = np.nonzero(np.isfinite(depth))
-    z = depth[v, u].astype(float)
-    K = camera.K
-    p_cam = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=1)
-    R, t = camera.T_world_cam[:3, :3], camera.T_world_cam[:3, 3]
-    p = p_cam @ R.T + t
+    p = transform_points(camera.T_world_cam, _back_project(camera, u, v,
+                                                           depth[v, u].astype(float)))
     inside = np.zeros(len(p), bool)
     for b in boxes:
         local = (p - b.centre_world) @ np.asarray(b.R_world_box)

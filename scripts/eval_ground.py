@@ -21,13 +21,13 @@ import argparse
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 import sim
 from fetch_tasks.closed_loop import NAVCAMS
 from fetch_tasks.ground import perceived_ground
 from fetch_tasks.resources import EpisodeResources
 from sim.scene import ROVER_FOOTPRINT_M
+from sim.transforms import make_T, quat_to_mat, transform_points
 
 DEFAULT = "nominal,low_sun,dusty,occluded,multi_tube,high_mast"
 BANDS = ((1.0, 1.2), (1.2, 1.45), (1.45, 1.7))
@@ -97,8 +97,7 @@ def _true_surface(world, X: np.ndarray, Y: np.ndarray, m) -> np.ndarray:
     """The terrain, raised to each rock's top over its hull (seen from above)."""
     z = world.terrain.height_at(X, Y).copy()
     for r in world.rocks:
-        q = r.quat  # MuJoCo order: w, x, y, z
-        V = r.vertices @ Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix().T + r.pos
+        V = transform_points(make_T(quat_to_mat(r.quat), r.pos), r.vertices)
         hull = cv2.convexHull(((V[:, :2] - [m.x0, m.y0]) / m.cell_m).astype(np.float32))
         mask = np.zeros(X.shape, np.uint8)
         cv2.fillConvexPoly(mask, np.round(hull).astype(np.int32), 1)

@@ -118,12 +118,11 @@ def test_unseen_cells_are_bounded_by_the_rays_that_passed_over_them():
 
 
 def test_cells_the_rovers_own_body_hides_take_the_ground_around():
-    # The same wall, but it is the rover's own body (the camera sees it in its self
-    # mask): what lies behind it is not known, so it is no obstacle. The rays that pass
-    # over the rover's deck made a ramp of false obstacles beside it.
+    # The same wall, but it is the rover's own body, whose pixels perceive_ground leaves
+    # unmeasured: what lies behind it is not known, so it is no obstacle. The rays that
+    # pass over the rover's deck made a ramp of false obstacles beside it.
     view, on_wall = _wall_view()
-    view = RangeView(view.camera, np.where(on_wall, np.nan, view.depth_m).astype(np.float32),
-                     blind=on_wall)
+    view = RangeView(view.camera, np.where(on_wall, np.nan, view.depth_m).astype(np.float32))
     x = np.array([1.05, 1.02, 1.30])
     assert _ray_bound(view, x, np.zeros(3), np.zeros(3)) == pytest.approx(0.0, abs=0.011)
 
