@@ -696,15 +696,25 @@ def _on_boxes(camera: CameraModel, depth: np.ndarray, boxes: list[SelfBox], grow
               ) -> np.ndarray:
     """(H, W) bool: pixels whose measured point (``depth`` along the optical axis, NaN
     where nothing was matched) lies inside one of ``boxes`` grown by ``grow_m``."""
+    out = np.zeros(depth.shape, bool)
+    if not boxes:
+        return out
     v, u = np.nonzero(np.isfinite(depth))
     p = transform_points(camera.T_world_cam, _back_project(camera, u, v,
                                                            depth[v, u].astype(float)))
-    inside = np.zeros(len(p), bool)
+    # Most points lie far from the rover: only those inside the boxes' world-aligned
+    # bounds (a little wider than any grown box) are tested box by box.
+    centres = np.array([b.centre_world for b in boxes])
+    reach = np.array([np.abs(np.asarray(b.R_world_box)) @ (np.asarray(b.half_m) + grow_m)
+                      for b in boxes]) + 1e-6
+    lo, hi = (centres - reach).min(axis=0), (centres + reach).max(axis=0)
+    near = np.flatnonzero(((p >= lo) & (p <= hi)).all(axis=1))
+    q = p[near]
+    inside = np.zeros(len(q), bool)
     for b in boxes:
-        local = (p - b.centre_world) @ np.asarray(b.R_world_box)
+        local = (q - b.centre_world) @ np.asarray(b.R_world_box)
         inside |= (np.abs(local) <= np.asarray(b.half_m) + grow_m).all(axis=1)
-    out = np.zeros(depth.shape, bool)
-    out[v[inside], u[inside]] = True
+    out[v[near[inside]], u[near[inside]]] = True
     return out
 
 
