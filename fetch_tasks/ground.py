@@ -26,11 +26,13 @@ from perception.estimate import TubeEstimate
 from perception.ground import (
     ElevationMap,
     MapBounds,
+    RangeView,
     SelfBox,
     TubeFootprint,
     elevation_map,
     moved_pair_points,
     perceive_ground,
+    self_mask,
 )
 from sim.render import Frame
 from sim.tube import TubeGeometry
@@ -149,10 +151,13 @@ class PerceivedGround:
     def clearance_at(self, x, y) -> np.ndarray:
         return np.minimum(self.map.sigma_at(x, y), MAX_CLEARANCE_M)
 
-    def refine(self, first: Frame, second: Frame) -> int:
+    def refine(self, first: Frame, second: Frame, rover: list[SelfBox] = ()) -> int:
         """Takes in the ground the wrist camera's pair (two frames from poses
         :data:`WRIST_BASELINE_M` apart, over the tube): where it saw the ground, its
-        overhead view replaces the NavCams'. Returns the cells it refined."""
+        overhead view replaces the NavCams'; where it saw through the air over a cell
+        neither view matched, it bounds that cell (:meth:`ElevationMap.refined`; the
+        pixels of ``rover``, the rover's own boxes at the first frame, e.g. the open
+        fingers, tell nothing). Returns the cells it saw."""
         pts = moved_pair_points(first, second)
         m = self.map
         c = first.camera.T_world_cam[:3, 3]
@@ -161,7 +166,8 @@ class PerceivedGround:
         n = int(round(2 * WRIST_MAP_HALF_M / m.cell_m))
         local = elevation_map(pts, bounds=MapBounds(x0, x0 + n * m.cell_m, y0,
                                                     y0 + n * m.cell_m), cell_m=m.cell_m)
-        self.map = m.refined(local)
+        own = self_mask(first.camera, list(rover)) if rover else None
+        self.map = m.refined(local, RangeView.of_points(first.camera, pts.p_world, own))
         self._targets = {}
         return int(local.observed.sum())  # cells it saw (those on the map were taken)
 

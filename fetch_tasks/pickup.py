@@ -18,7 +18,7 @@ import numpy as np
 
 from fetch_tasks.arm import FINGER_OPEN, Arm, Executor, cartesian_line, joint_move
 from fetch_tasks.grasp import GraspPlan, plan_grasp, route
-from fetch_tasks.ground import WRIST_BASELINE_M, ExactGround, Ground
+from fetch_tasks.ground import WRIST_BASELINE_M, ExactGround, Ground, rover_boxes
 from perception.estimate import TubeEstimate
 from perception.ground import NotRectifiedError
 from sim import rover
@@ -38,6 +38,10 @@ FAILURES: tuple[str, ...] = (
 SUCCESS_LIFT_M = 0.10
 HOLD_S = 1.0
 KNOCKED_M = 0.02  # tube displaced this far (not held) counts as knocked away
+GROUND_RELOOK_M = 0.06
+"""On a perceived ground, a look pose this far (horizontally) from every look pose the
+wrist pair mapped the ground at maps it again: a NavCam estimate 15-20 cm off put the
+tube at the edge of the first look's map, beside the gripper's fingers."""
 
 
 @dataclass
@@ -105,6 +109,8 @@ class Pickup:
         self.executor: Executor | None = None  # of the attempt under way
         self._on_plan: Callable[[GraspPlan], None] | None = None
         self._target, self._rest, self._plan = -1, np.eye(4), None
+        self._mapped_at: list[np.ndarray] = []  # the look poses' xy the wrist pair mapped
+        self._looking_at = np.zeros(2)  # the xy of the look pose the arm is at
 
     def attempt(self, estimate: TubeEstimate, *, step_hook=None,
                 look: LookHook | None = None,
@@ -177,17 +183,21 @@ class Pickup:
         ex.gripper(self.finger_open_m, 0.3)
         for leg in legs:
             ex.run(leg)
+        self._mapped_at = []
+        self._looking_at = np.asarray(estimate.centre_world[:2], float)
         if self.stopped_result() is None and self.ground.kind == "perceived":
-            self._ground_look()
+            self._ground_look(estimate)
         return self.stopped_result()
 
-    def _ground_look(self) -> None:
-        """At the look pose, on a perceived ground: a wrist frame, another from
-        ``WRIST_BASELINE_M`` to the camera's right and back (the arm moves, physically),
-        and the pair's view of the ground around the tube into the ground model.
+    def _ground_look(self, estimate: TubeEstimate) -> None:
+        """At the look pose over ``estimate``, on a perceived ground: a wrist frame,
+        another from ``WRIST_BASELINE_M`` to the camera's right and back (the arm moves,
+        physically), and the pair's view of the ground around the tube into the ground
+        model.
 
         The frames come from the renderer given to the pickup; without one, from one made
         for the look and closed after it."""
+        self._mapped_at.append(np.asarray(estimate.centre_world[:2], float))
         if self.renderer is not None:
             self._ground_look_with(self.renderer)
             return
@@ -214,7 +224,7 @@ class Pickup:
         if back is not None:
             ex.run(back)
         try:
-            n = self.ground.refine(first, second)
+            n = self.ground.refine(first, second, rover_boxes(world.model, world.data))
         except NotRectifiedError:  # the pair was not side by side (the arm stopped short)
             ex.log.events.append("ground look: the wrist pair was not side by side")
             return
@@ -230,12 +240,29 @@ class Pickup:
         legs = route(arm, arm.q(), p.q_look, self._open()) if p.feasible else None
         for leg in legs or []:
             ex.run(leg)
-        return legs is not None and self.stopped_result() is None
+        if legs is None or self.stopped_result() is not None:
+            return False
+        self._looking_at = np.asarray(estimate.centre_world[:2], float)
+        return True
+
+    def _map_around(self, estimate: TubeEstimate) -> None:
+        """On a perceived ground, before the descent to ``estimate``: when no look pose
+        the wrist pair mapped lies within :data:`GROUND_RELOOK_M` of it, the arm moves
+        (physically) to its look pose, if it is not there, and maps the ground there."""
+        xy = np.asarray(estimate.centre_world[:2], float)
+        if self.ground.kind != "perceived" or any(
+                np.linalg.norm(xy - at) <= GROUND_RELOOK_M for at in self._mapped_at):
+            return
+        if np.linalg.norm(xy - self._looking_at) > GROUND_RELOOK_M and \
+                not self.look_from(estimate):
+            return
+        self._ground_look(estimate)
 
     def finish(self, final: TubeEstimate | None = None) -> PickupResult:
         """Grasps from where :meth:`begin` (and any :meth:`look_from`) left the arm:
-        re-planned for ``final`` when given, else the plan of the estimate begun with;
-        then down, close, lift, hold and judge."""
+        re-planned for ``final`` when given (on a perceived ground, on a map made near it:
+        :meth:`_map_around`), else the plan of the estimate begun with; then down, close,
+        lift, hold and judge."""
         world, arm, ex = self.world, self.arm, self.executor
         if ex is None:
             raise RuntimeError("finish() before a begin() that reached the look pose")
@@ -245,6 +272,9 @@ class Pickup:
         if final is None and plan.descend is None:
             final = plan.estimate  # the look's plan had no descent yet
         if final is not None:
+            self._map_around(final)
+            if (r := self.stopped_result()) is not None:
+                return r
             replan = self._make_plan(final, arm.q())
             if self._on_plan is not None:
                 self._on_plan(replan)

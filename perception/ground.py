@@ -334,9 +334,14 @@ class ElevationMap:
     def sigma_at(self, x, y) -> np.ndarray:
         return self._sample(self.sigma, x, y)
 
-    def refined(self, local: ElevationMap) -> ElevationMap:
+    def refined(self, local: ElevationMap, view: RangeView | None = None) -> ElevationMap:
         """This map with the cells ``local`` (same grid step, e.g. from the wrist pair over
-        the tube) observed taken from it: a nearer, overhead view wins."""
+        the tube) observed taken from it: a nearer, overhead view wins.
+
+        ``view``: what the camera of ``local`` measured. Where neither map saw a cell but
+        its rays passed over it, the surface is no higher than they allow (the lower of
+        the two bounds: a speck the wrist pair did not match, in the shadow the NavCams
+        saw behind a rock, is no longer a rock as tall as that shadow)."""
         rows, cols = self.shape
         j0 = int(round((local.x0 - self.x0) / self.cell_m))
         i0 = int(round((local.y0 - self.y0) / self.cell_m))
@@ -353,6 +358,24 @@ class ElevationMap:
                                                     "obstacle")}
         for k in out:
             out[k][here][seen] = getattr(local, k)[there][seen]
+        if view is not None:
+            unseen = ~seen & ~self.observed[here] & ~self.excluded[here]
+            X, Y = local.cell_centres()
+            x, y, z0 = X[there][unseen], Y[there][unseen], local.ground[there][unseen]
+            bound, passed = _ray_bound_passed(view, x, y, z0, step_m=NEAR_STEP_M,
+                                              margin_m=NEAR_MARGIN_M)
+            surface, ground = out["surface"][here], out["ground"][here]
+            cells = np.zeros_like(unseen)
+            cells[unseen] = passed
+            surface[cells] = np.minimum(surface[cells], bound[passed])
+            # A bound a few stray matches made (a cell or two standing an obstacle's
+            # height over the seen ground around it, which a rock that tall would not,
+            # being wider) is no rock: the ground there.
+            heights = np.where(out["observed"][here] | cells, surface, np.nan)
+            stray = _spikes(heights, OBSTACLE_M, half_support=True) & cells
+            surface[stray] = ground[stray]
+            ground[cells] = np.minimum(ground[cells], surface[cells])
+            out["obstacle"][here][cells] = (surface[cells] - ground[cells]) > OBSTACLE_M
         return replace(self, **out)
 
     def on_ground(self, cells: np.ndarray,
@@ -472,19 +495,22 @@ def elevation_map(points: StereoPoints, *, bounds: MapBounds = MapBounds(),
                         observed, obstacle, excluded)
 
 
-def _spikes(height: np.ndarray) -> np.ndarray:
-    """Seen cells (finite ``height``) that stand :data:`SPIKE_M` over the median of their
-    seen 5 x 5 neighbourhood with fewer than :data:`SPIKE_SUPPORT` cells there as high."""
+def _spikes(height: np.ndarray, rise_m: float = SPIKE_M, half_support: bool = False
+            ) -> np.ndarray:
+    """Seen cells (finite ``height``) that stand ``rise_m`` over the median of their
+    seen 5 x 5 neighbourhood with fewer than :data:`SPIKE_SUPPORT` cells there as high
+    (within 30 mm of its height; ``half_support``: at least halfway up from the median)."""
     rows, cols = height.shape
     padded = np.pad(height, 2, constant_values=np.nan)
     window = np.stack([padded[a:a + rows, b:b + cols] for a in range(5) for b in range(5)])
     with warnings.catch_warnings():  # a window with no seen cell has no median: NaN
         warnings.simplefilter("ignore", RuntimeWarning)
         median = np.nanmedian(window, axis=0)
-    tall = np.isfinite(height) & (height - median > SPIKE_M)
+    tall = np.isfinite(height) & (height - median > rise_m)
     if not tall.any():
         return tall
-    support = (window[:, tall] >= height[tall] - 0.03).sum(axis=0)
+    below = (height[tall] - median[tall]) / 2 if half_support else 0.03
+    support = (window[:, tall] >= height[tall] - below).sum(axis=0)
     out = np.zeros_like(tall)
     out[tall] = support < SPIKE_SUPPORT
     return out
@@ -498,15 +524,51 @@ class RangeView:
     camera: CameraModel
     depth_m: np.ndarray
 
+    @classmethod
+    def of_points(cls, camera: CameraModel, p_world: np.ndarray,
+                  exclude: np.ndarray | None = None) -> RangeView:
+        """The view of ``camera`` onto measured world points (each pixel the nearest
+        point that projects into it; NaN where none does, and on the (H, W) bool mask
+        ``exclude``): the depth image of a pair matched in another (rectified) frame."""
+        T = camera.T_cam_world
+        pc = np.asarray(p_world, float) @ T[:3, :3].T + T[:3, 3]
+        depth = np.full((camera.height, camera.width), np.inf, np.float32)
+        front = pc[:, 2] > 1e-6
+        pc = pc[front]
+        u = np.round(pc[:, 0] / pc[:, 2] * camera.K[0, 0] + camera.K[0, 2]).astype(np.int64)
+        v = np.round(pc[:, 1] / pc[:, 2] * camera.K[1, 1] + camera.K[1, 2]).astype(np.int64)
+        inside = (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
+        np.minimum.at(depth, (v[inside], u[inside]), pc[inside, 2].astype(np.float32))
+        depth[~np.isfinite(depth)] = np.nan
+        if exclude is not None:
+            depth[exclude] = np.nan
+        return cls(camera, depth)
+
 
 SHADOW_TOP_M = 0.30
 """Free-space tests look this far above the ground for the top of a shadowed cell."""
 FREE_MARGIN_M = 0.01
 """A point is seen through when the measured depth lies this much beyond it."""
+NEAR_STEP_M = 0.002
+NEAR_MARGIN_M = 0.005
+"""The free-space test's height step and margin for a view from under half a metre (the
+wrist pair over the tube: depth noise about 1.5 mm at 0.35 m); with the NavCams' 1 cm
+step and margin, a cell beside the ground it saw would be bounded 2 cm over it, an
+obstacle."""
 
 
 def _ray_bound(view: RangeView, x: np.ndarray, y: np.ndarray, z0: np.ndarray) -> np.ndarray:
-    """The highest the surface can be at unseen cells (x, y): the lowest height above
+    """The highest the surface can be at unseen cells (x, y) (:func:`_ray_bound_passed`)."""
+    return _ray_bound_passed(view, x, y, z0)[0]
+
+
+def _ray_bound_passed(view: RangeView, x: np.ndarray, y: np.ndarray, z0: np.ndarray, *,
+                      step_m: float = 0.01, margin_m: float = FREE_MARGIN_M
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The highest the surface can be at unseen cells (x, y), and where a ray passed
+    over the cell (the bound is a measurement there, an assumption elsewhere).
+
+    The bound is the lowest height above
     which every point lies in front of what the camera measured through it (the rays
     passed over it). A cell seen through nowhere because something in the scene stands
     in front of it gets ``z0 +`` :data:`SHADOW_TOP_M`; one out of the image, or behind a
@@ -514,7 +576,7 @@ def _ray_bound(view: RangeView, x: np.ndarray, y: np.ndarray, z0: np.ndarray) ->
     tell, and the arm works inside the NavCams' view); so does one behind the rover's
     own body (whose pixels :func:`perceive_ground` leaves unmeasured) down to where
     something else hides it."""
-    levels = np.arange(0.0, SHADOW_TOP_M + 1e-9, 0.01)
+    levels = np.arange(0.0, SHADOW_TOP_M + 1e-9, step_m)
     cam = view.camera
     T = cam.T_cam_world
     H, W = view.depth_m.shape
@@ -528,7 +590,7 @@ def _ray_bound(view: RangeView, x: np.ndarray, y: np.ndarray, z0: np.ndarray) ->
     inside = (zc > 0.05) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
     measured = np.full(zc.shape, np.nan)
     measured[inside] = view.depth_m[v[inside], u[inside]]
-    free = measured > zc + FREE_MARGIN_M  # NaN compares False: not known to be free
+    free = measured > zc + margin_m  # NaN compares False: not known to be free
     # A level is blocked when the ray through it ended at or before it; it is unknown
     # when nothing was measured there (unmatched, out of the image, or the rover's own
     # body). Unknown levels neither free nor block: a speck the matcher left empty, or
@@ -542,10 +604,10 @@ def _ray_bound(view: RangeView, x: np.ndarray, y: np.ndarray, z0: np.ndarray) ->
     # Seen through nowhere: hidden by something in the scene (a tall rock) counts as
     # high; out of the image, or behind the rover's own body (the ground it stands
     # on), as the ground around.
-    hidden = (measured[:, 0] < zc[:, 0] - FREE_MARGIN_M)
+    hidden = (measured[:, 0] < zc[:, 0] - margin_m)
     lowest = np.where(passed, np.argmax(open_above, axis=1),
                       np.where(hidden, len(levels) - 1, 0))
-    return z0 + levels[lowest]
+    return z0 + levels[lowest], passed
 
 
 def _cell_centres(x0: float, y0: float, cell_m: float, rows: int, cols: int

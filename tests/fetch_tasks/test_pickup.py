@@ -104,3 +104,48 @@ def test_outcome_records_poses_and_errors():
     assert o.axis_error_deg == pytest.approx(3.0, abs=0.01)
     assert len(o.true_centre) == 3 and len(o.estimated_axis) == 3
     assert {"build_s", "estimate_s", "pickup_s", "total_s"} <= set(o.timings)
+
+
+def test_a_grasp_far_from_every_mapped_look_pose_maps_the_ground_there_first():
+    # On a perceived ground the wrist pair maps the ground at a look pose. A NavCam
+    # estimate 17 cm off put the tube at the edge of that map, where the gripper's
+    # fingers hide the ground: the grasp's descent was refused (dev occluded 100052).
+    from types import SimpleNamespace
+
+    from fetch_tasks.pickup import GROUND_RELOOK_M
+
+    p = Pickup.__new__(Pickup)
+    p.ground = SimpleNamespace(kind="perceived")
+    calls = []
+
+    def ground_look(est):
+        calls.append(("map", tuple(est.centre_world[:2])))
+        p._mapped_at.append(est.centre_world[:2])
+
+    def look_from(est):
+        calls.append(("move", tuple(est.centre_world[:2])))
+        p._looking_at = est.centre_world[:2]
+        return True
+
+    p._ground_look, p.look_from = ground_look, look_from
+    p._mapped_at, p._looking_at = [np.array([1.73, -0.06])], np.array([1.73, -0.06])
+    near = TubeEstimate(np.array([1.73 - GROUND_RELOOK_M / 2, -0.06, 0.0]), np.array([1.0, 0, 0]),
+                        1.0, "wrist")
+    p._map_around(near)
+    assert calls == []  # mapped near enough already
+    far = TubeEstimate(np.array([1.585, -0.053, 0.0]), np.array([1.0, 0, 0]), 1.0, "wrist")
+    p._map_around(far)
+    assert calls == [("move", (1.585, -0.053)), ("map", (1.585, -0.053))]
+    p._map_around(far)
+    assert len(calls) == 2  # mapped now
+    # At the look pose already (a second look over that estimate): it maps, no move.
+    calls.clear()
+    p._mapped_at, p._looking_at = [np.array([1.73, -0.06])], np.array([1.585, -0.053])
+    p._map_around(far)
+    assert calls == [("map", (1.585, -0.053))]
+    # The exact ground (the oracle) has nothing to map.
+    calls.clear()
+    p.ground = SimpleNamespace(kind="exact")
+    p._mapped_at = []
+    p._map_around(far)
+    assert calls == []

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from perception.ground import (
+    ElevationMap,
     MapBounds,
     NotRectifiedError,
     RangeView,
@@ -14,6 +17,7 @@ from perception.ground import (
     TubeFootprint,
     _on_boxes,
     _ray_bound,
+    _ray_bound_passed,
     baseline_m,
     elevation_map,
     self_mask,
@@ -188,3 +192,91 @@ def test_a_local_map_refines_the_cells_it_saw_where_the_grids_overlap():
     assert m.ground_at(0.8, 0.2) == pytest.approx(_plane(0.8, 0.2), abs=0.003)
     assert m.shape == big.shape
     assert big.refined(elevation_map(lifted, bounds=MapBounds(3.0, 3.2, 0.0, 0.2))) is big
+
+
+def _overhead_view(x: float, y: float, height_m: float, hole, stray_px=None
+                   ) -> tuple[RangeView, np.ndarray]:
+    """A camera ``height_m`` over the plane at (x, y) looking straight down, and the depth
+    it measured of the plane: NaN where its rays land in the rectangle ``hole`` (x0, x1,
+    y0, y1: a stretch the matcher left empty); ``stray_px`` (v0, v1, u0, u1): pixels
+    matched 15 cm over the plane there (a mismatch). Also the (H, W) ground hits."""
+    R = np.array([[1, 0, 0], [0, -1, 0], [0, 0, -1]], float)  # x, y, optical axis
+    c = np.array([x, y, _plane(x, y) + height_m])
+    cam = CameraModel("wrist", intrinsics_from_fovy(60.0, 320, 240), make_T(R, c), 320, 240)
+    v, u = np.mgrid[0:240, 0:320]
+    rays = np.stack([(u - cam.K[0, 2]) / cam.K[0, 0], (v - cam.K[1, 2]) / cam.K[1, 1],
+                     np.ones_like(u, float)], -1) @ R.T
+    t = (0.01 + 0.02 * c[0] - 0.01 * c[1] - c[2]) / (rays[..., 2] - 0.02 * rays[..., 0]
+                                                      + 0.01 * rays[..., 1])
+    hx, hy = c[0] + t * rays[..., 0], c[1] + t * rays[..., 1]
+    in_hole = (hx >= hole[0]) & (hx < hole[1]) & (hy >= hole[2]) & (hy < hole[3])
+    depth = np.where(in_hole, np.nan, t)
+    if stray_px is not None:
+        v0, v1, u0, u1 = stray_px
+        depth[v0:v1, u0:u1] = t[v0:v1, u0:u1] - 0.15
+    return RangeView(cam, depth.astype(np.float32)), in_hole
+
+
+def _shadowed(hole) -> tuple[ElevationMap, ElevationMap]:
+    """A NavCam-like map whose cells in ``hole`` went unseen, bounded 12 cm over the
+    ground (a rock's shadow), and a wrist map of the same ground that did not see them
+    either."""
+    pts = _points(rock=False)
+    p = pts.p_world
+    out = (p[:, 0] >= hole[0]) & (p[:, 0] < hole[1]) & (p[:, 1] >= hole[2]) & (p[:, 1] < hole[3])
+    pts = StereoPoints(p[~out], pts.range_m[~out], pts.sigma_z_m[~out])
+    big = elevation_map(pts, bounds=BOUNDS)
+    X, Y = big.cell_centres()
+    cells = (X >= hole[0]) & (X < hole[1]) & (Y >= hole[2]) & (Y < hole[3])
+    assert not big.observed[cells].any()
+    big = replace(big, surface=np.where(cells, big.ground + 0.12, big.surface),
+                  obstacle=big.obstacle | cells)
+    return big, elevation_map(pts, bounds=MapBounds(1.0, 1.4, -0.2, 0.2))
+
+
+def test_range_view_of_points_keeps_the_nearest_point_of_each_pixel():
+    R = np.array([[1, 0, 0], [0, -1, 0], [0, 0, -1]], float)
+    cam = CameraModel("wrist", intrinsics_from_fovy(60.0, 32, 24), make_T(R, np.zeros(3)), 32, 24)
+    p = np.array([[0.0, 0.0, -0.5], [0.0, 0.0, -0.3], [0.0, 0.0, 0.4]])  # the last: behind
+    view = RangeView.of_points(cam, p)
+    v, u = int(round(cam.K[1, 2])), int(round(cam.K[0, 2]))
+    assert view.depth_m[v, u] == pytest.approx(0.3)
+    assert np.isnan(view.depth_m).sum() == 32 * 24 - 1
+    exclude = np.zeros((24, 32), bool)
+    exclude[v, u] = True
+    assert np.isnan(RangeView.of_points(cam, p, exclude).depth_m).all()
+
+
+def test_the_wrist_view_bounds_the_cells_neither_map_saw():
+    # A 2 x 1 cell hole both matchers left empty, in the shadow the NavCams saw behind a
+    # rock: the wrist camera's rays passed over it, so it is ground, not a 12 cm rock.
+    hole = (1.23, 1.25, 0.06, 0.07)
+    big, local = _shadowed(hole)
+    view, _ = _overhead_view(1.2, 0.0, 0.35, hole)
+    x, y = 1.24, 0.065
+    assert big.refined(local).surface_at(x, y) - _plane(x, y) > 0.1  # without the view
+    m = big.refined(local, view)
+    assert m.surface_at(x, y) - _plane(x, y) < 0.006
+    X, Y = m.cell_centres()
+    assert not m.obstacle[(np.abs(X - x) < 0.02) & (np.abs(Y - y) < 0.01)].any()
+    assert not m.observed[(np.abs(X - x) < 0.01) & (np.abs(Y - y) < 0.005)].any()  # bounded
+    # Out of the wrist camera's view, the NavCams' bound stands.
+    far = (0.6, 0.62, 0.3, 0.32)
+    big, local = _shadowed(far)
+    assert big.refined(local, view).surface_at(0.61, 0.31) - _plane(0.61, 0.31) > 0.1
+
+
+def test_a_bound_that_stray_matches_made_is_no_rock():
+    hole = (1.23, 1.25, 0.06, 0.07)
+    big, local = _shadowed(hole)
+    clean, in_hole = _overhead_view(1.2, 0.0, 0.35, hole)
+    v, u = np.nonzero(in_hole)
+    # A few pixels beside the hole matched 15 cm too near: they block the rays there.
+    stray = (v.min() - 6, v.min() - 1, u.min(), u.min() + 6)
+    view, _ = _overhead_view(1.2, 0.0, 0.35, hole, stray_px=stray)
+    bound, passed = _ray_bound_passed(view, np.array([1.235, 1.245]), np.array([0.065] * 2),
+                                      np.array([_plane(1.235, 0.065), _plane(1.245, 0.065)]),
+                                      step_m=0.002, margin_m=0.005)
+    assert bound[0] - _plane(1.235, 0.065) > 0.02 and passed.all()  # blocked there
+    m = big.refined(local, view)
+    assert m.surface_at(1.24, 0.065) - _plane(1.24, 0.065) < 0.006
