@@ -23,7 +23,11 @@ no record starts with (``--replay none``), so that the oracle's records are chec
 On 2026-12-23 (the map's rover blind spot, the wider wrist search, centre-only
 agreement of two looks) that changed 5 of the 109: learned occluded 210001 on both
 grounds (grasped 31.7 -> 2.0 and 6.0 mm), learned dusty 210002 (41.2 -> 36.9 mm) and
-learned occluded 1003 on both grounds (still failed); the oracle's were unchanged.
+learned occluded 1003 on both grounds (still failed); the oracle's were unchanged. Later
+that day (the wrist map's bound over cells neither view matched, and a grasp far from
+every mapped look pose mapping the ground there first) 1 changed: learned occluded 1003
+on the perceived ground, still missed, 3.75 s of simulated time more (a second ground
+look at a grasp 95 mm over the map's ground).
 
 The default run replays a few (3 learned, 6 oracle); ``-m slow`` replays all.
 """

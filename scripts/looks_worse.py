@@ -1,0 +1,98 @@
+"""Where the looks made the grasped estimate worse than the NavCam one, by direction.
+
+    python scripts/looks_worse.py RUN_DIR [RUN_DIR ...] [--threshold-mm 5]
+
+Reads the learned episodes of ``fetchbench run`` folders (``results.jsonl``) and, for
+each episode whose grasped estimate is more than ``--threshold-mm`` worse than the
+NavCam estimate the arm went for (the "worse after looks" share of ``summary.md``),
+splits both errors into along the true axis, across it (horizontal) and height. The
+grasp closes across the axis and takes its fingertip height from the ground map, so
+the directions do not weigh the same for a pickup.
+
+It also plays :func:`fetch_tasks.closed_loop.settle` again on each episode's stored
+estimates (NavCam target and wrist looks, with their covariances) and reports how many
+it reproduces: a check that the records describe the loop's decision, and a harness
+for trying a look policy on stored episodes in seconds (the truth is used here for
+scoring only, as in the run's own scoring).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from fetch_tasks.closed_loop import settle
+from perception.estimate import TubeEstimate
+
+
+def estimate_of(d: dict | None) -> TubeEstimate | None:
+    """A :class:`TubeEstimate` from a record's estimate JSON (``perception`` field)."""
+    if d is None:
+        return None
+    cov_c = np.array(d["cov_centre_mm2"]) * 1e-6 if "cov_centre_mm2" in d else None
+    cov_a = np.array(d["cov_axis_rad2"]) if "cov_axis_rad2" in d else None
+    return TubeEstimate(np.array(d["centre_world"]), np.array(d["axis_world"]),
+                        d["confidence"], d["source"], {}, cov_c, cov_a)
+
+
+def split(centre: np.ndarray, true_centre: np.ndarray, true_axis: np.ndarray
+          ) -> tuple[float, float, float]:
+    """(along, across, height) error in mm: along and across the true axis's horizontal
+    direction, and vertical."""
+    e = (np.asarray(centre) - true_centre) * 1000
+    a = np.array([true_axis[0], true_axis[1], 0.0])
+    a = a / max(np.linalg.norm(a), 1e-9)
+    return abs(float(e @ a)), abs(float(e @ np.array([-a[1], a[0], 0.0]))), float(e[2])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("runs", nargs="+", type=Path)
+    p.add_argument("--threshold-mm", type=float, default=5.0)
+    args = p.parse_args()
+    n = replayed = 0
+    worse = []
+    for run in args.runs:
+        for line in (run / "results.jsonl").read_text().splitlines():
+            r = json.loads(line)
+            per = r.get("perception")
+            if not per or r["position_error_mm"] is None or r["navcam_position_error_mm"] is None:
+                continue
+            tc, ta = np.array(r["true_centre"]), np.array(r["true_axis"])
+            navs = [estimate_of(e) for e in per["navcam"]["estimates"]]
+            nav = min(navs, key=lambda e: abs(np.linalg.norm(e.centre_world - tc) * 1000
+                                              - r["navcam_position_error_mm"]))
+            looks = [estimate_of(w["estimate"]) for w in per.get("wrist", [])]
+            n += 1
+            if looks:
+                s = settle(nav, looks[:1], final=len(looks) == 1)
+                if s.estimate is None or len(looks) > 1:
+                    s = settle(nav, looks[:2], final=True)
+                replayed += abs(np.linalg.norm(s.estimate.centre_world - tc) * 1000
+                                - r["position_error_mm"]) < 0.05
+            else:
+                replayed += 1
+            if r["position_error_mm"] - r["navcam_position_error_mm"] > args.threshold_mm:
+                worse.append((r["scenario"], r["seed"], r["success"], r["estimate_source"],
+                              split(nav.centre_world, tc, ta),
+                              split(r["estimated_centre"], tc, ta)))
+    print(f"{n} episodes with a NavCam and a grasped estimate; settle() reproduces "
+          f"{replayed}; grasped more than {args.threshold_mm:g} mm worse: {len(worse)} "
+          f"({100 * len(worse) / max(n, 1):.1f} %)")
+    print("scenario   seed      picked source             NavCam along/across/height"
+          "   grasped along/across/height (mm)")
+    for name, seed, ok, src, a, b in worse:
+        print(f"{name:<10} {seed:<9} {str(ok):<6} {src:<18} "
+              f"{a[0]:6.1f} {a[1]:6.1f} {a[2]:7.1f}      {b[0]:6.1f} {b[1]:6.1f} {b[2]:7.1f}")
+    if worse:
+        h = sum(abs(b[2]) > max(b[0], b[1]) for *_, b in worse)
+        print(f"height the largest part of the grasped error: {h} of {len(worse)}; across "
+              f"the axis worse than the NavCam's: "
+              f"{sum(b[1] > a[1] + args.threshold_mm for *_, a, b in worse)}")
+
+
+if __name__ == "__main__":
+    main()
