@@ -26,8 +26,9 @@ grounds (grasped 31.7 -> 2.0 and 6.0 mm), learned dusty 210002 (41.2 -> 36.9 mm)
 learned occluded 1003 on both grounds (still failed); the oracle's were unchanged. Later
 that day (the wrist map's bound over cells neither view matched, and a grasp far from
 every mapped look pose mapping the ground there first) 1 changed: learned occluded 1003
-on the perceived ground, still missed, 3.75 s of simulated time more (a second ground
-look at a grasp 95 mm over the map's ground).
+on the perceived ground, still missed at an estimate 282 mm off, after a second ground
+look there (3.75 s of simulated time more; the map's ground under the fingers 95 mm off
+the true one instead of 173).
 
 The default run replays a few (3 learned, 6 oracle); ``-m slow`` replays all.
 """
