@@ -94,6 +94,16 @@ class TubeEstimate:
             out["cov_axis_rad2"] = _significant(self.cov_axis)
         return out
 
+    @classmethod
+    def from_json(cls, d: dict) -> TubeEstimate:
+        """The estimate :meth:`to_json` wrote (a run's ``perception`` log), without its
+        ``extras``; the covariances as rounded there."""
+        return cls(np.array(d["centre_world"], float), np.array(d["axis_world"], float),
+                   float(d["confidence"]), d["source"], {},
+                   np.array(d["cov_centre_mm2"], float) * 1e-6 if "cov_centre_mm2" in d
+                   else None,
+                   np.array(d["cov_axis_rad2"], float) if "cov_axis_rad2" in d else None)
+
 
 def _significant(a: np.ndarray, digits: int = 6) -> list:
     """A matrix as nested lists of floats with ``digits`` significant digits (JSON)."""

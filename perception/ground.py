@@ -530,15 +530,13 @@ class RangeView:
         """The view of ``camera`` onto measured world points (each pixel the nearest
         point that projects into it; NaN where none does, and on the (H, W) bool mask
         ``exclude``): the depth image of a pair matched in another (rectified) frame."""
-        T = camera.T_cam_world
-        pc = np.asarray(p_world, float) @ T[:3, :3].T + T[:3, 3]
+        uv, z = camera.project(p_world)
+        front = z > 1e-6
+        u, v = np.round(uv[front]).astype(np.int64).T
+        z = z[front]
         depth = np.full((camera.height, camera.width), np.inf, np.float32)
-        front = pc[:, 2] > 1e-6
-        pc = pc[front]
-        u = np.round(pc[:, 0] / pc[:, 2] * camera.K[0, 0] + camera.K[0, 2]).astype(np.int64)
-        v = np.round(pc[:, 1] / pc[:, 2] * camera.K[1, 1] + camera.K[1, 2]).astype(np.int64)
         inside = (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
-        np.minimum.at(depth, (v[inside], u[inside]), pc[inside, 2].astype(np.float32))
+        np.minimum.at(depth, (v[inside], u[inside]), z[inside].astype(np.float32))
         depth[~np.isfinite(depth)] = np.nan
         if exclude is not None:
             depth[exclude] = np.nan

@@ -28,16 +28,6 @@ from fetch_tasks.closed_loop import settle
 from perception.estimate import TubeEstimate
 
 
-def estimate_of(d: dict | None) -> TubeEstimate | None:
-    """A :class:`TubeEstimate` from a record's estimate JSON (``perception`` field)."""
-    if d is None:
-        return None
-    cov_c = np.array(d["cov_centre_mm2"]) * 1e-6 if "cov_centre_mm2" in d else None
-    cov_a = np.array(d["cov_axis_rad2"]) if "cov_axis_rad2" in d else None
-    return TubeEstimate(np.array(d["centre_world"]), np.array(d["axis_world"]),
-                        d["confidence"], d["source"], {}, cov_c, cov_a)
-
-
 def split(centre: np.ndarray, true_centre: np.ndarray, true_axis: np.ndarray
           ) -> tuple[float, float, float]:
     """(along, across, height) error in mm: along and across the true axis's horizontal
@@ -62,10 +52,11 @@ def main() -> None:
             if not per or r["position_error_mm"] is None or r["navcam_position_error_mm"] is None:
                 continue
             tc, ta = np.array(r["true_centre"]), np.array(r["true_axis"])
-            navs = [estimate_of(e) for e in per["navcam"]["estimates"]]
+            navs = [TubeEstimate.from_json(e) for e in per["navcam"]["estimates"]]
             nav = min(navs, key=lambda e: abs(np.linalg.norm(e.centre_world - tc) * 1000
                                               - r["navcam_position_error_mm"]))
-            looks = [estimate_of(w["estimate"]) for w in per.get("wrist", [])]
+            looks = [TubeEstimate.from_json(w["estimate"]) if w["estimate"] else None
+                     for w in per.get("wrist", [])]
             n += 1
             if looks:
                 s = settle(nav, looks[:1], final=len(looks) == 1)

@@ -89,3 +89,19 @@ def test_ray_covariance_is_long_along_the_ray():
 def test_a_covariance_that_is_not_one_is_refused():
     with pytest.raises(ValueError, match="not a covariance"):
         TubeEstimate(np.zeros(3), np.ones(3), cov_centre=-np.eye(3))
+
+
+def test_an_estimate_logged_as_json_reads_back_with_its_covariances():
+    # scripts/looks_worse.py replays the loop's decisions from a run's perception log.
+    est = TubeEstimate(np.array([1.2, -0.1, 0.02]), np.array([0.6, 0.8, 0.0]), 0.4,
+                       "wrist", {"views": []},
+                       ray_covariance(np.zeros(3), np.array([1.2, -0.1, 0.02]), 0.002, 0.03),
+                       axis_covariance(np.array([0.6, 0.8, 0.0]), 0.02))
+    back = TubeEstimate.from_json(est.to_json())
+    np.testing.assert_allclose(back.centre_world, est.centre_world, atol=1e-6)
+    np.testing.assert_allclose(back.axis_world, est.axis_world, atol=1e-6)
+    np.testing.assert_allclose(back.cov_centre, est.cov_centre, rtol=1e-5, atol=1e-12)
+    np.testing.assert_allclose(back.cov_axis, est.cov_axis, rtol=1e-5, atol=1e-12)
+    assert (back.confidence, back.source, back.extras) == (0.4, "wrist", {})
+    bare = TubeEstimate.from_json(TubeEstimate(np.zeros(3), np.array([1.0, 0, 0])).to_json())
+    assert bare.cov_centre is None and bare.cov_axis is None
