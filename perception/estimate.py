@@ -117,7 +117,8 @@ class Observation:
     Attributes:
         frames: camera name -> :class:`sim.Frame` (RGB plus its :class:`CameraModel`):
             ``navcam_left`` and ``navcam_right`` (the pair, one instant, arm stowed) or
-            ``wrist`` (the wrist camera where the arm is).
+            ``wrist`` (the wrist camera where the arm is), with ``wrist_side`` after a
+            ground look (:data:`SIDE_FRAMES`).
         joints: (8,) the arm's joint positions when the frames were taken (six arm joints
             in rad, then the two fingers in m), or None where unknown.
     """
@@ -128,6 +129,12 @@ class Observation:
     def camera(self, name: str) -> CameraModel:
         return self.frames[name].camera
 
+
+SIDE_FRAMES = ("wrist_side",)
+"""Frames an observation may hold beside ``wrist`` that are not views of their own: the
+same camera moved 5 cm along its +x with the orientation kept (the ground look's
+second frame, the arm back at the look pose since), a stereo pair with ``wrist`` for an
+estimator that triangulates; one that does not can ignore it."""
 
 DEFAULT_WRIST_LOOKS = 2
 """Wrist looks an estimator gets unless it says otherwise: a look over its NavCam estimate,

@@ -211,18 +211,58 @@ WRIST_RANGE_M = (0.22, 0.9)
 """Depths the wrist pair keeps (nearer is the gripper's own fingers)."""
 
 
-def moved_pair_points(first: Frame, second: Frame, *,
-                      settings: StereoSettings = StereoSettings(),
-                      depth_range_m: tuple[float, float] = WRIST_RANGE_M) -> StereoPoints:
-    """Stereo points of one camera's two frames from nearby poses (the wrist camera moved
-    sideways by the arm): rectified by OpenCV (``stereoRectify``, from the two camera
-    models), matched by ``StereoSGBM``, back-projected and moved to the world frame.
+@dataclass(frozen=True)
+class MovedPair:
+    """One camera's two frames from nearby poses, rectified (:func:`rectify_moved_pair`).
 
-    ``second`` must lie roughly along ``first``'s +x (it is the right view).
+    Attributes:
+        frames: the two frames as given.
+        gray: the two images in grey, remapped into the rectified frames (same rows).
+        R1: (3, 3) turns the first camera's frame into the rectified one.
+        P1: (3, 4) the rectified first camera's projection (``P1[0, 0]`` is its focal).
+        Q: (4, 4) disparity-to-depth matrix of ``cv2.reprojectImageTo3D``.
+        maps: the two ``(map_x, map_y)`` remaps.
+        baseline_m: the distance between the two camera centres.
+    """
+
+    frames: tuple[Frame, Frame]
+    gray: tuple[np.ndarray, np.ndarray]
+    R1: np.ndarray
+    P1: np.ndarray
+    Q: np.ndarray
+    maps: tuple
+    baseline_m: float
+
+    @property
+    def focal_px(self) -> float:
+        return float(self.P1[0, 0])
+
+    def rgb(self) -> tuple[np.ndarray, np.ndarray]:
+        """The two colour images remapped into the rectified frames."""
+        return tuple(cv2.remap(f.rgb, mx, my, cv2.INTER_LINEAR)
+                     for f, (mx, my) in zip(self.frames, self.maps, strict=True))
+
+    def to_rectified(self, camera: CameraModel, uv: np.ndarray) -> np.ndarray:
+        """(N, 2) pixels of the first frame in the rectified first image."""
+        pts = np.asarray(uv, np.float64).reshape(-1, 1, 2)
+        return cv2.undistortPoints(pts, np.ascontiguousarray(camera.K, float), np.zeros(5),
+                                   R=self.R1, P=self.P1).reshape(-1, 2)
+
+    def to_first_camera(self, p_rect: np.ndarray) -> np.ndarray:
+        """(N, 3) rectified-frame points in the first camera's frame."""
+        return np.asarray(p_rect, float) @ self.R1  # R1 turns camera 1 into the rectified frame
+
+
+def rectify_moved_pair(first: Frame, second: Frame) -> MovedPair:
+    """One camera's two frames from nearby poses (the wrist camera moved sideways by the
+    arm), rectified by OpenCV (``stereoRectify``, from the two camera models).
+
+    ``second`` must lie roughly along ``first``'s +x (it is the right view); raises
+    :class:`NotRectifiedError` otherwise.
     """
     c1, c2 = first.camera, second.camera
     if first.rgb is None or second.rgb is None:
-        raise ValueError("moved_pair_points needs the RGB images of both frames")
+        raise ValueError("a moved pair needs the RGB images of both frames")
     T_2_1 = np.linalg.inv(c2.T_world_cam) @ c1.T_world_cam  # p2 = R p1 + t
     t = T_2_1[:3, 3]
     if t[0] >= 0 or abs(t[0]) < 2 * max(abs(t[1]), abs(t[2])):
@@ -234,20 +274,36 @@ def moved_pair_points(first: Frame, second: Frame, *,
         np.ascontiguousarray(c1.K, float), zero, np.ascontiguousarray(c2.K, float), zero, size,
         np.ascontiguousarray(T_2_1[:3, :3]), t.reshape(3, 1).copy(),
         flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
-    maps = [cv2.initUndistortRectifyMap(K, zero, R, P, size, cv2.CV_32FC1)
-            for K, R, P in ((c1.K, R1, P1), (c2.K, R2, P2))]
-    g = [cv2.remap(cv2.cvtColor(f.rgb, cv2.COLOR_RGB2GRAY), mx, my, cv2.INTER_LINEAR)
-         for f, (mx, my) in zip((first, second), maps, strict=True)]
-    f_px, b = float(P1[0, 0]), float(np.linalg.norm(t))
+    maps = tuple(cv2.initUndistortRectifyMap(K, zero, R, P, size, cv2.CV_32FC1)
+                 for K, R, P in ((c1.K, R1, P1), (c2.K, R2, P2)))
+    gray = tuple(cv2.remap(cv2.cvtColor(f.rgb, cv2.COLOR_RGB2GRAY), mx, my, cv2.INTER_LINEAR)
+                 for f, (mx, my) in zip((first, second), maps, strict=True))
+    return MovedPair((first, second), gray, R1, P1, Q, maps, float(np.linalg.norm(t)))
+
+
+def moved_pair_points(first: Frame, second: Frame, *,
+                      settings: StereoSettings = StereoSettings(),
+                      depth_range_m: tuple[float, float] = WRIST_RANGE_M) -> StereoPoints:
+    """Stereo points of one camera's two frames from nearby poses (the wrist camera moved
+    sideways by the arm): rectified (:func:`rectify_moved_pair`), matched by
+    ``StereoSGBM``, back-projected and moved to the world frame.
+
+    ``second`` must lie roughly along ``first``'s +x (it is the right view).
+    """
+    c1 = first.camera
+    pair = rectify_moved_pair(first, second)
+    size = (c1.width, c1.height)
+    g = pair.gray
+    f_px, b = pair.focal_px, pair.baseline_m
     d_lo = int(np.floor(f_px * b / depth_range_m[1]))
     num = int(np.ceil((f_px * b / depth_range_m[0] - d_lo) / 16)) * 16
     num = max(16, min(num, (c1.width - d_lo - 8) // 16 * 16))
     disp = _match(g[0], g[1], d_lo, num, settings)
     valid = disp >= d_lo  # the matcher marks no match as d_lo - 1
     # Rectification leaves a border with no image: nothing is matched there.
-    valid &= cv2.remap(np.ones(size[::-1], np.uint8), *maps[0], cv2.INTER_NEAREST) > 0
-    p_rect = cv2.reprojectImageTo3D(disp, Q)[valid].astype(float)
-    p_cam1 = p_rect @ R1  # R1 turns camera 1 into the rectified frame: undo it
+    valid &= cv2.remap(np.ones(size[::-1], np.uint8), *pair.maps[0], cv2.INTER_NEAREST) > 0
+    p_rect = cv2.reprojectImageTo3D(disp, pair.Q)[valid].astype(float)
+    p_cam1 = pair.to_first_camera(p_rect)
     p_world = p_cam1 @ c1.T_world_cam[:3, :3].T + c1.T_world_cam[:3, 3]
     rng = np.linalg.norm(p_cam1, axis=1)
     d = disp[valid].astype(float)

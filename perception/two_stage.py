@@ -39,7 +39,8 @@ from perception.defaults import DETECTOR_THRESHOLD
 from perception.defaults import DETECTOR_WEIGHTS as DET
 from perception.defaults import KEYPOINT_WEIGHTS as KP
 from perception.detector.boxes import Detection, box_iou
-from perception.estimate import Observation, TubeEstimate
+from perception.estimate import SIDE_FRAMES, Observation, TubeEstimate
+from perception.ground import WRIST_RANGE_M, MovedPair, NotRectifiedError, rectify_moved_pair
 from perception.pose import solve_pnp, solve_stereo
 from perception.uncertainty import (
     Calibration,
@@ -223,6 +224,8 @@ class TwoStageEstimator:
         """Detections with keypoints and PnP poses, per camera of the observation."""
         out: dict[str, list[ViewResult]] = {}
         for name, frame in observation.frames.items():
+            if name in SIDE_FRAMES:  # the other half of a pair, not a view of its own
+                continue
             cam = frame.camera
             dets = self.detector.detect(frame.rgb)
             if not dets:
@@ -376,8 +379,15 @@ class TwoStageEstimator:
         the height and the tilt. A detection whose PnP refused gets the mask's estimate
         alone (source ``<camera>_mask``), at ``prior``'s height; so does one whose PnP
         centre lies more than :data:`PRIOR_HEIGHT_GAP_M` above or below ``prior``'s.
+
+        When the observation holds the wrist camera's second frame (``wrist_side``, a
+        pair with ``wrist``), the mask's depth comes from the pair (:func:`pair_depth`):
+        the PnP centre is moved along its ray to it (a PnP's depth rests on the tube's
+        apparent length, which dust and shadows shorten), and the mask's plane is at that
+        height, with the pair's depth uncertainty.
         Estimates of the NavCam pair, if the observation holds it, are :meth:`estimate`'s."""
         out = []
+        pair = _wrist_pair(observation)
         pnp_of: dict[int, TubeEstimate] = {}
         for e in self.estimate(observation):
             views = e.extras.get("views", [])
@@ -391,12 +401,17 @@ class TwoStageEstimator:
             cam = observation.camera(name)
             for v in results:
                 pnp = pnp_of.get(id(v))
+                has_mask = v.mask_uv is not None and len(v.mask_uv) >= MIN_MASK_POINTS
+                depth = pair_depth(pair, cam, v) if pair is not None and name == "wrist" \
+                    and has_mask else None
+                if pnp is not None and depth is not None:
+                    pnp = at_depth(pnp, cam, depth)
                 if pnp is not None and abs(float(pnp.centre_world[2] - prior.centre_world[2])) \
                         > PRIOR_HEIGHT_GAP_M:
                     pnp = None  # a scale error (a dusty tube's keypoints): the mask alone
                 line = None
-                if v.mask_uv is not None and len(v.mask_uv) >= MIN_MASK_POINTS:
-                    line = line_estimate(v, cam, prior, pnp)
+                if has_mask:
+                    line = line_estimate(v, cam, prior, pnp, depth)
                 if line is not None:
                     out.append(self.calibration.apply(line))
                 elif pnp is not None:
@@ -555,21 +570,26 @@ the keypoints' scale wrong: a dusty tube's PnP once put it 29 cm under the groun
 
 
 def line_estimate(view: ViewResult, camera: CameraModel, prior: TubeEstimate,
-                  pnp: TubeEstimate | None = None) -> TubeEstimate | None:
+                  pnp: TubeEstimate | None = None, depth: PairDepth | None = None
+                  ) -> TubeEstimate | None:
     """A top-down view's estimate from the predicted mask's principal line.
 
     The line through the mask's centroid along its principal direction is
-    back-projected onto the horizontal plane at the tube's height (the PnP pose's, else
-    ``prior``'s): that gives the position across the axis and the yaw. Along the axis
+    back-projected onto the horizontal plane at the tube's height (the pair's
+    ``depth``, else the PnP pose's, else ``prior``'s): that gives the position across
+    the axis and the yaw. Along the axis
     the PnP centre is kept (the mask's centroid without one), and so are the PnP pose's
     height and tilt (horizontal without one). The covariance follows: tight across the
     line (:data:`MASK_LINE_SIGMA_PX`) and in yaw, the PnP pose's along the axis and
     along the viewing ray (or :data:`MASK_ALONG_SIGMA_M` and
     :data:`NO_PNP_DEPTH_SIGMA_M`), the PnP tilt's (or :data:`NO_PNP_TILT_SIGMA_DEG`).
 
+    With ``depth``, the uncertainty along the ray is the pair's.
+
     Returns None when the mask is not elongated or its line misses the plane.
     """
-    z_ref = float((pnp or prior).centre_world[2])
+    z_ref = float(depth.centre_world[2]) if depth is not None else \
+        float((pnp or prior).centre_world[2])
     est = mask_estimate(view.mask_uv, camera.K, camera.T_world_cam, z_ref)
     if est is None:
         return None
@@ -599,6 +619,9 @@ def line_estimate(view: ViewResult, camera: CameraModel, prior: TubeEstimate,
         tilt, sigma_tilt = 0.0, NO_PNP_TILT_SIGMA_DEG
         source, extras = f"{view.camera}_mask", {"views": [view]}
         confidence = 0.05 * view.detection.score
+    if depth is not None:
+        sigma_depth = depth.sigma_m * dist / depth.depth_m  # along the ray, not the axis
+        extras = {**extras, "pair_depth": depth.to_json()}
     A = np.column_stack([across, axis_h, ray])
     sig = np.array([MASK_LINE_SIGMA_PX * dist / fx, sigma_along, sigma_depth])
     cov_c = A @ np.diag(sig**2) @ A.T
@@ -607,6 +630,126 @@ def line_estimate(view: ViewResult, camera: CameraModel, prior: TubeEstimate,
     cov_a = np.radians(MASK_LINE_YAW_SIGMA_DEG) ** 2 * np.outer(across, across) + \
         np.radians(sigma_tilt) ** 2 * np.outer(up, up)
     return TubeEstimate(centre, axis, confidence, source, extras, cov_c, cov_a)
+
+
+# -- the wrist pair: a mask's depth from the ground look's two frames -------------------
+PAIR_SEGMENTS = 3
+"""A wrist mask is matched in the pair as this many pieces along its length (a tilted
+tube's ends lie at different depths: one disparity for the whole mask fits it poorly)."""
+PAIR_MIN_NCC = 0.95
+"""A piece matched with a lower correlation gives no depth; a mask needs two pieces
+that match. (Right matches on development seeds 100,000-100,007 peaked at 0.98-0.99,
+wrong ones at 0.25-0.85.)"""
+PAIR_AXIS_BEYOND_M = 0.003
+"""How far beyond the matched depth, along the ray, the tube's axis lies. The match
+holds the tube's top and its outline, so less than a radius (8 mm): on development
+seeds 100,000-100,007 a push by one radius left the centre 4.9 mm deep (48 masks; 1.0 mm
+spread)."""
+PAIR_DISPARITY_SIGMA_PX = 0.25
+"""One-sigma disparity of a matched piece (sub-pixel correlation peak): about 1.4 mm
+of depth at 0.35 m, against the 1.0 mm spread measured there."""
+
+
+@dataclass(frozen=True)
+class PairDepth:
+    """A wrist detection's depth from the pair (:func:`pair_depth`).
+
+    Attributes:
+        centre_world: (3,) the tube's axis under the mask's centroid.
+        depth_m: its depth along the first camera's optical axis.
+        sigma_m: the one-sigma uncertainty of that depth.
+        disparity_px: the pieces' mean disparity; ncc: their poorest correlation;
+        pieces: how many pieces matched.
+    """
+
+    centre_world: np.ndarray
+    depth_m: float
+    sigma_m: float
+    disparity_px: float
+    ncc: float
+    pieces: int
+
+    def to_json(self) -> dict:
+        return {"depth_m": round(self.depth_m, 5), "sigma_mm": round(self.sigma_m * 1000, 2),
+                "disparity_px": round(self.disparity_px, 2), "ncc": round(self.ncc, 3),
+                "pieces": self.pieces}
+
+
+def _wrist_pair(observation: Observation) -> MovedPair | None:
+    """The observation's wrist pair (``wrist`` and a side frame), rectified; None without
+    one or when the two are not side by side."""
+    frames = observation.frames
+    side = next((frames[c] for c in SIDE_FRAMES if c in frames), None)
+    if side is None or "wrist" not in frames:
+        return None
+    try:
+        return rectify_moved_pair(frames["wrist"], side)
+    except NotRectifiedError:
+        return None
+
+
+def pair_depth(pair: MovedPair, camera: CameraModel, view: ViewResult) -> PairDepth | None:
+    """The depth of a wrist detection's tube from the wrist pair, needing no keypoints and
+    no tube length.
+
+    The mask, mapped into the rectified first image, is cut into
+    :data:`PAIR_SEGMENTS` pieces along its principal direction; each is searched for
+    along the same rows of the second image (:func:`match_along_rows`, over the wrist
+    pair's depth range :data:`WRIST_RANGE_M`). The pieces that match
+    (:data:`PAIR_MIN_NCC`) become points on the axis (:data:`PAIR_AXIS_BEYOND_M`), and a
+    line through them gives the point under the mask's centroid. None with fewer than
+    two such pieces.
+    """
+    uv = pair.to_rectified(camera, view.mask_uv)
+    f, b = pair.focal_px, pair.baseline_m
+    d_range = (f * b / WRIST_RANGE_M[1], f * b / WRIST_RANGE_M[0])
+    c = uv.mean(axis=0)
+    _, vecs = np.linalg.eigh(np.cov((uv - c).T))
+    s = (uv - c) @ vecs[:, -1]
+    edges = np.quantile(s, np.linspace(0.0, 1.0, PAIR_SEGMENTS + 1))
+    rgb = pair.rgb()
+    P, R = pair.P1, camera.T_world_cam[:3, :3]
+    points, at, found = [], [], []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        piece = uv[(s >= lo) & (s <= hi)]
+        if len(piece) < MIN_MASK_POINTS:
+            continue
+        m = match_along_rows(rgb[0], rgb[1], (*piece.min(axis=0), *piece.max(axis=0)), piece,
+                             1, d_range)
+        if m is None or m[1] < PAIR_MIN_NCC:
+            continue
+        z = f * b / m[0]
+        u, v = piece.mean(axis=0)
+        p_rect = np.array([(u - P[0, 2]) / P[0, 0] * z, (v - P[1, 2]) / P[1, 1] * z, z])
+        p = R @ pair.to_first_camera(p_rect[None])[0] + camera.T_world_cam[:3, 3]
+        ray = p - camera.centre_world
+        points.append(p + PAIR_AXIS_BEYOND_M * ray / np.linalg.norm(ray))
+        at.append(float(((piece - c) @ vecs[:, -1]).mean()))
+        found.append(m)
+    if len(points) < 2:
+        return None
+    coef, *_ = np.linalg.lstsq(np.column_stack([np.ones(len(at)), at]), np.array(points),
+                               rcond=None)
+    centre = coef[0]  # the line at the mask's centroid
+    z = float((R.T @ (centre - camera.T_world_cam[:3, 3]))[2])
+    d = np.array([m[0] for m in found])
+    return PairDepth(centre, z, float(z * z / (f * b) * PAIR_DISPARITY_SIGMA_PX),
+                     float(d.mean()), float(min(m[1] for m in found)), len(found))
+
+
+def at_depth(est: TubeEstimate, camera: CameraModel, depth: PairDepth) -> TubeEstimate:
+    """A monocular estimate moved along its camera ray to the depth of ``depth``'s centre
+    (its direction from the camera is what the image says; its range is not)."""
+    T_cam_world = np.linalg.inv(camera.T_world_cam)
+    z_new = float((T_cam_world[:3, :3] @ depth.centre_world + T_cam_world[:3, 3])[2])
+    p = T_cam_world[:3, :3] @ est.centre_world + T_cam_world[:3, 3]
+    if p[2] <= 1e-6:
+        return est
+    p = p * (z_new / p[2])
+    centre = camera.T_world_cam[:3, :3] @ p + camera.T_world_cam[:3, 3]
+    extras = {**est.extras, "unscaled_centre_world": np.round(est.centre_world, 5).tolist()}
+    return TubeEstimate(centre, est.axis_world, est.confidence, est.source, extras,
+                        est.cov_centre, est.cov_axis)
 
 
 def _elongated_pca(mask_uv: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:

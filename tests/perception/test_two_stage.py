@@ -209,3 +209,73 @@ def test_a_wrist_pnp_far_above_or_below_the_prior_gives_way_to_the_mask():
     assert refused.source == "wrist_mask"
     assert refused.centre_world[2] == pytest.approx(0.025)
     assert np.linalg.norm(refused.centre_world[:2] - centre[:2]) < 0.005
+
+
+@pytest.fixture(scope="module")
+def wrist_pair(renderer):
+    """A wrist frame 0.40 m over a tube and the frame 5 cm to its right (the ground look's
+    pair), and the tube's true pose."""
+    from fetch_tasks.arm import Arm
+    from fetch_tasks.ground import WRIST_BASELINE_M, ExactGround
+    from tests.conftest import cached_world
+
+    world = cached_world("nominal", 990011)
+    world.reset("stow")
+    arm = Arm(world, ExactGround(world))
+    tube = world.tube_pose(0)
+    T = arm.tcp_pose(arm.home)
+    T[:3, 3] = tube[:3, 3] + np.array([0.0, 0.0, 0.40])
+    q = arm.ik(T).q
+    world.set_arm_q(q)
+    renderer.bind(world)
+    first = renderer.frame("wrist")
+    T2 = arm.tcp_pose(q)
+    T2[:3, 3] += WRIST_BASELINE_M * first.camera.T_world_cam[:3, 0]
+    world.set_arm_q(arm.ik(T2, q).q)
+    renderer.bind(world)
+    second = renderer.frame("wrist")
+    world.reset("stow")
+    return first, second, tube
+
+
+def test_the_wrist_pair_gives_the_tube_height_without_the_keypoints_scale(wrist_pair):
+    first, second, T = wrist_pair
+    est = TwoStageEstimator.from_config()
+    # A NavCam estimate 2 cm too high: the pair's height does not lean on it.
+    prior = TubeEstimate(T[:3, 3] + np.array([0.01, -0.01, 0.02]), T[:3, 2], 0.5,
+                         "navcam_stereo", {}, np.eye(3) * 1e-4, np.eye(3) * 1e-3)
+
+    def nearest(observation):
+        found = est.estimate_near(observation, prior)
+        return min(found, key=lambda e: np.linalg.norm(e.centre_world - T[:3, 3]))
+
+    alone = nearest(Observation({"wrist": first}))
+    paired = nearest(Observation({"wrist": first, "wrist_side": second}))
+    assert "pair_depth" not in alone.extras
+    depth = paired.extras["pair_depth"]
+    assert depth["pieces"] >= 2 and depth["ncc"] >= 0.95
+    assert abs(paired.centre_world[2] - T[2, 3]) < 0.003
+    assert np.linalg.norm(paired.centre_world[:2] - T[:2, 3]) < 0.01
+    assert paired.sigma_centre_m[2] < 0.003
+    # The side frame is not a view of its own.
+    assert set(est.last_views) == {"wrist"}
+    # The two frames in the wrong order are no pair: the estimate stands without one.
+    swapped = nearest(Observation({"wrist": second, "wrist_side": first}))
+    assert "pair_depth" not in swapped.extras
+
+
+def test_at_depth_moves_a_monocular_estimate_along_its_ray():
+    from perception.two_stage import PairDepth, at_depth
+
+    K = intrinsics_from_fovy(58, 640, 480)
+    R = np.array([[0, -1, 0], [-1, 0, 0], [0, 0, -1.0]])  # straight down
+    cam = CameraModel("wrist", K, make_T(R, np.array([1.3, 0.1, 0.37])), 640, 480)
+    true = np.array([1.34, 0.07, 0.02])
+    ray = (true - cam.centre_world) / np.linalg.norm(true - cam.centre_world)
+    deep = TubeEstimate(true + 0.06 * ray, np.array([1.0, 0, 0]), 0.5, "wrist", {},
+                        np.eye(3) * 1e-6, np.eye(3) * 1e-4)
+    # The pair's point need not lie on the estimate's ray: only its depth is taken.
+    depth = PairDepth(true + np.array([0.01, 0.0, 0.0]), 0.35, 0.001, 62.0, 0.99, 3)
+    moved = at_depth(deep, cam, depth)
+    assert np.linalg.norm(moved.centre_world - true) < 1e-9
+    assert moved.extras["unscaled_centre_world"] == pytest.approx(deep.centre_world, abs=1e-5)
