@@ -1,8 +1,9 @@
 """fetchbench's tasks: episodes, grasping, metrics, recordings and the ``fetchbench`` CLI.
 
 Imports point down: ``fetch_tasks`` -> ``perception`` -> ``sim``. Importing this
-package registers the gymnasium environments ``fetchbench/TubeFetch-v1`` (the planner
-on the perceived ground: for estimators under test) and ``fetchbench/TubeFetch-v0`` (the
+package registers the gymnasium environments ``fetchbench/TubeFetch-v2`` (the planner
+on the perceived ground, a look's observation with the wrist pair: for estimators under
+test), ``-v1`` (the same without ``wrist_side``) and ``fetchbench/TubeFetch-v0`` (the
 earlier task, on the exact ground).
 
 ``sim`` is imported first: it chooses MuJoCo's off-screen backend (``MUJOCO_GL``, the
@@ -16,7 +17,7 @@ Layout, by concept (a module imports only those listed above it)::
     arm.py           IK, trajectories, execution with contact checks
     grasp.py         grasp planning; oracle.py the oracle estimator
     pickup.py        one grasp attempt on the physics, and its judgement
-    env.py           TubeFetch-v0/v1: the episode as a gymnasium environment
+    env.py           TubeFetch-v0/v1/v2: the episode as a gymnasium environment
     resources.py     EpisodeResources: the renderer and loaded estimators episodes share
     recording.py     rerun recordings of episodes (meshes from sim.meshes)
     closed_loop.py   the agents: an estimator in the loop (looks, settling), the oracle
@@ -35,3 +36,5 @@ if "fetchbench/TubeFetch-v0" not in gymnasium.registry:
     gymnasium.register(id="fetchbench/TubeFetch-v0", entry_point="fetch_tasks.env:TubeFetchEnv")
     gymnasium.register(id="fetchbench/TubeFetch-v1", entry_point="fetch_tasks.env:TubeFetchEnv",
                        kwargs={"ground": "perceived"})
+    gymnasium.register(id="fetchbench/TubeFetch-v2", entry_point="fetch_tasks.env:TubeFetchEnv",
+                       kwargs={"ground": "perceived", "wrist_pair": True})

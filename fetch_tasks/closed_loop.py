@@ -29,7 +29,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fetch_tasks.oracle import OracleEstimator, OracleNoise
-from perception.estimate import Observation, TubeEstimate, TubeEstimator, estimate_near, wrist_looks
+from perception.estimate import (
+    SIDE_FRAMES,
+    Observation,
+    TubeEstimate,
+    TubeEstimator,
+    estimate_near,
+    wrist_looks,
+)
 from perception.two_stage import TwoStageConfig, TwoStageEstimator
 from perception.uncertainty import CHI2_3_AGREE, agree, fuse, mahalanobis2
 from sim.camera import CameraModel
@@ -216,7 +223,7 @@ def play(env, agent: EstimatorAgent, *, seed: int | None = None, options: dict |
 
 class EstimatorAgent:
     """An estimator (:class:`perception.estimate.TubeEstimator`) as the agent of
-    ``fetchbench/TubeFetch-v1`` with ``wrist_looks=2``: the decisions of ``fetchbench run``
+    ``fetchbench/TubeFetch-v2`` with ``wrist_looks=2``: the decisions of ``fetchbench run``
     (NavCam estimates in order, skipping those refused before the arm moved, a wrist look,
     a re-look when unsure, the grasp), made from the observation's images, the arm's
     joints and the camera models in ``info`` alone.
@@ -280,7 +287,9 @@ class EstimatorAgent:
 
     def _wrist(self, obs: dict, info: dict, near: TubeEstimate) -> TubeEstimate | None:
         t0 = time.perf_counter()
-        observation = _observation(obs, info["cameras"], ("wrist",))
+        # With the ground look's second frame when the environment gives it (a pair).
+        observation = _observation(obs, info["cameras"], ("wrist", *(
+            c for c in SIDE_FRAMES if c in info["cameras"])))
         best, ests = wrist_estimate(self.estimator, observation, near)
         n = len(self.log.wrist()) + 1
         self.log.stages.append(Stage(f"wrist_{n}", observation, self._views(),

@@ -1,4 +1,4 @@
-"""``fetchbench/TubeFetch-v1``: pick a sample tube off the Martian ground.
+"""``fetchbench/TubeFetch-v2``: pick a sample tube off the Martian ground.
 
 Task:
     A parked rover looks at sample tubes lying in its arm's workspace. The agent
@@ -32,6 +32,12 @@ Observations (``gymnasium.spaces.Dict``, keys sorted):
     ``navcam_right``  uint8 (H, W, 3): right NavCam, same instant.
     ``wrist``         uint8 (h, w, 3): wrist camera with the arm at its ``home`` pose
                       over the workspace (default 480x640); the arm itself stays stowed.
+    ``wrist_side``    uint8 (h, w, 3), with ``wrist_pair`` (v2): after a look on the
+                      perceived ground, the second frame of the ground look there: the
+                      wrist camera ``fetch_tasks.ground.WRIST_BASELINE_M`` (5 cm) to its
+                      right, the arm back at the look pose since; with ``wrist`` a
+                      stereo pair. Zeros when the look took none (the exact ground, a
+                      refused sideways move, a look after the first) and at other steps.
     After ``step`` the images show the scene as the attempt left it.
 
 Action (``Box`` float32 (6,), or (7,) with ``wrist_looks``):
@@ -60,12 +66,15 @@ Info (deterministic for a given seed and actions):
     ``fetch_tasks.pickup.FAILURES``), ``detail``, ``target``, ``position_error_mm``,
     ``axis_error_deg``, ``lift_m``.
     look step: ``looked`` (the arm reached the look pose), ``cameras`` (the wrist
-    camera where the frame was taken), and ``failure`` / ``detail`` when not.
+    camera where the frame was taken; ``wrist_side`` too when that frame holds one),
+    and ``failure`` / ``detail`` when not.
 
-Arguments (``gymnasium.make("fetchbench/TubeFetch-v1", **kwargs)``):
+Arguments (``gymnasium.make("fetchbench/TubeFetch-v2", **kwargs)``):
     ``scenario`` (str, default "nominal"): shipped name or path to a YAML file.
     ``render_mode`` (None | "rgb_array"): ``render()`` returns the three views side by side.
     ``wrist_looks`` (int, default 0): looks allowed before the grasp.
+    ``wrist_pair`` (bool; v2's default True, v0's and v1's False): the observation holds
+    ``wrist_side``.
     ``ground`` ("exact" | "perceived"; v1's default "perceived", v0's "exact"): what
     the planner knows of the ground and the rocks: an elevation map from the NavCam pair
     of the reset observation (:mod:`fetch_tasks.ground`; what an estimator under test
@@ -103,6 +112,8 @@ Version history:
     earlier task).
     v1: the planner plans on the perceived ground by default (``ground="perceived"``),
     as ``fetchbench run`` does for the learned estimator.
+    v2: a look's observation holds the ground look's second wrist frame (``wrist_side``,
+    ``wrist_pair=True``), as ``fetchbench run`` gives it to an estimator.
 """
 
 from __future__ import annotations
@@ -167,6 +178,7 @@ class TubeFetchEnv(gym.Env):
 
     def __init__(self, scenario: str | Scenario = "nominal", render_mode: str | None = None,
                  wrist_looks: int = 0, ground: str = "exact", *,
+                 wrist_pair: bool = False,
                  frames: Mapping[str, tuple[str, ...]] | None = None,
                  replan_after_look: bool = False, renderer: Renderer | None = None,
                  step_hook: Callable[[World], None] | None = None,
@@ -182,6 +194,7 @@ class TubeFetchEnv(gym.Env):
         if not isinstance(wrist_looks, int) or wrist_looks < 0:
             raise ValueError(f"wrist_looks {wrist_looks!r}; allowed: an integer >= 0")
         self.wrist_looks = wrist_looks
+        self.wrist_pair = bool(wrist_pair)
         frames = dict(frames or {})
         if set(frames) - set(PHASES) or any(set(c) - set(CAMERAS) for c in frames.values()):
             raise ValueError(f"frames {frames!r}; allowed: phases {', '.join(PHASES)} -> "
@@ -205,6 +218,9 @@ class TubeFetchEnv(gym.Env):
             "navcam_right": spaces.Box(0, 255, (nav.height, nav.width, 3), np.uint8),
             "wrist": spaces.Box(0, 255, (wr.height, wr.width, 3), np.uint8),
         })
+        if self.wrist_pair:
+            self.observation_space["wrist_side"] = spaces.Box(0, 255, (wr.height, wr.width, 3),
+                                                              np.uint8)
         if wrist_looks:
             self.action_space = spaces.Box(np.r_[ACTION_LOW, 0.0].astype(np.float32),
                                            np.r_[ACTION_HIGH, 1.0].astype(np.float32),
@@ -251,6 +267,8 @@ class TubeFetchEnv(gym.Env):
                 else:
                     obs[c] = r.rgb(c)
         obs["joints"] = self._joints()
+        if self.wrist_pair:  # the look's pair, if it took one, is put in by _look
+            obs["wrist_side"] = np.zeros(self.observation_space["wrist_side"].shape, np.uint8)
         return obs
 
     def _make_ground(self, obs: dict[str, np.ndarray]):
@@ -375,8 +393,12 @@ class TubeFetchEnv(gym.Env):
         self._looks += 1  # a refused pose is not a look
         self._looked = True
         obs = self._render_obs("look")
-        self._last_obs = obs
         info = {"looked": True, "cameras": {"wrist": self._world.camera_model("wrist").to_json()}}
+        pair = self._pickup.look_pair
+        if self.wrist_pair and pair is not None:
+            obs["wrist_side"] = pair[1].rgb.copy()
+            info["cameras"]["wrist_side"] = pair[1].camera.to_json()
+        self._last_obs = obs
         return obs, 0.0, False, truncated, info
 
     def _grasp_result(self, est, result, truncated: bool = False):

@@ -41,7 +41,7 @@ from fetch_tasks.pickup import PickupResult
 from fetch_tasks.resources import EpisodeResources
 from perception.defaults import DETECTOR_THRESHOLD
 from perception.detector.evaluate import match
-from perception.estimate import TubeEstimate
+from perception.estimate import SIDE_FRAMES, TubeEstimate
 from perception.two_stage import TwoStageConfig
 from sim.physics import check_physics
 from sim.scenario import Scenario
@@ -241,7 +241,7 @@ def _run(world: World, config: EstimatorConfig, recorder,
                                else resources.estimator(config.two_stage))
     # An oracle episode on the exact ground, unrecorded, renders nothing: no GL context.
     renders = any(agent.frames.values()) or config.ground == "perceived" or recorder
-    env = TubeFetchEnv(world.scenario, wrist_looks=2, ground=config.ground,
+    env = TubeFetchEnv(world.scenario, wrist_looks=2, ground=config.ground, wrist_pair=True,
                        frames=agent.frames, replan_after_look=True,
                        renderer=resources.renderer(world) if renders else None,
                        step_hook=recorder.step_hook if recorder else None,
@@ -382,6 +382,8 @@ class _StageScorer:
         out = {}
         views = {v.camera: v for e in stage.estimates[:1] for v in e.extras.get("views", [])}
         for cam in stage.observation.frames:
+            if cam in SIDE_FRAMES:  # the other half of a pair: no detections of its own
+                continue
             dets = [v.detection for v in stage.views.get(cam, [])]
             tvs = tube_views(self.world, r, cam)
             boxes = np.array([tv.bbox_xyxy for tv in tvs if tv.bbox_xyxy is not None], float)

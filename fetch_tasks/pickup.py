@@ -22,7 +22,7 @@ from fetch_tasks.ground import WRIST_BASELINE_M, ExactGround, Ground, rover_boxe
 from perception.estimate import TubeEstimate
 from perception.ground import NotRectifiedError
 from sim import rover
-from sim.render import Renderer
+from sim.render import Frame, Renderer
 from sim.scene import World
 
 FAILURES: tuple[str, ...] = (
@@ -111,6 +111,10 @@ class Pickup:
         self._target, self._rest, self._plan = -1, np.eye(4), None
         self._mapped_at: list[np.ndarray] = []  # the look poses' xy the wrist pair mapped
         self._looking_at = np.zeros(2)  # the xy of the look pose the arm is at
+        self.look_pair: tuple[Frame, Frame] | None = None
+        """The last ground look's two wrist frames (at the look pose, and
+        ``WRIST_BASELINE_M`` to the camera's right), or None (no ground look yet, or its
+        sideways move was refused)."""
 
     def attempt(self, estimate: TubeEstimate, *, step_hook=None,
                 look: LookHook | None = None,
@@ -198,6 +202,7 @@ class Pickup:
         The frames come from the renderer given to the pickup; without one, from one made
         for the look and closed after it."""
         self._mapped_at.append(np.asarray(estimate.centre_world[:2], float))
+        self.look_pair = None
         if self.renderer is not None:
             self._ground_look_with(self.renderer)
             return
@@ -220,6 +225,7 @@ class Pickup:
             return
         renderer.bind(world)
         second = renderer.frame("wrist")
+        self.look_pair = (first, second)
         back, _ = cartesian_line(arm, arm.q(), arm.tcp_pose(q_look), speed_mps=0.05)
         if back is not None:
             ex.run(back)
@@ -231,8 +237,10 @@ class Pickup:
         ex.log.events.append(f"ground look: the wrist pair saw {n} cells")
 
     def look_from(self, estimate: TubeEstimate) -> bool:
-        """Moves the arm (physically) to the look pose over another estimate; False when
-        there is no feasible plan or route (the arm stays) or the motion stopped."""
+        """Moves the arm (physically) to the look pose over another estimate, and on a
+        perceived ground maps the ground there (:meth:`_ground_look`: the look's wrist
+        pair); False when there is no feasible plan or route (the arm stays) or the
+        motion stopped."""
         arm, ex = self.arm, self.executor
         if ex is None or ex.stopped:
             return False
@@ -240,9 +248,15 @@ class Pickup:
         legs = route(arm, arm.q(), p.q_look, self._open()) if p.feasible else None
         for leg in legs or []:
             ex.run(leg)
+        if legs:
+            self.look_pair = None  # taken where the arm was
         if legs is None or self.stopped_result() is not None:
             return False
         self._looking_at = np.asarray(estimate.centre_world[:2], float)
+        if self.ground.kind == "perceived" and legs:
+            self._ground_look(estimate)
+            if self.stopped_result() is not None:
+                return False
         return True
 
     def _map_around(self, estimate: TubeEstimate) -> None:
@@ -250,11 +264,14 @@ class Pickup:
         the wrist pair mapped lies within :data:`GROUND_RELOOK_M` of it, the arm moves
         (physically) to its look pose, if it is not there, and maps the ground there."""
         xy = np.asarray(estimate.centre_world[:2], float)
-        if self.ground.kind != "perceived" or any(
-                np.linalg.norm(xy - at) <= GROUND_RELOOK_M for at in self._mapped_at):
+
+        def mapped() -> bool:
+            return any(np.linalg.norm(xy - at) <= GROUND_RELOOK_M for at in self._mapped_at)
+
+        if self.ground.kind != "perceived" or mapped():
             return
-        if np.linalg.norm(xy - self._looking_at) > GROUND_RELOOK_M and \
-                not self.look_from(estimate):
+        if np.linalg.norm(xy - self._looking_at) > GROUND_RELOOK_M and (
+                not self.look_from(estimate) or mapped()):  # the move maps there too
             return
         self._ground_look(estimate)
 

@@ -48,7 +48,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from fetch_tasks.metrics import errors_to_truth
-from perception.estimate import Observation, TubeEstimate
+from perception.estimate import SIDE_FRAMES, Observation, TubeEstimate
 from sim.errors import FetchbenchError
 from sim.meshes import TriangleMesh, body_mesh, rock_mesh, terrain_mesh
 from sim.render import Renderer
@@ -212,6 +212,8 @@ class EpisodeRecorder:
         """Camera frames alone (the oracle's episodes: what the cameras saw)."""
         self._now()
         for cam, frame in obs.frames.items():
+            if cam in SIDE_FRAMES:  # the ground look's second frame: no view of its own
+                continue
             self._log_image(cam, frame.rgb)
             self._log_true_keypoints(cam, frame.camera)
 
@@ -222,6 +224,8 @@ class EpisodeRecorder:
         self._now()
         self._log_poses()
         for cam, frame in obs.frames.items():
+            if cam in SIDE_FRAMES:  # the ground look's second frame: no view of its own
+                continue
             self._log_image(cam, frame.rgb)
             base = f"world/cameras/{cam}/image"
             vs = views.get(cam, [])

@@ -42,6 +42,8 @@ def test_make_and_docstring_spec():
         assert section in doc
     assert "fetchbench/TubeFetch-v0" in gym.registry
     assert gym.spec("fetchbench/TubeFetch-v1").kwargs == {"ground": "perceived"}
+    assert gym.spec("fetchbench/TubeFetch-v2").kwargs == {"ground": "perceived",
+                                                          "wrist_pair": True}
 
 
 # The action is a pose in metres in the world frame on purpose, not a normalised box.
@@ -143,6 +145,32 @@ def test_looks_move_the_wrist_camera_and_a_refused_pose_does_not_end_the_episode
     env.close()
 
 
+def test_v2_a_look_on_the_perceived_ground_holds_the_wrist_pair(small_scenario):
+    v1 = gym.make("fetchbench/TubeFetch-v1", scenario=small_scenario, wrist_looks=2)
+    assert "wrist_side" not in v1.observation_space.spaces
+    v1.close()
+    env = gym.make("fetchbench/TubeFetch-v2", scenario=small_scenario, wrist_looks=2)
+    obs0, _ = env.reset(seed=3)
+    assert env.observation_space.contains(obs0) and not obs0["wrist_side"].any()
+    truth = _truth_action(env).astype(np.float64)
+    for shift in (0.0, 0.03):  # the first look, then a second one 3 cm along x
+        look = truth.copy()
+        look[0] += shift
+        obs, _, terminated, _, info = env.step(np.r_[look, 1.0])
+        assert info["looked"] and not terminated
+        assert env.observation_space.contains(obs) and obs["wrist_side"].any()
+        # The wrist camera 5 cm to its own right, its orientation kept.
+        T_w, T_s = (np.array(info["cameras"][c]["T_world_cam"]) for c in ("wrist",
+                                                                          "wrist_side"))
+        rel = np.linalg.inv(T_w) @ T_s
+        assert rel[:3, 3] == pytest.approx([0.05, 0.0, 0.0], abs=0.005)
+        assert np.abs(rel[:3, :3] - np.eye(3)).max() < 0.02
+        assert not np.array_equal(obs["wrist_side"], obs["wrist"])
+    obs, _, terminated, _, info = env.step(np.r_[truth, 0.0])  # grasp
+    assert terminated and not obs["wrist_side"].any()
+    env.close()
+
+
 # Learned episodes of `fetchbench run` (held-out seeds) covering one look (nominal 1000),
 # two looks from a NavCam anchor (occluded 1000), nothing detected (1001), a grasp refused
 # before moving (1003: collision), a slip after a mask-based wrist estimate (1005) and
@@ -157,7 +185,7 @@ def test_learned_agent_in_the_env_matches_fetchbench_run(scenario, seed):
     from fetch_tasks.closed_loop import LearnedAgent
     from fetch_tasks.episode import EstimatorConfig, run_episode
 
-    env = gym.make("fetchbench/TubeFetch-v1", scenario=scenario, wrist_looks=2)
+    env = gym.make("fetchbench/TubeFetch-v2", scenario=scenario, wrist_looks=2)
     info = LearnedAgent().run(env, seed)
     env.close()
     ref = run_episode(sim.load_scenario(scenario), seed, EstimatorConfig("learned"))
