@@ -28,7 +28,14 @@ that day (the wrist map's bound over cells neither view matched, and a grasp far
 every mapped look pose mapping the ground there first) 1 changed: learned occluded 1003
 on the perceived ground, still missed at an estimate 282 mm off, after a second ground
 look there (3.75 s of simulated time more; the map's ground under the fingers 95 mm off
-the true one instead of 173).
+the true one instead of 173). On 2026-12-24 (the wrist pair's depth for the estimator,
+``TubeFetch-v2``, and a ground look at every look) 45 changed, all the learned and
+plug-in records on the perceived ground: learned occluded 1001 won (a collision before,
+lifted now after two looks), none was lost; the grasped estimate's error fell in 33 and
+grew in 12 (median change -0.37 mm; high_mast 210000 3.2 -> 0.5 mm, dusty 210002 36.9 ->
+25.0 mm, occluded 1003 282 -> 404 mm, still missed). In 13 a second look took about
+3.7 s more of simulated time (its ground look). The oracle's and the exact ground's were
+unchanged.
 
 The default run replays a few (3 learned, 6 oracle); ``-m slow`` replays all.
 """
