@@ -12,20 +12,21 @@ from gymnasium.utils.env_checker import check_env
 
 import fetch_tasks  # noqa: F401  (registers fetchbench/TubeFetch-v0)
 from fetch_tasks.env import TubeFetchEnv
+from tests.fetch_tasks.small_scenes import SMALL, TINY
 
 pytestmark = pytest.mark.renderer  # the env's observations are images
-
-SMALL = """base: nominal
-name: nominal_small
-navcam: {width: 160, height: 120}
-wrist_camera: {width: 96, height: 72}
-"""
-
 
 @pytest.fixture(scope="module")
 def small_scenario(tmp_path_factory):
     path = tmp_path_factory.mktemp("scen") / "small.yaml"
     path.write_text(SMALL)
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def tiny_scenario(tmp_path_factory):
+    path = tmp_path_factory.mktemp("scen") / "tiny.yaml"
+    path.write_text(TINY)
     return str(path)
 
 
@@ -48,8 +49,8 @@ def test_make_and_docstring_spec():
 
 # The action is a pose in metres in the world frame on purpose, not a normalised box.
 @pytest.mark.filterwarnings("ignore:.*symmetric and normalized space")
-def test_check_env(small_scenario):
-    env = gym.make("fetchbench/TubeFetch-v0", scenario=small_scenario)
+def test_check_env(tiny_scenario):
+    env = gym.make("fetchbench/TubeFetch-v0", scenario=tiny_scenario)
     check_env(env.unwrapped, skip_render_check=True)
     env.close()
 
@@ -67,8 +68,8 @@ def test_step_picks_the_tube_with_the_true_pose(small_scenario):
     env.close()
 
 
-def test_same_seed_same_observation_and_info(small_scenario):
-    env = gym.make("fetchbench/TubeFetch-v0", scenario=small_scenario)
+def test_same_seed_same_observation_and_info(tiny_scenario):
+    env = gym.make("fetchbench/TubeFetch-v0", scenario=tiny_scenario)
     o1, i1 = env.reset(seed=11)
     o2, i2 = env.reset(seed=11)
     for k in o1:
@@ -77,8 +78,8 @@ def test_same_seed_same_observation_and_info(small_scenario):
     env.close()
 
 
-def test_sync_vector_env_with_two_workers(small_scenario):
-    fns = [lambda: gym.make("fetchbench/TubeFetch-v0", scenario=small_scenario)] * 2
+def test_sync_vector_env_with_two_workers(tiny_scenario):
+    fns = [lambda: gym.make("fetchbench/TubeFetch-v0", scenario=tiny_scenario)] * 2
     envs = gym.vector.SyncVectorEnv(fns)
     obs, info = envs.reset(seed=[3, 4])
     assert obs["navcam_left"].shape == (2, 120, 160, 3)
@@ -105,19 +106,18 @@ print("ok")
 """
 
 
-def test_async_vector_env_with_two_workers(small_scenario):
+def test_async_vector_env_with_two_workers(tiny_scenario):
     # A fresh interpreter, like a user's script: forking a process that already holds
     # an OpenGL context (as this test process does) is unsafe with any GL driver.
-    result = subprocess.run([sys.executable, "-c", ASYNC_SCRIPT, small_scenario],
+    result = subprocess.run([sys.executable, "-c", ASYNC_SCRIPT, tiny_scenario],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     assert result.stdout.strip().endswith("ok")
 
 
-@pytest.mark.slow  # ~40 s; the looks mode is also played by the equivalence tests below
 @pytest.mark.filterwarnings("ignore:.*symmetric and normalized space")
-def test_check_env_with_looks(small_scenario):
-    env = gym.make("fetchbench/TubeFetch-v0", scenario=small_scenario, wrist_looks=2)
+def test_check_env_with_looks(tiny_scenario):
+    env = gym.make("fetchbench/TubeFetch-v0", scenario=tiny_scenario, wrist_looks=2)
     assert env.action_space.shape == (7,)
     check_env(env.unwrapped, skip_render_check=True)
     env.close()
@@ -171,12 +171,17 @@ def test_v2_a_look_on_the_perceived_ground_holds_the_wrist_pair(small_scenario):
     env.close()
 
 
-# Learned episodes of `fetchbench run` (held-out seeds) covering one look (nominal 1000),
-# two looks from a NavCam anchor (occluded 1000), nothing detected (1001), a grasp refused
-# before moving (1003: collision), a slip after a mask-based wrist estimate (1005) and
-# every estimate out of reach (6008: unreachable).
-AGENT_EPISODES = [("nominal", 1000), ("occluded", 1000), ("occluded", 1001),
-                  ("occluded", 1003), ("occluded", 1005), ("occluded", 6008)]
+# Learned episodes of `fetchbench run` (held-out seeds) covering, on 2026-12-24's code:
+# one look (nominal 1000), a collision on the way before any look (occluded 1000), two
+# looks fused (1001), two looks and a miss at the NavCam estimate (1003), and one look
+# with a mask pose (1005, 6008). (Earlier code took them down other paths: nothing
+# detected, a refused grasp, a slip, every estimate out of reach.)
+# The default run plays one look and two looks; -m slow the others (their paths are
+# also played by test_one_loop_records).
+AGENT_EPISODES = [("nominal", 1000), ("occluded", 1001),
+                  *(pytest.param(*e, marks=pytest.mark.slow) for e in [
+                      ("occluded", 1000), ("occluded", 1003), ("occluded", 1005),
+                      ("occluded", 6008)])]
 
 
 @pytest.mark.parametrize(("scenario", "seed"), AGENT_EPISODES)
@@ -197,11 +202,6 @@ def test_learned_agent_in_the_env_matches_fetchbench_run(scenario, seed):
 
 
 FAR = [2.5, 1.0, 0.0, 1.0, 0.0, 0.0]  # out of the arm's reach: refused before the arm moves
-TINY = SMALL.replace("name: nominal_small", """name: nominal_tiny
-terrain: {x_range_m: [-0.5, 2.5], y_range_m: [-1.0, 1.0], texture_px: 256,
-          detail_texture_px: 0}
-rocks: {density_per_m2: 0.5}
-render: {shadow_size: 256, msaa_samples: 0}""")
 
 
 def test_a_non_finite_action_is_refused_and_a_step_after_the_end_needs_a_reset(

@@ -13,6 +13,7 @@ import sim
 from fetch_tasks.cli import main
 from fetch_tasks.episode import EstimatorConfig, run_episode
 from fetch_tasks.recording import CAMERAS
+from tests.fetch_tasks.small_scenes import TINY
 
 
 def read_recordings(path) -> dict[str, Counter]:
@@ -81,8 +82,10 @@ def test_a_learned_episode_recorded_reads_back_and_changes_nothing(tmp_path):
 
 @pytest.mark.renderer
 def test_run_records_every_episode_or_only_failures(tmp_path, capsys):
-    args = ["run", "--estimator", "oracle", "--scenario", "nominal", "--episodes", "2",
-            "--seed", "720"]
+    # A small, plain scene: what is checked here is the streams, not the scene.
+    (tmp_path / "tiny.yaml").write_text(TINY)
+    args = ["run", "--estimator", "oracle", "--scenario", str(tmp_path / "tiny.yaml"),
+            "--episodes", "2", "--seed", "720"]
     # One worker: both episodes' streams live in one process, one after the other.
     assert main([*args, "--workers", "1", "--out", str(tmp_path / "a"),
                  "--rerun", str(tmp_path / "all.rrd")]) == 0
@@ -90,19 +93,20 @@ def test_run_records_every_episode_or_only_failures(tmp_path, capsys):
     rec = read_recordings(tmp_path / "all.rrd")
     meta = rec.pop("__meta__")
     assert meta["recordings"] == 1 and meta["mixed_chunks"] == 0  # a timeline per episode
-    assert sorted(rec) == ["nominal-720", "nominal-721"]
-    assert rec["nominal-720"]["/world/terrain"] == rec["nominal-721"]["/world/terrain"] == 1
+    assert sorted(rec) == ["nominal_tiny-720", "nominal_tiny-721"]
+    assert rec["nominal_tiny-720"]["/world/terrain"] == rec["nominal_tiny-721"][
+        "/world/terrain"] == 1
     assert not (tmp_path / "a" / "rerun-parts").exists()
 
-    # 60 mm of oracle error misses both tubes of seeds 722-723 (60 mm along the axis, as
-    # at 720-721, can still grasp): only the failures are kept.
+    # 60 mm of oracle error misses the tube of seed 723, not 722's: only the failures
+    # are kept.
     args[args.index("720")] = "722"
     assert main([*args, "--workers", "2", "--oracle-noise", "60,0", "--out", str(tmp_path / "b"),
                  "--rerun",
                  str(tmp_path / "fail.rrd"), "--rerun-only", "failures"]) == 0
     results = [json.loads(x) for x in (tmp_path / "b" / "results.jsonl").read_text().split("\n")
                if x]
-    failed = {f"nominal-{r['seed']}" for r in results if not r["success"]}
+    failed = {f"nominal_tiny-{r['seed']}" for r in results if not r["success"]}
     rec = read_recordings(tmp_path / "fail.rrd")
     rec.pop("__meta__")
     assert set(rec) == failed and failed
