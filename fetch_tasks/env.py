@@ -37,7 +37,8 @@ Observations (``gymnasium.spaces.Dict``, keys sorted):
                       wrist camera ``fetch_tasks.ground.WRIST_BASELINE_M`` (5 cm) to its
                       right, the arm back at the look pose since; with ``wrist`` a
                       stereo pair. Zeros when the look took none (the exact ground, a
-                      refused sideways move, a look after the first) and at other steps.
+                      refused sideways move, a second look from where the arm already
+                      was) and at other steps.
     After ``step`` the images show the scene as the attempt left it.
 
 Action (``Box`` float32 (6,), or (7,) with ``wrist_looks``):
@@ -75,7 +76,7 @@ Arguments (``gymnasium.make("fetchbench/TubeFetch-v2", **kwargs)``):
     ``wrist_looks`` (int, default 0): looks allowed before the grasp.
     ``wrist_pair`` (bool; v2's default True, v0's and v1's False): the observation holds
     ``wrist_side``.
-    ``ground`` ("exact" | "perceived"; v1's default "perceived", v0's "exact"): what
+    ``ground`` ("exact" | "perceived"; v1's and v2's default "perceived", v0's "exact"): what
     the planner knows of the ground and the rocks: an elevation map from the NavCam pair
     of the reset observation (:mod:`fetch_tasks.ground`; what an estimator under test
     plans on), or the simulator's exact world (what an oracle agent plans on).

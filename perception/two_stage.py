@@ -643,7 +643,7 @@ wrong ones at 0.25-0.85.)"""
 PAIR_AXIS_BEYOND_M = 0.003
 """How far beyond the matched depth, along the ray, the tube's axis lies. The match
 holds the tube's top and its outline, so less than a radius (8 mm): on development
-seeds 100,000-100,007 a push by one radius left the centre 4.9 mm deep (48 masks; 1.0 mm
+seeds 100,000-100,007 a push by one radius left the centre 4.9 mm deep (47 masks; 1.0 mm
 spread)."""
 PAIR_DISPARITY_SIGMA_PX = 0.25
 """One-sigma disparity of a matched piece (sub-pixel correlation peak): about 1.4 mm
