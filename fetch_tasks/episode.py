@@ -41,7 +41,7 @@ from fetch_tasks.pickup import PickupResult
 from fetch_tasks.resources import EpisodeResources
 from perception.defaults import DETECTOR_THRESHOLD
 from perception.detector.evaluate import match
-from perception.estimate import SIDE_FRAMES, TubeEstimate
+from perception.estimate import TubeEstimate
 from perception.two_stage import TwoStageConfig
 from sim.physics import check_physics
 from sim.scenario import Scenario
@@ -381,9 +381,7 @@ class _StageScorer:
         r = self.resources.renderer(self.world)
         out = {}
         views = {v.camera: v for e in stage.estimates[:1] for v in e.extras.get("views", [])}
-        for cam in stage.observation.frames:
-            if cam in SIDE_FRAMES:  # the other half of a pair: no detections of its own
-                continue
+        for cam in stage.observation.view_frames:
             dets = [v.detection for v in stage.views.get(cam, [])]
             tvs = tube_views(self.world, r, cam)
             boxes = np.array([tv.bbox_xyxy for tv in tvs if tv.bbox_xyxy is not None], float)

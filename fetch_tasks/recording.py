@@ -48,7 +48,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from fetch_tasks.metrics import errors_to_truth
-from perception.estimate import SIDE_FRAMES, Observation, TubeEstimate
+from perception.estimate import Observation, TubeEstimate
 from sim.errors import FetchbenchError
 from sim.meshes import TriangleMesh, body_mesh, rock_mesh, terrain_mesh
 from sim.render import Renderer
@@ -211,9 +211,7 @@ class EpisodeRecorder:
     def observation(self, obs: Observation) -> None:
         """Camera frames alone (the oracle's episodes: what the cameras saw)."""
         self._now()
-        for cam, frame in obs.frames.items():
-            if cam in SIDE_FRAMES:  # the ground look's second frame: no view of its own
-                continue
+        for cam, frame in obs.view_frames.items():
             self._log_image(cam, frame.rgb)
             self._log_true_keypoints(cam, frame.camera)
 
@@ -223,9 +221,7 @@ class EpisodeRecorder:
         (``views``: camera -> ViewResults), the estimates in 3D and their errors."""
         self._now()
         self._log_poses()
-        for cam, frame in obs.frames.items():
-            if cam in SIDE_FRAMES:  # the ground look's second frame: no view of its own
-                continue
+        for cam, frame in obs.view_frames.items():
             self._log_image(cam, frame.rgb)
             base = f"world/cameras/{cam}/image"
             vs = views.get(cam, [])

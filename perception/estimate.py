@@ -129,6 +129,12 @@ class Observation:
     def camera(self, name: str) -> CameraModel:
         return self.frames[name].camera
 
+    @property
+    def view_frames(self) -> dict[str, Frame]:
+        """The frames that are views of their own: :attr:`frames` without the
+        :data:`SIDE_FRAMES` (the other half of a wrist pair)."""
+        return {n: f for n, f in self.frames.items() if n not in SIDE_FRAMES}
+
 
 SIDE_FRAMES = ("wrist_side",)
 """Frames an observation may hold beside ``wrist`` that are not views of their own: the

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -217,7 +218,6 @@ class MovedPair:
 
     Attributes:
         frames: the two frames as given.
-        gray: the two images in grey, remapped into the rectified frames (same rows).
         R1: (3, 3) turns the first camera's frame into the rectified one.
         P1: (3, 4) the rectified first camera's projection (``P1[0, 0]`` is its focal).
         Q: (4, 4) disparity-to-depth matrix of ``cv2.reprojectImageTo3D``.
@@ -226,7 +226,6 @@ class MovedPair:
     """
 
     frames: tuple[Frame, Frame]
-    gray: tuple[np.ndarray, np.ndarray]
     R1: np.ndarray
     P1: np.ndarray
     Q: np.ndarray
@@ -237,8 +236,17 @@ class MovedPair:
     def focal_px(self) -> float:
         return float(self.P1[0, 0])
 
+    @cached_property
+    def gray(self) -> tuple[np.ndarray, np.ndarray]:
+        """The two images in grey, remapped into the rectified frames (same rows); made
+        on first use."""
+        return tuple(cv2.remap(cv2.cvtColor(f.rgb, cv2.COLOR_RGB2GRAY), mx, my,
+                               cv2.INTER_LINEAR)
+                     for f, (mx, my) in zip(self.frames, self.maps, strict=True))
+
+    @cached_property
     def rgb(self) -> tuple[np.ndarray, np.ndarray]:
-        """The two colour images remapped into the rectified frames."""
+        """The two colour images remapped into the rectified frames; made on first use."""
         return tuple(cv2.remap(f.rgb, mx, my, cv2.INTER_LINEAR)
                      for f, (mx, my) in zip(self.frames, self.maps, strict=True))
 
@@ -276,9 +284,7 @@ def rectify_moved_pair(first: Frame, second: Frame) -> MovedPair:
         flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
     maps = tuple(cv2.initUndistortRectifyMap(K, zero, R, P, size, cv2.CV_32FC1)
                  for K, R, P in ((c1.K, R1, P1), (c2.K, R2, P2)))
-    gray = tuple(cv2.remap(cv2.cvtColor(f.rgb, cv2.COLOR_RGB2GRAY), mx, my, cv2.INTER_LINEAR)
-                 for f, (mx, my) in zip((first, second), maps, strict=True))
-    return MovedPair((first, second), gray, R1, P1, Q, maps, float(np.linalg.norm(t)))
+    return MovedPair((first, second), R1, P1, Q, maps, float(np.linalg.norm(t)))
 
 
 def moved_pair_points(first: Frame, second: Frame, *,

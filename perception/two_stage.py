@@ -223,9 +223,7 @@ class TwoStageEstimator:
     def views(self, observation: Observation) -> dict[str, list[ViewResult]]:
         """Detections with keypoints and PnP poses, per camera of the observation."""
         out: dict[str, list[ViewResult]] = {}
-        for name, frame in observation.frames.items():
-            if name in SIDE_FRAMES:  # the other half of a pair, not a view of its own
-                continue
+        for name, frame in observation.view_frames.items():
             cam = frame.camera
             dets = self.detector.detect(frame.rgb)
             if not dets:
@@ -707,11 +705,12 @@ def pair_depth(pair: MovedPair, camera: CameraModel, view: ViewResult) -> PairDe
     _, vecs = np.linalg.eigh(np.cov((uv - c).T))
     s = (uv - c) @ vecs[:, -1]
     edges = np.quantile(s, np.linspace(0.0, 1.0, PAIR_SEGMENTS + 1))
-    rgb = pair.rgb()
+    rgb = pair.rgb
     P, R = pair.P1, camera.T_world_cam[:3, :3]
     points, at, found = [], [], []
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-        piece = uv[(s >= lo) & (s <= hi)]
+        sel = (s >= lo) & (s <= hi)
+        piece = uv[sel]
         if len(piece) < MIN_MASK_POINTS:
             continue
         m = match_along_rows(rgb[0], rgb[1], (*piece.min(axis=0), *piece.max(axis=0)), piece,
@@ -724,7 +723,7 @@ def pair_depth(pair: MovedPair, camera: CameraModel, view: ViewResult) -> PairDe
         p = R @ pair.to_first_camera(p_rect[None])[0] + camera.T_world_cam[:3, 3]
         ray = p - camera.centre_world
         points.append(p + PAIR_AXIS_BEYOND_M * ray / np.linalg.norm(ray))
-        at.append(float(((piece - c) @ vecs[:, -1]).mean()))
+        at.append(float(s[sel].mean()))
         found.append(m)
     if len(points) < 2:
         return None
