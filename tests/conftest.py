@@ -45,6 +45,25 @@ def cached_world(scenario: str, seed: int, gravity_m_s2: float | None = None) ->
     return sim.build_scene(sc, seed)
 
 
+def wrist_pair_over_tube(world: sim.World, arm, frame, height_m: float = 0.40):
+    """The ground look's pair over tube 0: the arm's tool ``height_m`` above the tube, a
+    wrist frame, then one ``WRIST_BASELINE_M`` to the camera's right (the arm set there
+    by IK, not driven). ``frame(world)`` renders the wrist camera; ``arm`` is a
+    :class:`fetch_tasks.arm.Arm` of ``world``. The arm is left at the second pose."""
+    from fetch_tasks.ground import WRIST_BASELINE_M
+
+    tube = world.tube_pose(0)
+    T = arm.tcp_pose(arm.home)
+    T[:3, 3] = tube[:3, 3] + [0.0, 0.0, height_m]
+    q = arm.ik(T).q
+    world.set_arm_q(q)
+    first = frame(world)
+    T2 = arm.tcp_pose(q)
+    T2[:3, 3] += WRIST_BASELINE_M * first.camera.T_world_cam[:3, 0]
+    world.set_arm_q(arm.ik(T2, q).q)
+    return first, frame(world)
+
+
 @pytest.fixture(params=[MARS_GRAVITY_M_S2, EARTH_GRAVITY_M_S2], ids=["mars", "earth"])
 def gravity(request) -> float:
     """A test that takes ``gravity`` runs at both gravities the scenarios use (Mars, the

@@ -170,21 +170,12 @@ def test_the_ground_choice_is_checked_labelled_and_recorded(tmp_path):
 
 @pytest.mark.renderer
 def test_the_wrist_pair_maps_the_ground_under_it(world_factory):
-    from fetch_tasks.ground import WRIST_BASELINE_M
+    from tests.conftest import wrist_pair_over_tube
 
     world = world_factory("occluded", DEV_SEED)
     g = _perceived(world)
-    arm = Arm(world, g)
-    tube = world.tube_pose(0)[:3, 3]
-    T = arm.tcp_pose(arm.home)
-    T[:3, 3] = [tube[0], tube[1], tube[2] + 0.40]
-    first_q = arm.ik(T).q
-    world.set_arm_q(first_q)
-    first = observe(world, ("wrist",)).frames["wrist"]
-    T2 = arm.tcp_pose(first_q)
-    T2[:3, 3] += WRIST_BASELINE_M * first.camera.T_world_cam[:3, 0]
-    world.set_arm_q(arm.ik(T2, first_q).q)
-    second = observe(world, ("wrist",)).frames["wrist"]
+    first, second = wrist_pair_over_tube(world, Arm(world, g),
+                                         lambda w: observe(w, ("wrist",)).frames["wrist"])
     before = g.map
     assert g.refine(first, second) > 1000
     X, Y = g.map.cell_centres()

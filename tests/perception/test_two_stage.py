@@ -216,24 +216,17 @@ def wrist_pair(renderer):
     """A wrist frame 0.40 m over a tube and the frame 5 cm to its right (the ground look's
     pair), and the tube's true pose."""
     from fetch_tasks.arm import Arm
-    from fetch_tasks.ground import WRIST_BASELINE_M, ExactGround
-    from tests.conftest import cached_world
+    from fetch_tasks.ground import ExactGround
+    from tests.conftest import cached_world, wrist_pair_over_tube
+
+    def wrist(w):
+        renderer.bind(w)
+        return renderer.frame("wrist")
 
     world = cached_world("nominal", 990011)
     world.reset("stow")
-    arm = Arm(world, ExactGround(world))
+    first, second = wrist_pair_over_tube(world, Arm(world, ExactGround(world)), wrist)
     tube = world.tube_pose(0)
-    T = arm.tcp_pose(arm.home)
-    T[:3, 3] = tube[:3, 3] + np.array([0.0, 0.0, 0.40])
-    q = arm.ik(T).q
-    world.set_arm_q(q)
-    renderer.bind(world)
-    first = renderer.frame("wrist")
-    T2 = arm.tcp_pose(q)
-    T2[:3, 3] += WRIST_BASELINE_M * first.camera.T_world_cam[:3, 0]
-    world.set_arm_q(arm.ik(T2, q).q)
-    renderer.bind(world)
-    second = renderer.frame("wrist")
     world.reset("stow")
     return first, second, tube
 
