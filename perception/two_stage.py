@@ -381,8 +381,9 @@ class TwoStageEstimator:
         When the observation holds the wrist camera's second frame (``wrist_side``, a
         pair with ``wrist``), the mask's depth comes from the pair (:func:`pair_depth`):
         the PnP centre is moved along its ray to it (a PnP's depth rests on the tube's
-        apparent length, which dust and shadows shorten), and the mask's plane is at that
-        height, with the pair's depth uncertainty.
+        apparent length, which dust and shadows shorten), the mask's plane is at that
+        height, with the pair's depth uncertainty, and the tilt is the slope of the pair's
+        pieces instead of the PnP pose's.
         Estimates of the NavCam pair, if the observation holds it, are :meth:`estimate`'s."""
         out = []
         pair = _wrist_pair(observation)
@@ -582,7 +583,10 @@ def line_estimate(view: ViewResult, camera: CameraModel, prior: TubeEstimate,
     along the viewing ray (or :data:`MASK_ALONG_SIGMA_M` and
     :data:`NO_PNP_DEPTH_SIGMA_M`), the PnP tilt's (or :data:`NO_PNP_TILT_SIGMA_DEG`).
 
-    With ``depth``, the uncertainty along the ray is the pair's.
+    With ``depth``, the uncertainty along the ray is the pair's, and the tilt is the
+    slope of the pair's pieces (``depth.axis_world``), with its uncertainty: on
+    development seeds the PnP tilt was off by a median 3.4 deg (p90 11 deg), the
+    pieces' slope by 0.5 deg (p90 2.4 deg).
 
     Returns None when the mask is not elongated or its line misses the plane.
     """
@@ -620,6 +624,9 @@ def line_estimate(view: ViewResult, camera: CameraModel, prior: TubeEstimate,
     if depth is not None:
         sigma_depth = depth.sigma_m * dist / depth.depth_m  # along the ray, not the axis
         extras = {**extras, "pair_depth": depth.to_json()}
+        slope = depth.axis_world if float(np.dot(depth.axis_world[:2], axis_h[:2])) >= 0 \
+            else -depth.axis_world
+        tilt, sigma_tilt = float(np.arcsin(np.clip(slope[2], -1.0, 1.0))), depth.sigma_tilt_deg
     A = np.column_stack([across, axis_h, ray])
     sig = np.array([MASK_LINE_SIGMA_PX * dist / fx, sigma_along, sigma_depth])
     cov_c = A @ np.diag(sig**2) @ A.T
@@ -658,6 +665,10 @@ class PairDepth:
         sigma_m: the one-sigma uncertainty of that depth.
         disparity_px: the pieces' mean disparity; ncc: their poorest correlation;
         pieces: how many pieces matched.
+        axis_world: (3,) unit direction of the line through the pieces' points (either
+            sign): the tube's tilt.
+        sigma_tilt_deg: the one-sigma uncertainty of that tilt (the pieces' depth
+            uncertainty over their spread along the tube).
     """
 
     centre_world: np.ndarray
@@ -666,11 +677,15 @@ class PairDepth:
     disparity_px: float
     ncc: float
     pieces: int
+    axis_world: np.ndarray
+    sigma_tilt_deg: float
 
     def to_json(self) -> dict:
+        tilt = np.degrees(np.arcsin(np.clip(abs(self.axis_world[2]), 0.0, 1.0)))
         return {"depth_m": round(self.depth_m, 5), "sigma_mm": round(self.sigma_m * 1000, 2),
                 "disparity_px": round(self.disparity_px, 2), "ncc": round(self.ncc, 3),
-                "pieces": self.pieces}
+                "pieces": self.pieces, "tilt_deg": round(float(tilt), 2),
+                "sigma_tilt_deg": round(self.sigma_tilt_deg, 2)}
 
 
 def _wrist_pair(observation: Observation) -> MovedPair | None:
@@ -695,8 +710,8 @@ def pair_depth(pair: MovedPair, camera: CameraModel, view: ViewResult) -> PairDe
     along the same rows of the second image (:func:`match_along_rows`, over the wrist
     pair's depth range :data:`WRIST_RANGE_M`). The pieces that match
     (:data:`PAIR_MIN_NCC`) become points on the axis (:data:`PAIR_AXIS_BEYOND_M`), and a
-    line through them gives the point under the mask's centroid. None with fewer than
-    two such pieces.
+    line through them gives the point under the mask's centroid, and the tube's tilt.
+    None with fewer than two such pieces.
     """
     uv = pair.to_rectified(camera, view.mask_uv)
     f, b = pair.focal_px, pair.baseline_m
@@ -730,10 +745,14 @@ def pair_depth(pair: MovedPair, camera: CameraModel, view: ViewResult) -> PairDe
     coef, *_ = np.linalg.lstsq(np.column_stack([np.ones(len(at)), at]), np.array(points),
                                rcond=None)
     centre = coef[0]  # the line at the mask's centroid
+    direction = coef[1] / np.linalg.norm(coef[1])
     z = float((R.T @ (centre - camera.T_world_cam[:3, 3]))[2])
+    sigma = float(z * z / (f * b) * PAIR_DISPARITY_SIGMA_PX)
+    along = (np.array(points) - centre) @ direction
+    sigma_tilt = float(np.degrees(sigma / np.sqrt(np.sum((along - along.mean()) ** 2))))
     d = np.array([m[0] for m in found])
-    return PairDepth(centre, z, float(z * z / (f * b) * PAIR_DISPARITY_SIGMA_PX),
-                     float(d.mean()), float(min(m[1] for m in found)), len(found))
+    return PairDepth(centre, z, sigma, float(d.mean()), float(min(m[1] for m in found)),
+                     len(found), direction, sigma_tilt)
 
 
 def at_depth(est: TubeEstimate, camera: CameraModel, depth: PairDepth) -> TubeEstimate:

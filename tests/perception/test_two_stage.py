@@ -250,6 +250,9 @@ def test_the_wrist_pair_gives_the_tube_height_without_the_keypoints_scale(wrist_
     assert abs(paired.centre_world[2] - T[2, 3]) < 0.003
     assert np.linalg.norm(paired.centre_world[:2] - T[:2, 3]) < 0.01
     assert paired.sigma_centre_m[2] < 0.003
+    # The tilt is the pieces' slope (the keypoints' PnP tilt was 10 deg off here).
+    assert depth["sigma_tilt_deg"] < 3.0
+    assert np.degrees(np.arccos(min(abs(float(paired.axis_world @ T[:3, 2])), 1.0))) < 3.0
     # The side frame is not a view of its own.
     assert set(est.last_views) == {"wrist"}
     # The two frames in the wrong order are no pair: the estimate stands without one.
@@ -268,7 +271,8 @@ def test_at_depth_moves_a_monocular_estimate_along_its_ray():
     deep = TubeEstimate(true + 0.06 * ray, np.array([1.0, 0, 0]), 0.5, "wrist", {},
                         np.eye(3) * 1e-6, np.eye(3) * 1e-4)
     # The pair's point need not lie on the estimate's ray: only its depth is taken.
-    depth = PairDepth(true + np.array([0.01, 0.0, 0.0]), 0.35, 0.001, 62.0, 0.99, 3)
+    depth = PairDepth(true + np.array([0.01, 0.0, 0.0]), 0.35, 0.001, 62.0, 0.99, 3,
+                      np.array([1.0, 0, 0]), 1.0)
     moved = at_depth(deep, cam, depth)
     assert np.linalg.norm(moved.centre_world - true) < 1e-9
     assert moved.extras["unscaled_centre_world"] == pytest.approx(deep.centre_world, abs=1e-5)
