@@ -40,7 +40,7 @@ from scipy import ndimage
 
 from sim.camera import CameraModel
 from sim.render import Frame
-from sim.transforms import transform_points
+from sim.transforms import invert_T, transform_points
 
 CELL_M = 0.01
 """Edge of one elevation cell."""
@@ -821,23 +821,38 @@ def _on_boxes(camera: CameraModel, depth: np.ndarray, boxes: list[SelfBox], grow
     out = np.zeros(depth.shape, bool)
     if not boxes:
         return out
-    v, u = np.nonzero(np.isfinite(depth))
-    p = transform_points(camera.T_world_cam, _back_project(camera, u, v,
-                                                           depth[v, u].astype(float)))
-    # Most points lie far from the rover: only those inside the boxes' world-aligned
-    # bounds (a little wider than any grown box) are tested box by box.
+    # Most points lie far from the rover. Only those inside the boxes' world-aligned
+    # bounds (a little wider than any grown box) are tested box by box, and only pixels
+    # whose camera-frame point lies inside those bounds' camera-frame box (1 mm wider)
+    # are back-projected into the world at all.
     centres = np.array([b.centre_world for b in boxes])
     reach = np.array([np.abs(np.asarray(b.R_world_box)) @ (np.asarray(b.half_m) + grow_m)
                       for b in boxes]) + 1e-6
     lo, hi = (centres - reach).min(axis=0), (centres + reach).max(axis=0)
-    near = np.flatnonzero(((p >= lo) & (p <= hi)).all(axis=1))
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                        for z in (lo[2], hi[2])])
+    in_cam = transform_points(invert_T(camera.T_world_cam), corners)
+    c_lo, c_hi = in_cam.min(axis=0) - 1e-3, in_cam.max(axis=0) + 1e-3
+    with np.errstate(invalid="ignore"):
+        v, u = np.nonzero((depth >= c_lo[2]) & (depth <= c_hi[2]))
+    p_cam = _back_project(camera, u, v, depth[v, u].astype(float))
+    seen = np.flatnonzero(_all3((p_cam >= c_lo) & (p_cam <= c_hi)))
+    v, u, p = v[seen], u[seen], transform_points(camera.T_world_cam, p_cam[seen])
+    near = np.flatnonzero(_all3((p >= lo) & (p <= hi)))
     q = p[near]
     inside = np.zeros(len(q), bool)
-    for b in boxes:
-        local = (q - b.centre_world) @ np.asarray(b.R_world_box)
-        inside |= (np.abs(local) <= np.asarray(b.half_m) + grow_m).all(axis=1)
+    for b, c, r in zip(boxes, centres, reach, strict=True):
+        cand = np.flatnonzero(_all3((q >= c - r) & (q <= c + r)))
+        local = (q[cand] - b.centre_world) @ np.asarray(b.R_world_box)
+        inside[cand[_all3(np.abs(local) <= np.asarray(b.half_m) + grow_m)]] = True
     out[v[near[inside]], u[near[inside]]] = True
     return out
+
+
+def _all3(m: np.ndarray) -> np.ndarray:
+    """(N,) rows of an (N, 3) bool array that are all true (``m.all(axis=1)`` is several
+    times slower on rows this short)."""
+    return m[:, 0] & m[:, 1] & m[:, 2]
 
 
 ROVER_FOOT_M = 0.10
