@@ -36,6 +36,11 @@ grew in 12 (median change -0.37 mm; high_mast 210000 3.2 -> 0.5 mm, dusty 210002
 25.0 mm, occluded 1003 282 -> 404 mm, still missed). In 13 a second look took about
 3.7 s more of simulated time (its ground look). The oracle's and the exact ground's were
 unchanged.
+Later on 2026-12-24 (the wrist tilt from the pair's pieces) 44 changed, the learned and
+plug-in records on the perceived ground: none won or lost; the grasped axis error fell in
+33 and grew in 11 (median 1.07 -> 0.49 deg); the position moved in two, which now took
+one look instead of two (multi_tube 210005 0.6 -> 2.1 mm, high_mast 210006 1.2 -> 1.4
+mm). The oracle's and the exact ground's were unchanged.
 
 The default run replays a few (3 learned, 6 oracle); ``-m slow`` replays all.
 """
