@@ -749,7 +749,8 @@ def pair_depth(pair: MovedPair, camera: CameraModel, view: ViewResult) -> PairDe
     z = float((R.T @ (centre - camera.T_world_cam[:3, 3]))[2])
     sigma = float(z * z / (f * b) * PAIR_DISPARITY_SIGMA_PX)
     along = (np.array(points) - centre) @ direction
-    sigma_tilt = float(np.degrees(sigma / np.sqrt(np.sum((along - along.mean()) ** 2))))
+    spread = max(float(np.sqrt(np.sum((along - along.mean()) ** 2))), 1e-3)  # never 0
+    sigma_tilt = float(np.degrees(sigma / spread))
     d = np.array([m[0] for m in found])
     return PairDepth(centre, z, sigma, float(d.mean()), float(min(m[1] for m in found)),
                      len(found), direction, sigma_tilt)
