@@ -40,7 +40,7 @@ from scipy import ndimage
 
 from sim.camera import CameraModel
 from sim.render import Frame
-from sim.transforms import invert_T, transform_points
+from sim.transforms import transform_points
 
 CELL_M = 0.01
 """Edge of one elevation cell."""
@@ -831,7 +831,7 @@ def _on_boxes(camera: CameraModel, depth: np.ndarray, boxes: list[SelfBox], grow
     lo, hi = (centres - reach).min(axis=0), (centres + reach).max(axis=0)
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
                         for z in (lo[2], hi[2])])
-    in_cam = transform_points(invert_T(camera.T_world_cam), corners)
+    in_cam = transform_points(camera.T_cam_world, corners)
     c_lo, c_hi = in_cam.min(axis=0) - 1e-3, in_cam.max(axis=0) + 1e-3
     with np.errstate(invalid="ignore"):
         v, u = np.nonzero((depth >= c_lo[2]) & (depth <= c_hi[2]))

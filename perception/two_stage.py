@@ -742,13 +742,13 @@ def pair_depth(pair: MovedPair, camera: CameraModel, view: ViewResult) -> PairDe
         found.append(m)
     if len(points) < 2:
         return None
-    coef, *_ = np.linalg.lstsq(np.column_stack([np.ones(len(at)), at]), np.array(points),
-                               rcond=None)
+    points = np.array(points)
+    coef, *_ = np.linalg.lstsq(np.column_stack([np.ones(len(at)), at]), points, rcond=None)
     centre = coef[0]  # the line at the mask's centroid
     direction = coef[1] / np.linalg.norm(coef[1])
     z = float((R.T @ (centre - camera.T_world_cam[:3, 3]))[2])
     sigma = float(z * z / (f * b) * PAIR_DISPARITY_SIGMA_PX)
-    along = (np.array(points) - centre) @ direction
+    along = (points - centre) @ direction
     spread = max(float(np.sqrt(np.sum((along - along.mean()) ** 2))), 1e-3)  # never 0
     sigma_tilt = float(np.degrees(sigma / spread))
     d = np.array([m[0] for m in found])
