@@ -15,6 +15,7 @@ from perception.ground import (
     SelfBox,
     StereoPoints,
     TubeFootprint,
+    _nanmedian_first_axis,
     _on_boxes,
     _ray_bound,
     _ray_bound_passed,
@@ -280,3 +281,19 @@ def test_a_bound_that_stray_matches_made_is_no_rock():
     assert bound[0] - _plane(1.235, 0.065) > 0.02 and passed.all()  # blocked there
     m = big.refined(local, view)
     assert m.surface_at(1.24, 0.065) - _plane(1.24, 0.065) < 0.006
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_the_sorted_median_is_numpys_nanmedian_bit_for_bit(dtype):
+    # The map's spike filter takes the median of 25 stacked windows by one sort; it must
+    # give np.nanmedian's numbers exactly (odd and even counts, infinities, empty columns).
+    rng = np.random.default_rng(3)
+    a = rng.normal(0.0, 0.05, (25, 40, 60)).astype(dtype)
+    a[rng.random(a.shape) < 0.45] = np.nan
+    a[:, :5, :5] = np.nan  # no number at all
+    a[3, 10, 10], a[7, 11, 11] = np.inf, -np.inf
+    with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
+        expected = np.nanmedian(a, axis=0)
+    got = _nanmedian_first_axis(a)
+    assert got.dtype == expected.dtype
+    assert np.array_equal(got, expected, equal_nan=True)
