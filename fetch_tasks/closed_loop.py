@@ -30,11 +30,15 @@ import numpy as np
 
 from fetch_tasks.oracle import OracleEstimator, OracleNoise
 from perception.estimate import (
+    NAVCAMS,
     SIDE_FRAMES,
+    Method,
     Observation,
+    Source,
     TubeEstimate,
     TubeEstimator,
     estimate_near,
+    fused_source,
     wrist_looks,
 )
 from perception.two_stage import TwoStageConfig, TwoStageEstimator
@@ -43,7 +47,6 @@ from sim.camera import CameraModel
 from sim.render import Frame
 from sim.scene import World
 
-NAVCAMS = ("navcam_left", "navcam_right")
 WRIST_MATCH_RADIUS_M = 0.12
 WRIST_SEARCH_RADIUS_M = 0.25
 """With no wrist estimate within :data:`WRIST_MATCH_RADIUS_M` of the NavCam estimate, the
@@ -71,7 +74,7 @@ def wrist_estimate(estimator: TubeEstimator, obs: Observation, near: TubeEstimat
     agreeing = [e for e in ests if agree(e, near)]
     if agreeing:
         return min(agreeing, key=_spread), ests
-    best = min(ests, key=lambda e: (e.source.endswith("_mask"),
+    best = min(ests, key=lambda e: (Source.parse(e.source).method is Method.MASK,
                                     np.linalg.norm(e.centre_world - near.centre_world)),
                default=None)
     return best, ests
@@ -122,14 +125,14 @@ def settle(navcam_est: TubeEstimate, looks: list[TubeEstimate | None], *,
     found = [w for w in looks if w is not None]
     agreeing = [w for w in found if agree(w, navcam_est)]
     if agreeing:
-        return Settled(fuse([navcam_est, *agreeing], "fused_" + agreeing[-1].source),
+        return Settled(fuse([navcam_est, *agreeing], fused_source(agreeing[-1].source)),
                        wrist=agreeing[-1])
     if not final:
         return Settled(None, found[-1] if found else shifted(navcam_est, -0.04))
     if len(found) >= 2 and mahalanobis2(found[0], found[1]) <= CHI2_3_AGREE:
         # Two looks at one place outvote the NavCam; their axes are fused by their
         # spreads (a tilt the PnP got wrong in one look need not agree).
-        return Settled(fuse(found[:2], "fused_" + found[-1].source), wrist=found[-1])
+        return Settled(fuse(found[:2], fused_source(found[-1].source)), wrist=found[-1])
     sigma = navcam_est.sigma_centre_m
     if not found or (sigma is not None and float(sigma.max()) <= CONFIDENT_NAVCAM_SIGMA_M):
         return Settled(navcam_est)

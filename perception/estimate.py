@@ -13,7 +13,8 @@ never the world. The learned two-stage estimator is one; users plug in their own
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from enum import StrEnum
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -141,6 +142,70 @@ SIDE_FRAMES = ("wrist_side",)
 same camera moved 5 cm along its +x with the orientation kept (the ground look's
 second frame, the arm back at the look pose since), a stereo pair with ``wrist`` for an
 estimator that triangulates; one that does not can ignore it."""
+
+NAVCAMS = ("navcam_left", "navcam_right")
+"""The NavCam pair's cameras (the rover's mast)."""
+VIEW_CAMERAS = (*NAVCAMS, "wrist")
+"""The cameras whose frames are views of their own (a PnP estimate's source is one)."""
+
+
+class Method(StrEnum):
+    """How an estimate was made, as its :attr:`TubeEstimate.source` string says."""
+
+    PNP = "pnp"
+    """One view's keypoints by PnP (the source is the camera's name: ``wrist``)."""
+    STEREO = "stereo"
+    """The NavCam pair's keypoints together (``navcam_stereo``)."""
+    MASK = "mask"
+    """A view's predicted mask without a pose of its keypoints (``wrist_mask``)."""
+    ANCHOR = "anchor"
+    """A NavCam detection's depth without keypoints (``navcam_left_anchor``)."""
+    OTHER = "other"
+    """A label of an estimator's own (``oracle``, a plug-in's name)."""
+
+
+@dataclass(frozen=True)
+class Source:
+    """An estimate's source string, read: the camera (or the estimator's own label), the
+    :class:`Method`, and whether the closed loop fused it with others (``fused_``).
+    ``str()`` gives the string back: ``Source.parse(s)`` and ``str`` round-trip every
+    string, so the strings in a run's records stay what they were."""
+
+    camera: str
+    method: Method = Method.PNP
+    fused: bool = False
+
+    @classmethod
+    def parse(cls, source: str) -> Source:
+        fused = source.startswith(FUSED_PREFIX)
+        rest = source[len(FUSED_PREFIX):] if fused else source
+        if rest == "navcam_stereo":
+            return cls("navcam", Method.STEREO, fused)
+        for method in (Method.MASK, Method.ANCHOR):
+            if rest.endswith(f"_{method}"):
+                return cls(rest[:-len(method) - 1], method, fused)
+        return cls(rest, Method.PNP if rest in VIEW_CAMERAS else Method.OTHER, fused)
+
+    def __str__(self) -> str:
+        if self.method is Method.STEREO:
+            name = f"{self.camera}_stereo"
+        elif self.method in (Method.MASK, Method.ANCHOR):
+            name = f"{self.camera}_{self.method}"
+        else:
+            name = self.camera
+        return FUSED_PREFIX + name if self.fused else name
+
+    def as_fused(self) -> Source:
+        return replace(self, fused=True)
+
+
+FUSED_PREFIX = "fused_"
+
+
+def fused_source(source: str) -> str:
+    """The source string of an estimate fused from one of ``source`` and others."""
+    return str(Source.parse(source).as_fused())
+
 
 DEFAULT_WRIST_LOOKS = 2
 """Wrist looks an estimator gets unless it says otherwise: a look over its NavCam estimate,

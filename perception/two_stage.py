@@ -39,7 +39,7 @@ from perception.defaults import DETECTOR_THRESHOLD
 from perception.defaults import DETECTOR_WEIGHTS as DET
 from perception.defaults import KEYPOINT_WEIGHTS as KP
 from perception.detector.boxes import Detection, box_iou
-from perception.estimate import SIDE_FRAMES, Observation, TubeEstimate
+from perception.estimate import NAVCAMS, SIDE_FRAMES, Method, Observation, Source, TubeEstimate
 from perception.ground import WRIST_RANGE_M, MovedPair, NotRectifiedError, rectify_moved_pair
 from perception.pose import solve_pnp, solve_stereo
 from perception.uncertainty import (
@@ -54,7 +54,6 @@ if TYPE_CHECKING:
     from perception.detector.model import TubeDetector
     from perception.keypoints.model import KeypointModel
 
-NAVCAMS = ("navcam_left", "navcam_right")
 STEREO_MAX_DY_PX = 16.0
 STEREO_MAX_SIZE_RATIO = 1.6
 CONFIDENCE_REPROJ_PX = 4.0
@@ -96,7 +95,9 @@ def estimate_confidence(detection_score: float, n_inliers: int, n_total: int,
 def source_rank(source: str) -> int:
     """Stereo and wrist estimates before a single NavCam's (whose depth is poorly
     constrained at 1.5-2.5 m) and a detection's anchor alone (``*_anchor``)."""
-    return 1 if source in NAVCAMS or source.endswith("_anchor") else 0
+    s = Source.parse(source)
+    mono = s.method is Method.PNP and not s.fused and s.camera in NAVCAMS
+    return 1 if mono or s.method is Method.ANCHOR else 0
 
 
 @dataclass(frozen=True)
@@ -619,7 +620,7 @@ def line_estimate(view: ViewResult, camera: CameraModel, prior: TubeEstimate,
         centre = centroid
         sigma_along, sigma_depth = MASK_ALONG_SIGMA_M, NO_PNP_DEPTH_SIGMA_M
         tilt, sigma_tilt = 0.0, NO_PNP_TILT_SIGMA_DEG
-        source, extras = f"{view.camera}_mask", {"views": [view]}
+        source, extras = str(Source(view.camera, Method.MASK)), {"views": [view]}
         confidence = 0.05 * view.detection.score
     if depth is not None:
         sigma_depth = depth.sigma_m * dist / depth.depth_m  # along the ray, not the axis
@@ -782,7 +783,8 @@ def _elongated_pca(mask_uv: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
 def _drop_duplicates(estimates: list[TubeEstimate], radius_m: float = 0.05) -> list[TubeEstimate]:
     """One estimate per tube: a monocular NavCam estimate near a more confident one goes."""
     kept: list[TubeEstimate] = []
-    for e in sorted(estimates, key=lambda e: (e.source != "navcam_stereo", -e.confidence)):
+    for e in sorted(estimates, key=lambda e: (Source.parse(e.source).method is not Method.STEREO,
+                                           -e.confidence)):
         if all(np.linalg.norm(e.centre_world - k.centre_world) > radius_m for k in kept):
             kept.append(e)
     return kept
@@ -913,5 +915,6 @@ def _anchor_estimate(anchor: Anchor, name: str, camera: CameraModel,
     scale = 0.05 if anchor.method == "disparity" else 0.02
     sigma_axis = MASK_AXIS_SIGMA_DEG if anchor.axis_world is not None else 45.0
     return TubeEstimate(anchor.centre_world, axis, scale * view.detection.score,
-                        f"{name}_anchor", {"views": [view], "anchor": anchor.to_json()},
+                        str(Source(name, Method.ANCHOR)),
+                        {"views": [view], "anchor": anchor.to_json()},
                         anchor.cov_centre, axis_covariance(axis, np.radians(sigma_axis)))

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from perception.estimate import TubeEstimate
+from perception.estimate import NAVCAMS, Method, Source, TubeEstimate
 
 CALIBRATION_FILE = Path(__file__).resolve().parent / "weights" / "uncertainty.json"
 CHI2_3_MEDIAN = 2.366
@@ -193,8 +193,12 @@ class Calibration:
 def source_kind(source: str) -> str:
     """The calibration group of an estimate's source: ``navcam_stereo``, ``navcam_mono``,
     ``navcam_anchor``, ``wrist``, ``wrist_mask``, ... (left/right merged)."""
-    s = source.replace("navcam_left", "navcam").replace("navcam_right", "navcam")
-    return "navcam_mono" if s == "navcam" else s
+    s = Source.parse(source)
+    if s.camera not in NAVCAMS:
+        return str(s)
+    if s.method is Method.PNP and not s.fused:
+        return "navcam_mono"
+    return str(replace(s, camera="navcam"))
 
 
 __all__ = ["CALIBRATION_FILE", "Calibration", "agree", "axis_covariance", "fuse",

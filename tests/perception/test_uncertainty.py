@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from perception.estimate import TubeEstimate
+from perception.estimate import Method, Source, TubeEstimate, fused_source
 from perception.pose import canonical_T_cam_tube, solve_pnp
 from perception.uncertainty import (
     CHI2_3_MEDIAN,
@@ -16,6 +16,7 @@ from perception.uncertainty import (
     fuse,
     mahalanobis2,
     ray_covariance,
+    source_kind,
 )
 from sim.camera import intrinsics_from_fovy, project_cam
 from sim.transforms import make_T, rot_x
@@ -105,3 +106,22 @@ def test_an_estimate_logged_as_json_reads_back_with_its_covariances():
     assert (back.confidence, back.source, back.extras) == (0.4, "wrist", {})
     bare = TubeEstimate.from_json(TubeEstimate(np.zeros(3), np.array([1.0, 0, 0])).to_json())
     assert bare.cov_centre is None and bare.cov_axis is None
+
+
+@pytest.mark.parametrize("source, camera, method, fused, kind", [
+    ("navcam_stereo", "navcam", Method.STEREO, False, "navcam_stereo"),
+    ("navcam_right", "navcam_right", Method.PNP, False, "navcam_mono"),
+    ("navcam_left_anchor", "navcam_left", Method.ANCHOR, False, "navcam_anchor"),
+    ("wrist", "wrist", Method.PNP, False, "wrist"),
+    ("wrist_mask", "wrist", Method.MASK, False, "wrist_mask"),
+    ("fused_wrist_mask", "wrist", Method.MASK, True, "fused_wrist_mask"),
+    ("oracle", "oracle", Method.OTHER, False, "oracle"),
+    ("my_plugin", "my_plugin", Method.OTHER, False, "my_plugin"),
+])
+def test_a_source_string_is_read_into_its_camera_and_method_and_back(source, camera, method,
+                                                                     fused, kind):
+    s = Source.parse(source)
+    assert (s.camera, s.method, s.fused) == (camera, method, fused)
+    assert str(s) == source  # the records keep their strings
+    assert source_kind(source) == kind  # the calibration's group
+    assert fused_source(source) == ("fused_" + source).replace("fused_fused_", "fused_")
