@@ -53,6 +53,7 @@ from sim.errors import ParameterError
 if TYPE_CHECKING:
     from perception.detector.model import TubeDetector
     from perception.keypoints.model import KeypointModel
+    from sim.tube import TubeGeometry
 
 STEREO_MAX_DY_PX = 16.0
 STEREO_MAX_SIZE_RATIO = 1.6
@@ -374,17 +375,22 @@ class TwoStageEstimator:
         The mask's principal line, back-projected onto the horizontal plane at the tube's
         height, places the tube across its axis and gives its yaw far better than the
         keypoints do (a median 0.7 mm and 0.2 deg against 1.2 mm and 1 deg on development
-        seeds); the PnP pose of the same detection gives the position along the axis,
-        the height and the tilt. A detection whose PnP refused gets the mask's estimate
-        alone (source ``<camera>_mask``), at ``prior``'s height; so does one whose PnP
-        centre lies more than :data:`PRIOR_HEIGHT_GAP_M` above or below ``prior``'s.
+        seeds); the mask's ends and the estimator's tube model place it along the axis
+        (:func:`mask_along`), and the PnP pose of the same detection gives the height and
+        the tilt (and the position along the axis where the mask's ends do not). A
+        detection whose PnP refused gets the mask's estimate alone (source
+        ``<camera>_mask``), at ``prior``'s height; so does one whose PnP centre lies more
+        than :data:`PRIOR_HEIGHT_GAP_M` above or below ``prior``'s.
 
         When the observation holds the wrist camera's second frame (``wrist_side``, a
         pair with ``wrist``), the mask's depth comes from the pair (:func:`pair_depth`):
         the PnP centre is moved along its ray to it (a PnP's depth rests on the tube's
         apparent length, which dust and shadows shorten), the mask's plane is at that
         height, with the pair's depth uncertainty, and the tilt is the slope of the pair's
-        pieces instead of the PnP pose's.
+        pieces instead of the PnP pose's. Where the tube's pieces do not match, the
+        height is the ground's around the mask plus a radius (:func:`pair_ground`). The
+        pair also tells which end of a mask shorter than the tube is hidden
+        (:func:`hidden_side`).
         Estimates of the NavCam pair, if the observation holds it, are :meth:`estimate`'s."""
         out = []
         pair = _wrist_pair(observation)
@@ -411,7 +417,8 @@ class TwoStageEstimator:
                     pnp = None  # a scale error (a dusty tube's keypoints): the mask alone
                 line = None
                 if has_mask:
-                    line = line_estimate(v, cam, prior, pnp, depth)
+                    line = line_estimate(v, cam, prior, pnp, depth, self.keypoints.geometry,
+                                         pair if name == "wrist" else None)
                 if line is not None:
                     out.append(self.calibration.apply(line))
                 elif pnp is not None:
@@ -567,22 +574,92 @@ PRIOR_HEIGHT_GAP_M = 0.15
 """A top-down view's PnP centre this far above or below the prior's (the NavCam
 estimate's, off by at most about 12 cm on an occluded tube on development seeds) has
 the keypoints' scale wrong: a dusty tube's PnP once put it 29 cm under the ground."""
+MASK_FULL_TOL_M = 0.010
+"""A mask whose length along its line is within this of the tube's shows both ends; one
+shorter shows one end (the other under dust, a neighbour or a rock, or beyond the
+image); one longer holds something else, and its ends say nothing."""
+MASK_MIN_EXTENT = 0.25
+"""A mask shorter than this fraction of the tube's length gives no end to trust."""
+MASK_ENDS_SIGMA_M = 0.002
+"""Precision along the axis of the midpoint of a mask that shows both ends (development
+seeds 100,000-100,015: 1.1 mm median, 2.2 mm p90 error over 109 masks, against the PnP
+centre's 1.2 and 3.6 mm on the same masks)."""
+MASK_END_SIGMA_M = 0.004
+"""Precision along the axis of a centre placed half a tube's length from a mask's one
+true end (the same seeds: 0.1-6 mm, most under 2 mm, where the end was known)."""
+
+
+def mask_along(mask_uv: np.ndarray, camera: CameraModel, plane_z: float,
+               centroid: np.ndarray, axis_h: np.ndarray, tube: TubeGeometry, tilt_rad: float,
+               pair: MovedPair | None = None, ground_z: float | None = None
+               ) -> tuple[float, float, dict] | None:
+    """The tube's centre along its axis from the ends of its mask and the tube's length.
+
+    The mask's pixels, back-projected onto the plane z = ``plane_z``, span [lo, hi]
+    along ``axis_h`` (from ``centroid``). When that span is the tube's length (its
+    horizontal length at ``tilt_rad``, within :data:`MASK_FULL_TOL_M`) both ends are
+    seen and the centre is its midpoint. When it is shorter, one end is hidden (dust
+    lies on a dusty tube's body and leaves an end clean; the predicted mask stops where
+    the dust begins), and the centre lies half a length from the one true end. The wrist
+    ``pair`` tells which end that is (:func:`hidden_side`, with the ground's height
+    ``ground_z``); without it, or where it cannot tell, the centre is the span's
+    midpoint with the spread of the two choices (half the missing length), so a look
+    that cannot tell the ends apart says so. The NavCam estimate cannot break the tie:
+    its keypoints see the same short tube, and on development seeds it lay on the
+    visible part's middle as well. (The centroid of such a mask lies a median 30 mm off
+    along the axis, and a dusty tube's PnP centre 24 mm.)
+
+    Returns (offset from ``centroid`` along ``axis_h``, its sigma, a record), or None when
+    the mask is longer than the tube, shorter than :data:`MASK_MIN_EXTENT` of it, or its
+    pixels miss the plane.
+    """
+    uv = np.asarray(mask_uv, float)
+    rays = (camera.T_world_cam[:3, :3] @ (np.linalg.inv(camera.K) @
+                                           np.c_[uv, np.ones(len(uv))].T)).T
+    c = camera.centre_world
+    if np.any(np.abs(rays[:, 2]) < 1e-6):
+        return None
+    t = (plane_z - c[2]) / rays[:, 2]
+    if np.any(t <= 0):
+        return None
+    s = (c + t[:, None] * rays - centroid) @ axis_h
+    lo, hi = float(s.min()), float(s.max())
+    extent, length = hi - lo, tube.length_m * float(np.cos(tilt_rad))
+    record = {"extent_mm": round(extent * 1000, 1)}
+    if extent > length + MASK_FULL_TOL_M or extent < MASK_MIN_EXTENT * length:
+        return None
+    if extent >= length - MASK_FULL_TOL_M:
+        return 0.5 * (lo + hi), MASK_ENDS_SIGMA_M, {**record, "ends": 2}
+    missing = length - extent
+    side = 0
+    if pair is not None and ground_z is not None:
+        side = hidden_side(pair, camera, (centroid + lo * axis_h, centroid + hi * axis_h),
+                           axis_h, missing, ground_z, tube.outer_diameter_m / 2)
+    record = {**record, "ends": 1, "hidden": side}
+    if side < 0:  # the rest lies before lo: hi is the true end
+        return hi - length / 2, MASK_END_SIGMA_M, record
+    if side > 0:
+        return lo + length / 2, MASK_END_SIGMA_M, record
+    return 0.5 * (lo + hi), float(np.hypot(missing / 2, MASK_END_SIGMA_M)), record
 
 
 def line_estimate(view: ViewResult, camera: CameraModel, prior: TubeEstimate,
-                  pnp: TubeEstimate | None = None, depth: PairDepth | None = None
+                  pnp: TubeEstimate | None = None, depth: PairDepth | None = None,
+                  tube: TubeGeometry | None = None, pair: MovedPair | None = None
                   ) -> TubeEstimate | None:
     """A top-down view's estimate from the predicted mask's principal line.
 
     The line through the mask's centroid along its principal direction is
-    back-projected onto the horizontal plane at the tube's height (the pair's
-    ``depth``, else the PnP pose's, else ``prior``'s): that gives the position across
-    the axis and the yaw. Along the axis
-    the PnP centre is kept (the mask's centroid without one), and so are the PnP pose's
-    height and tilt (horizontal without one). The covariance follows: tight across the
-    line (:data:`MASK_LINE_SIGMA_PX`) and in yaw, the PnP pose's along the axis and
-    along the viewing ray (or :data:`MASK_ALONG_SIGMA_M` and
-    :data:`NO_PNP_DEPTH_SIGMA_M`), the PnP tilt's (or :data:`NO_PNP_TILT_SIGMA_DEG`).
+    back-projected onto the horizontal plane at the tube's height: the pair's
+    ``depth``; else, with the wrist ``pair``, the ground's height around the mask plus
+    the ``tube``'s radius (:func:`pair_ground`); else the PnP pose's, else ``prior``'s.
+    That gives the position across the axis and the yaw. Along the axis, with the
+    ``tube``'s model, the mask's ends place the centre (:func:`mask_along`); otherwise
+    the PnP centre is kept (the mask's centroid without one). The tilt is the PnP
+    pose's (horizontal without one). The covariance follows: tight across the line
+    (:data:`MASK_LINE_SIGMA_PX`) and in yaw, the ends' or the PnP pose's along the axis,
+    the height's source along the viewing ray (:data:`GROUND_SIGMA_M`; the PnP pose's
+    or :data:`NO_PNP_DEPTH_SIGMA_M`), the PnP tilt's (or :data:`NO_PNP_TILT_SIGMA_DEG`).
 
     With ``depth``, the uncertainty along the ray is the pair's, and the tilt is the
     slope of the pair's pieces (``depth.axis_world``), with its uncertainty: on
@@ -591,8 +668,18 @@ def line_estimate(view: ViewResult, camera: CameraModel, prior: TubeEstimate,
 
     Returns None when the mask is not elongated or its line misses the plane.
     """
-    z_ref = float(depth.centre_world[2]) if depth is not None else \
-        float((pnp or prior).centre_world[2])
+    ground_z = None
+    if pair is not None and tube is not None:
+        ground_z = pair_ground(pair, camera, view)
+        if ground_z is not None and abs(ground_z + tube.outer_diameter_m / 2 -
+                                        float(prior.centre_world[2])) > PRIOR_HEIGHT_GAP_M:
+            ground_z = None  # no ground a tube near the prior lies on
+    if depth is not None:
+        z_ref = float(depth.centre_world[2])
+    elif ground_z is not None:
+        z_ref = ground_z + tube.outer_diameter_m / 2
+    else:
+        z_ref = float((pnp or prior).centre_world[2])
     est = mask_estimate(view.mask_uv, camera.K, camera.T_world_cam, z_ref)
     if est is None:
         return None
@@ -628,6 +715,16 @@ def line_estimate(view: ViewResult, camera: CameraModel, prior: TubeEstimate,
         slope = depth.axis_world if float(np.dot(depth.axis_world[:2], axis_h[:2])) >= 0 \
             else -depth.axis_world
         tilt, sigma_tilt = float(np.arcsin(np.clip(slope[2], -1.0, 1.0))), depth.sigma_tilt_deg
+    elif ground_z is not None:
+        sigma_depth = GROUND_SIGMA_M / max(abs(ray[2]), 0.2)
+        extras = {**extras, "pair_ground_z": round(ground_z, 5)}
+    if tube is not None:
+        along = mask_along(view.mask_uv, camera, z_ref, centroid, axis_h, tube, tilt, pair,
+                           ground_z)
+        if along is not None:
+            centre = centroid + along[0] * axis_h
+            sigma_along = along[1]
+            extras = {**extras, "mask_ends": along[2]}
     A = np.column_stack([across, axis_h, ray])
     sig = np.array([MASK_LINE_SIGMA_PX * dist / fx, sigma_along, sigma_depth])
     cov_c = A @ np.diag(sig**2) @ A.T
@@ -722,7 +819,7 @@ def pair_depth(pair: MovedPair, camera: CameraModel, view: ViewResult) -> PairDe
     s = (uv - c) @ vecs[:, -1]
     edges = np.quantile(s, np.linspace(0.0, 1.0, PAIR_SEGMENTS + 1))
     rgb = pair.rgb
-    P, R = pair.P1, camera.T_world_cam[:3, :3]
+    R = camera.T_world_cam[:3, :3]
     points, at, found = [], [], []
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
         sel = (s >= lo) & (s <= hi)
@@ -733,10 +830,7 @@ def pair_depth(pair: MovedPair, camera: CameraModel, view: ViewResult) -> PairDe
                              1, d_range)
         if m is None or m[1] < PAIR_MIN_NCC:
             continue
-        z = f * b / m[0]
-        u, v = piece.mean(axis=0)
-        p_rect = np.array([(u - P[0, 2]) / P[0, 0] * z, (v - P[1, 2]) / P[1, 1] * z, z])
-        p = R @ pair.to_first_camera(p_rect[None])[0] + camera.T_world_cam[:3, 3]
+        p = _pair_point(pair, camera, piece, m[0])
         ray = p - camera.centre_world
         points.append(p + PAIR_AXIS_BEYOND_M * ray / np.linalg.norm(ray))
         at.append(float(s[sel].mean()))
@@ -755,6 +849,133 @@ def pair_depth(pair: MovedPair, camera: CameraModel, view: ViewResult) -> PairDe
     d = np.array([m[0] for m in found])
     return PairDepth(centre, z, sigma, float(d.mean()), float(min(m[1] for m in found)),
                      len(found), direction, sigma_tilt)
+
+
+def _pair_point(pair: MovedPair, camera: CameraModel, piece_rect: np.ndarray,
+                disparity_px: float) -> np.ndarray:
+    """The world point of a piece of the rectified first image matched at ``disparity_px``
+    (its pixels' mean, at the depth the disparity gives)."""
+    P = pair.P1
+    z = pair.focal_px * pair.baseline_m / disparity_px
+    u, v = piece_rect.mean(axis=0)
+    p_rect = np.array([(u - P[0, 2]) / P[0, 0] * z, (v - P[1, 2]) / P[1, 1] * z, z])
+    return camera.T_world_cam[:3, :3] @ pair.to_first_camera(p_rect[None])[0] + \
+        camera.T_world_cam[:3, 3]
+
+
+def _pair_height(pair: MovedPair, camera: CameraModel, piece_rect: np.ndarray,
+                 min_ncc: float) -> float | None:
+    """The world height of a piece of the rectified first image, matched in the pair over
+    the wrist's depth range; None where it does not match with ``min_ncc``."""
+    if len(piece_rect) < MIN_MASK_POINTS:
+        return None
+    f, b = pair.focal_px, pair.baseline_m
+    m = match_along_rows(pair.rgb[0], pair.rgb[1],
+                         (*piece_rect.min(axis=0), *piece_rect.max(axis=0)), piece_rect, 1,
+                         (f * b / WRIST_RANGE_M[1], f * b / WRIST_RANGE_M[0]), dilate_px=0)
+    if m is None or m[1] < min_ncc:
+        return None
+    return float(_pair_point(pair, camera, piece_rect, m[0])[2])
+
+
+GROUND_RING_PX = (6, 20)
+"""The ring of ground around a wrist mask that :func:`pair_ground` matches: from this
+many pixels off the mask to this many (clear of the tube's outline and its neighbours')."""
+GROUND_MIN_NCC = 0.90
+GROUND_AGREE_M = 0.020
+"""The quarters of :func:`pair_ground`'s ring that match must lie within this of each
+other. On one side of a tube the ring can match well at a depth that is no ground's
+(100-320 mm under the tube in two occluded report-seed episodes, 1,000,250 and
+1,000,274, whose grasps it spoilt; likely the arm's shadow, which moves with the camera
+between the pair's two frames, or an edge a rock hides in one frame). On
+development seeds 100,000-100,015 the matched quarters spanned a median 4.1 mm (p90
+11.4 mm): 121 of 126 rings kept, and the 5 refused had their median within 4 mm."""
+GROUND_SIGMA_M = 0.0025
+"""One-sigma precision of a tube's height read from the ground around it: on
+development seeds 100,000-100,015 the ground's height plus the tube's radius lay a
+median 1.2 mm from the true centre's (p90 3.4 mm, at most 6.4 mm, 136 of 141 masks);
+a wrist PnP's height there was off by a median 3.9 mm, p90 18 mm."""
+
+
+def pair_ground(pair: MovedPair, camera: CameraModel, view: ViewResult) -> float | None:
+    """The height of the ground around a wrist detection, from the wrist pair.
+
+    A ring of pixels around the mask (:data:`GROUND_RING_PX`), mapped into the rectified
+    first image, is cut into four (either side of the mask's line, either half along
+    it); each is searched for along the same rows of the second image. The median height
+    of the quarters that match (:data:`GROUND_MIN_NCC`; two needed, all within
+    :data:`GROUND_AGREE_M` of each other) is the ground's: a tube lies on it, so its axis
+    is a radius higher. It holds where the tube's own pieces do not match (a low sun's
+    glare, dust; :func:`pair_depth` needs two), and it rests neither on the keypoints'
+    scale nor on the NavCam estimate. None otherwise.
+    """
+    uv = pair.to_rectified(camera, view.mask_uv)
+    H, W = pair.rgb[0].shape[:2]
+    px = np.rint(uv).astype(int)
+    inside = (px[:, 0] >= 0) & (px[:, 0] < W) & (px[:, 1] >= 0) & (px[:, 1] < H)
+    if inside.sum() < MIN_MASK_POINTS:
+        return None
+    mask = np.zeros((H, W), np.uint8)
+    mask[px[inside, 1], px[inside, 0]] = 1
+    near, far = (cv2.dilate(mask, np.ones((2 * r + 1,) * 2, np.uint8)) for r in GROUND_RING_PX)
+    ys, xs = np.nonzero(far & (1 - near))
+    ring = np.column_stack([xs, ys]).astype(float)
+    c = uv.mean(axis=0)
+    _, vecs = np.linalg.eigh(np.cov((uv - c).T))
+    along, across = (ring - c) @ vecs[:, -1], (ring - c) @ vecs[:, 0]
+    heights = [h for side in (-1, 1) for half in (-1, 1)
+               if (h := _pair_height(pair, camera, ring[(np.sign(across) == side) &
+                                                        (np.sign(along) == half)],
+                                     GROUND_MIN_NCC)) is not None]
+    if len(heights) < 2 or max(heights) - min(heights) > GROUND_AGREE_M:
+        return None
+    return float(np.median(heights))
+
+
+HIDDEN_STRIP_M = (0.003, 0.8, 0.005)
+"""The strip :func:`hidden_side` matches beyond each end of a short mask: from 3 mm past
+the end over 0.8 of the missing length, 5 mm either side of the line."""
+
+
+def hidden_side(pair: MovedPair, camera: CameraModel, ends: tuple[np.ndarray, np.ndarray],
+                axis_h: np.ndarray, missing_m: float, ground_z: float,
+                radius_m: float) -> int:
+    """Which end of a mask shorter than its tube hides the rest: -1 (before ``ends[0]``),
+    +1 (beyond ``ends[1]``), or 0 when the pair cannot tell.
+
+    The pair matches a strip along the tube's line beyond each end
+    (:data:`HIDDEN_STRIP_M`). Dust on a tube hides its colours, not its shape: the
+    strip over the hidden part stands the tube's diameter over the ground, the one past
+    a true end lies on it. A side stands when its height is a radius or more over
+    ``ground_z``; the hidden side is the one that stands while the other does not, or,
+    when neither stands, the one that did not match (beyond the image, or another tube
+    over it) while the other lies on the ground. On development seeds 100,000-100,015
+    every dusty mask's hidden strip stood 17-20 mm over the ground and the other within
+    6 mm of it (18 masks).
+    """
+    start, frac, half_w = HIDDEN_STRIP_M
+    across = np.array([-axis_h[1], axis_h[0], 0.0])
+    a = np.arange(start, start + frac * missing_m, 0.0005)
+    b = np.arange(-half_w, half_w + 1e-9, 0.0005)
+    A, B = (g.reshape(-1, 1) for g in np.meshgrid(a, b))
+    kinds = []
+    for sign, end in zip((-1, 1), ends, strict=True):
+        pts = end + sign * A * axis_h + B * across
+        uv, z = camera.project(pts)
+        if not np.all(z > 0):
+            kinds.append(None)
+            continue
+        h = _pair_height(pair, camera, pair.to_rectified(camera, uv), GROUND_MIN_NCC)
+        kinds.append(None if h is None else h - ground_z >= radius_m)
+    if kinds[0] is True and kinds[1] is not True:
+        return -1
+    if kinds[1] is True and kinds[0] is not True:
+        return 1
+    if kinds == [None, False]:
+        return -1
+    if kinds == [False, None]:
+        return 1
+    return 0
 
 
 def at_depth(est: TubeEstimate, camera: CameraModel, depth: PairDepth) -> TubeEstimate:

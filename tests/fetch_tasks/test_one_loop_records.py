@@ -41,6 +41,12 @@ plug-in records on the perceived ground: none won or lost; the grasped axis erro
 33 and grew in 11 (median 1.07 -> 0.49 deg); the position moved in two, which now took
 one look instead of two (multi_tube 210005 0.6 -> 2.1 mm, high_mast 210006 1.2 -> 1.4
 mm). The oracle's and the exact ground's were unchanged.
+On 2026-12-24, third session (the mask's ends along the axis, the pair's ground and
+hidden end) 65 changed, all learned or plug-in records, 17 of them on the exact ground
+(where the mask's ends apply without the pair): none won or lost; the grasped position
+fell in 40 and grew in 25 (median change -0.14 mm; p90 27.9 -> 4.2 mm; dusty 210001-
+210006 on the perceived ground 23-40 -> 0.8-2.3 mm, occluded 6008 32.6 -> 4.8 mm). Six
+took a second look they had not taken. The oracle's were unchanged.
 
 The default run replays a few (3 learned, 6 oracle); ``-m slow`` replays all.
 """

@@ -2,16 +2,29 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
 from perception.detector.boxes import Detection
 from perception.estimate import Observation, TubeEstimate
-from perception.two_stage import TwoStageConfig, TwoStageEstimator, ViewResult
+from perception.ground import rectify_moved_pair
+from perception.two_stage import (
+    TwoStageConfig,
+    TwoStageEstimator,
+    ViewResult,
+    hidden_side,
+    line_estimate,
+    mask_along,
+    mask_estimate,
+    pair_ground,
+)
 from perception.uncertainty import Calibration
 from sim.camera import CameraModel, intrinsics_from_fovy, project_cam
 from sim.render import Frame
 from sim.transforms import axis_angle_deg, invert_T, make_T
+from sim.tube import TubeGeometry
 
 
 def _view(camera: str, box) -> ViewResult:
@@ -72,7 +85,6 @@ def test_shipped_two_stage_estimator_finds_the_tube(nominal_scene):
 
 
 def test_mask_estimate_back_projects_a_lying_tube():
-    from perception.two_stage import mask_estimate
     from sim.camera import intrinsics_from_fovy, project_cam
     from sim.transforms import invert_T, make_T
 
@@ -200,6 +212,7 @@ def test_a_wrist_pnp_far_above_or_below_the_prior_gives_way_to_the_mask():
         est.estimate = lambda observation: [pnp]
         est.last_views = {"wrist": [view]}
         est.calibration = Calibration()
+        est.keypoints = SimpleNamespace(geometry=TubeGeometry())
         return est
 
     obs = Observation({"wrist": Frame(cam, np.zeros((480, 640, 3), np.uint8))})
@@ -209,6 +222,37 @@ def test_a_wrist_pnp_far_above_or_below_the_prior_gives_way_to_the_mask():
     assert refused.source == "wrist_mask"
     assert refused.centre_world[2] == pytest.approx(0.025)
     assert np.linalg.norm(refused.centre_world[:2] - centre[:2]) < 0.005
+
+
+def test_a_masks_ends_place_the_tube_along_its_axis():
+    # A tube seen from above: with both ends in its mask the centre is the mask's
+    # midpoint; with one end hidden and nothing to tell which, the midpoint with the
+    # spread of the two choices (half the missing length), not a false certainty; a mask
+    # longer than a tube holds something else and says nothing along the axis.
+    K = intrinsics_from_fovy(58, 640, 480)
+    R = np.array([[0, -1, 0], [-1, 0, 0], [0, 0, -1.0]])  # straight down
+    cam = CameraModel("wrist", K, make_T(R, np.array([1.3, 0.1, 0.37])), 640, 480)
+    centre, axis, tube = np.array([1.31, 0.09, 0.02]), np.array([1.0, 0.0, 0.0]), TubeGeometry()
+    L = tube.length_m
+
+    def along(lo, hi):
+        s = np.linspace(lo, hi, 150)[:, None]
+        pts = np.vstack([centre + s * axis + o * np.array([0, 1.0, 0])
+                         for o in (-0.006, 0, 0.006)])
+        uv = project_cam(K, (invert_T(cam.T_world_cam) @ np.c_[pts, np.ones(len(pts))].T)
+                         .T[:, :3])
+        c, a = mask_estimate(uv, K, cam.T_world_cam, centre[2])
+        a = a if a @ axis > 0 else -a
+        found = mask_along(uv, cam, centre[2], c, a, tube, 0.0)
+        return None if found is None else (float((c + found[0] * a - centre) @ axis),
+                                           found[1], found[2])
+
+    err, sigma, rec = along(-L / 2, L / 2)
+    assert rec["ends"] == 2 and abs(err) < 0.0015 and sigma <= 0.003
+    err, sigma, rec = along(-L / 2 + 0.06, L / 2)  # the closed end's 60 mm hidden
+    assert rec == {"extent_mm": pytest.approx(90, abs=2), "ends": 1, "hidden": 0}
+    assert err == pytest.approx(0.03, abs=0.002) and sigma == pytest.approx(0.03, abs=0.002)
+    assert along(-L / 2 - 0.03, L / 2) is None
 
 
 @pytest.fixture(scope="module")
@@ -276,3 +320,56 @@ def test_at_depth_moves_a_monocular_estimate_along_its_ray():
     moved = at_depth(deep, cam, depth)
     assert np.linalg.norm(moved.centre_world - true) < 1e-9
     assert moved.extras["unscaled_centre_world"] == pytest.approx(deep.centre_world, abs=1e-5)
+
+
+def test_the_wrist_pair_tells_the_ground_and_which_end_of_a_short_mask_is_hidden(wrist_pair):
+    # The tube's true outline as its mask, 60 mm of its closed end cut off (as dust on it
+    # would leave the mask): the pair finds the ground around it a radius under the axis,
+    # and sees the tube's shape go on past the cut end, not past the seal end.
+    first, second, T = wrist_pair
+    cam, tube = first.camera, TubeGeometry()
+    r, L = tube.outer_diameter_m / 2, tube.length_m
+    a = np.linspace(-L / 2, L / 2, 600)
+    b = np.linspace(-r, r, 24)
+    A, B = (g.ravel() for g in np.meshgrid(a, b))
+    across = np.cross(T[:3, 2], [0.0, 0.0, 1.0])
+    across /= np.linalg.norm(across)
+    pts = T[:3, 3] + np.outer(A, T[:3, 2]) + np.outer(B, across)
+    uv, _ = cam.project(pts)
+    pair = rectify_moved_pair(first, second)
+
+    def view(keep):
+        return ViewResult("wrist", Detection(np.r_[uv.min(0), uv.max(0)], 0.9), np.zeros((7, 2)),
+                          np.ones(7), None, 0.5, mask_uv=uv[keep])
+
+    ground = pair_ground(pair, cam, view(np.ones(len(A), bool)))
+    assert ground is not None and abs(ground + r - T[2, 3]) < 0.004
+    cut = A > -L / 2 + 0.06
+    axis_h = T[:3, 2] * np.array([1.0, 1.0, 0.0])
+    axis_h /= np.linalg.norm(axis_h)
+    ends = (T[:3, 3] + (-L / 2 + 0.06) * axis_h, T[:3, 3] + L / 2 * axis_h)
+    assert hidden_side(pair, cam, ends, axis_h, 0.06, ground, r) == -1
+    assert hidden_side(pair, cam, ends[::-1], -axis_h, 0.06, ground, r) == 1
+    est = line_estimate(view(cut), cam, TubeEstimate(T[:3, 3] + 0.03 * T[:3, 2], T[:3, 2]),
+                        None, None, tube, pair)
+    assert est.extras["mask_ends"]["hidden"] != 0
+    assert np.linalg.norm(est.centre_world - T[:3, 3]) < 0.006
+
+
+def test_the_ground_ring_refuses_quarters_that_disagree(wrist_pair, monkeypatch):
+    # One side of the ring matched 20 cm deeper than the other (a shadow that moved with
+    # the camera between the two frames): no ground, rather than the median of a split.
+    import perception.two_stage as ts
+
+    first, second, T = wrist_pair
+    pair = rectify_moved_pair(first, second)
+    uv, _ = first.camera.project(T[:3, 3][None] + np.linspace(-0.07, 0.07, 50)[:, None]
+                                 * T[:3, 2][None])
+    view = ViewResult("wrist", Detection(np.r_[uv.min(0) - 5, uv.max(0) + 5], 0.9),
+                      np.zeros((7, 2)), np.ones(7), None, 0.5, mask_uv=uv)
+    for heights, expected in (([0.0, 0.004, None, 0.002], 0.002), ([0.0, 0.0, -0.2, None], None),
+                              ([0.01, None, None, None], None)):
+        it = iter(heights)
+        monkeypatch.setattr(ts, "_pair_height", lambda *a, _it=it: next(_it))
+        assert pair_ground(pair, first.camera, view) == (
+            None if expected is None else pytest.approx(expected))
