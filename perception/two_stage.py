@@ -813,12 +813,10 @@ def pair_depth(pair: MovedPair, camera: CameraModel, view: ViewResult) -> PairDe
     """
     uv = pair.to_rectified(camera, view.mask_uv)
     f, b = pair.focal_px, pair.baseline_m
-    d_range = (f * b / WRIST_RANGE_M[1], f * b / WRIST_RANGE_M[0])
     c = uv.mean(axis=0)
     _, vecs = np.linalg.eigh(np.cov((uv - c).T))
     s = (uv - c) @ vecs[:, -1]
     edges = np.quantile(s, np.linspace(0.0, 1.0, PAIR_SEGMENTS + 1))
-    rgb = pair.rgb
     R = camera.T_world_cam[:3, :3]
     points, at, found = [], [], []
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
@@ -826,8 +824,7 @@ def pair_depth(pair: MovedPair, camera: CameraModel, view: ViewResult) -> PairDe
         piece = uv[sel]
         if len(piece) < MIN_MASK_POINTS:
             continue
-        m = match_along_rows(rgb[0], rgb[1], (*piece.min(axis=0), *piece.max(axis=0)), piece,
-                             1, d_range)
+        m = _match_in_pair(pair, piece)
         if m is None or m[1] < PAIR_MIN_NCC:
             continue
         p = _pair_point(pair, camera, piece, m[0])
@@ -863,16 +860,24 @@ def _pair_point(pair: MovedPair, camera: CameraModel, piece_rect: np.ndarray,
         camera.T_world_cam[:3, 3]
 
 
+def _match_in_pair(pair: MovedPair, piece_rect: np.ndarray, dilate_px: int = 1
+                   ) -> tuple[float, float] | None:
+    """:func:`match_along_rows` of a piece of the rectified first image (its pixels, in
+    their bounding box) over the wrist's depth range :data:`WRIST_RANGE_M`."""
+    f, b = pair.focal_px, pair.baseline_m
+    return match_along_rows(pair.rgb[0], pair.rgb[1],
+                            (*piece_rect.min(axis=0), *piece_rect.max(axis=0)), piece_rect, 1,
+                            (f * b / WRIST_RANGE_M[1], f * b / WRIST_RANGE_M[0]),
+                            dilate_px=dilate_px)
+
+
 def _pair_height(pair: MovedPair, camera: CameraModel, piece_rect: np.ndarray,
                  min_ncc: float) -> float | None:
     """The world height of a piece of the rectified first image, matched in the pair over
     the wrist's depth range; None where it does not match with ``min_ncc``."""
     if len(piece_rect) < MIN_MASK_POINTS:
         return None
-    f, b = pair.focal_px, pair.baseline_m
-    m = match_along_rows(pair.rgb[0], pair.rgb[1],
-                         (*piece_rect.min(axis=0), *piece_rect.max(axis=0)), piece_rect, 1,
-                         (f * b / WRIST_RANGE_M[1], f * b / WRIST_RANGE_M[0]), dilate_px=0)
+    m = _match_in_pair(pair, piece_rect, dilate_px=0)
     if m is None or m[1] < min_ncc:
         return None
     return float(_pair_point(pair, camera, piece_rect, m[0])[2])
