@@ -9,7 +9,10 @@ simulator's terrain or rocks:
    moved to the world frame with the left camera's pose.
 3. :func:`elevation_map`: the points binned into square cells over the workspace
    (robust mean per cell, with its spread), points near the estimated tubes left out
-   (a tube is not ground and not an obstacle), then:
+   (a tube is not ground and not an obstacle), specks and spikes of stray matches
+   dropped, and in the NavCam map small patches cut off from all other seen cells (a
+   rock's top beside the rover, whose sides its deck hides; stray matches in the air)
+   left unseen, then:
 
    - ``ground``: the seen cells that are no rock (more than :data:`OBSTACLE_M` above a
      median over :data:`GROUND_WINDOW_M`), filled smoothly under rocks, tubes and
@@ -66,6 +69,9 @@ FILLED_SIGMA_M = 0.004
 """Extra height uncertainty of a cell filled from its neighbours."""
 MAX_RANGE_M = 4.0
 """Stereo points farther than this from the left camera are dropped."""
+ISLAND_CELLS = 400
+"""In the NavCam map, a patch of seen cells that touches no other seen cell and has
+fewer cells than this (4 dm2) is no ground (:func:`perceive_ground`)."""
 
 
 class NotRectifiedError(ValueError):
@@ -493,10 +499,15 @@ class MapBounds:
 
 def elevation_map(points: StereoPoints, *, bounds: MapBounds = MapBounds(),
                   tubes: list[TubeFootprint] = (), view: RangeView | None = None,
-                  cell_m: float = CELL_M) -> ElevationMap:
+                  cell_m: float = CELL_M, island_cells: int = 0) -> ElevationMap:
     """Bins stereo points into an :class:`ElevationMap` (see the module docstring);
     points near ``tubes`` are left out; ``view`` (the left camera's depth) bounds the
-    cells it could not see (without it they take the ground's height)."""
+    cells it could not see (without it they take the ground's height).
+
+    ``island_cells``: seen cells in a patch (8-connected) of fewer cells than this are
+    left unseen: a rock's top whose sides the rover's deck hides from the mast, or stray
+    matches in the air, are no ground to fill the hidden cells around them from (with
+    ``view``, the free-space test still bounds their surface)."""
     cols = int(round((bounds.x_max - bounds.x_min) / cell_m))
     rows = int(round((bounds.y_max - bounds.y_min) / cell_m))
     p = points.p_world
@@ -530,7 +541,9 @@ def elevation_map(points: StereoPoints, *, bounds: MapBounds = MapBounds(),
     height = np.where(observed, mean.reshape(rows, cols), np.nan)
     spikes = _spikes(height)
     observed &= ~spikes
-    height[spikes] = np.nan
+    if island_cells > 0:
+        observed &= ~_islands(observed, island_cells)
+    height[~observed] = np.nan
     # The standard error of the cell's mean, and the matcher's noise, which its points
     # share (a disparity bias moves them together), so it does not average out.
     sigma = np.sqrt((var + sp) / np.maximum(n, 1)).reshape(rows, cols)
@@ -554,6 +567,16 @@ def elevation_map(points: StereoPoints, *, bounds: MapBounds = MapBounds(),
     sigma = _fill_smooth(sigma) + np.where(observed, 0.0, FILLED_SIGMA_M)
     return ElevationMap(bounds.x_min, bounds.y_min, cell_m, surface, ground, sigma,
                         observed, obstacle, excluded)
+
+
+def _islands(cells: np.ndarray, min_cells: int) -> np.ndarray:
+    """The cells of ``cells`` (bool) in 8-connected patches of fewer than ``min_cells``."""
+    labels, n = ndimage.label(cells, structure=np.ones((3, 3), bool))
+    if n == 0:
+        return np.zeros_like(cells)
+    small = np.bincount(labels.ravel(), minlength=n + 1) < min_cells
+    small[0] = False  # the unseen cells
+    return small[labels]
 
 
 def _nanmedian_first_axis(a: np.ndarray) -> np.ndarray:
@@ -814,7 +837,8 @@ def perceive_ground(left: Frame, right: Frame, tubes: list[TubeFootprint] = (), 
         # Rays that end on the rover's own body tell nothing of what lies beyond it.
         depth[exclude] = np.nan
     emap = elevation_map(stereo_points(left, right, disp, exclude=exclude), bounds=bounds,
-                         tubes=list(tubes), view=RangeView(left.camera, depth))
+                         tubes=list(tubes), view=RangeView(left.camera, depth),
+                         island_cells=ISLAND_CELLS)
     return emap.on_ground(_under_boxes(emap, list(rover)), rover_plane)
 
 

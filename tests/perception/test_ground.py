@@ -81,6 +81,27 @@ def test_a_spike_of_stray_matches_is_dropped_but_a_small_rock_stays():
     assert m.obstacle[int((0.215 + 0.5) / m.cell_m), int((1.045 - 0.5) / m.cell_m)]
 
 
+def test_a_patch_cut_off_from_the_seen_ground_fills_no_ground_around_it():
+    """Nominal 100096 (dev): nine cells of stray matches 0.8 m up, in a stretch the
+    rover's deck hides from the mast, filled the ground there at 0.8 m, and the arm's
+    home pose stood "under" it. A patch that touches no other seen cell is no ground."""
+    pts = _points(rock=False)
+    x, y, z = pts.p_world.T.copy()
+    hidden = (np.abs(x - 0.8) < 0.15) & (np.abs(y + 0.2) < 0.15)  # 30 x 30 cm unseen
+    keep = ~hidden | ((np.abs(x - 0.805) < 0.015) & (np.abs(y + 0.205) < 0.015))
+    z[keep & hidden] = 0.8  # the 3 x 3 cells in the middle, floating
+    p = np.stack([x, y, z], 1)[keep]
+    pts = StereoPoints(p, pts.range_m[keep], pts.sigma_z_m[keep])
+    patch = elevation_map(pts, bounds=BOUNDS)
+    assert patch.ground_at(0.8, -0.2) > 0.5  # what the map did before
+    m = elevation_map(pts, bounds=BOUNDS, island_cells=400)
+    assert m.ground_at(0.8, -0.2) == pytest.approx(_plane(0.8, -0.2), abs=0.005)
+    assert m.ground_at(0.7, -0.1) == pytest.approx(_plane(0.7, -0.1), abs=0.005)
+    assert not m.observed[int((-0.205 + 0.5) / m.cell_m), int((0.805 - 0.5) / m.cell_m)]
+    # The seen ground around the hole is untouched.
+    assert (m.observed == patch.observed & ~(patch.surface > 0.5)).all()
+
+
 def test_a_tube_footprint_is_cut_out_and_refilled_from_the_ground():
     pts = _points(rock=False, tube=True)
     bump = elevation_map(pts, bounds=BOUNDS)
