@@ -5,7 +5,8 @@ A plan is a top-down grasp across the tube's axis:
 1. ``look``: the wrist camera 0.35 m above the estimated centre, looking down;
 2. ``pregrasp``: the tcp 0.10 m above the grasp pose, jaws open across the axis;
 3. ``grasp``: straight down to grasp height (fingertips just above the ground
-   under the fingers, pads around the tube's equator);
+   under the fingers, pads around the tube's equator), at the tube's centre, or up to
+   3 cm along its axis where the moves down at the centre would hit something;
 4. close with the fingers' force limit, then ``lift`` 0.15 m straight up and hold.
 
 Targets the arm cannot reach, or whose moves would sweep the arm through the
@@ -30,6 +31,10 @@ FINGERTIP_CLEARANCE_M = 0.0015
 TCP_TO_TIP_M = 0.010  # the tcp sits this far above the fingertips
 PAD_REACH_BELOW_CENTRE_M = 0.003  # fingertips at least this far below the tube's centre
 MAX_REACH_M = 1.42  # shoulder to wrist, with margin (0.70 + 0.65 m links)
+GRASP_SHIFTS_M = (0.015, -0.015, 0.03, -0.03)
+"""Where the moves down to a grasp at the tube's centre would hit something (a pebble, a
+speck of the map beside the tube), the grasp is tried this far along the tube's axis, in
+this order; the first that clears is taken (the tube is 150 mm long, its cap 18 mm)."""
 
 
 @dataclass(frozen=True)
@@ -46,6 +51,7 @@ class GraspPlan:
     descend: Trajectory | None = None
     lift: Trajectory | None = None
     ground_z: float = 0.0
+    shift_m: float = 0.0  # the grasp's offset from the estimated centre along the axis
     failure: str | None = None  # 'unreachable' | 'ik_failed' | 'collision'
     detail: str = ""
 
@@ -121,11 +127,31 @@ def plan_grasp(arm: Arm, estimate: TubeEstimate, *, finger_open_m: float,
     ``lift`` None; the move from the look pose to the pre-grasp is not checked either):
     for a look that will re-plan the grasp, and check all of it, from what the wrist
     camera sees.
+
+    A grasp at the centre whose moves would hit something is tried again at
+    :data:`GRASP_SHIFTS_M` along the axis (the look pose stays over the centre); the
+    centre's refusal is returned when none clears.
     """
+    plan = _plan_at(arm, estimate, 0.0, finger_open_m, q_start, descent)
+    if plan.failure != "collision" or not descent:
+        return plan
+    for shift in GRASP_SHIFTS_M:
+        shifted = _plan_at(arm, estimate, shift, finger_open_m, q_start, descent)
+        if shifted.feasible:
+            return shifted
+    return plan
+
+
+def _plan_at(arm: Arm, estimate: TubeEstimate, shift_m: float, finger_open_m: float,
+             q_start: np.ndarray, descent: bool) -> GraspPlan:
+    """:func:`plan_grasp` with the grasp ``shift_m`` along the axis from the centre."""
     c = estimate.centre_world
+    axis = np.asarray(estimate.axis_world, float)
+    at = c + shift_m * axis / np.linalg.norm(axis)
     T_centre = grasp_frame(estimate.axis_world, c)
-    z_grasp, ground = grasp_height(arm.ground, T_centre, float(c[2]), finger_open_m)
-    T_grasp = T_centre.copy()
+    T_at = grasp_frame(estimate.axis_world, at) if shift_m else T_centre
+    z_grasp, ground = grasp_height(arm.ground, T_at, float(at[2]), finger_open_m)
+    T_grasp = T_at.copy()
     T_grasp[2, 3] = z_grasp
     T_pre = T_grasp.copy()
     T_pre[2, 3] += PREGRASP_HEIGHT_M
@@ -137,7 +163,7 @@ def plan_grasp(arm: Arm, estimate: TubeEstimate, *, finger_open_m: float,
     T_world_cam[:3, 3] = [c[0], c[1], c[2] + LOOK_HEIGHT_M]
     T_look = T_world_cam @ invert_T(T_tcp_cam)
     plan = dict(estimate=estimate, T_look=T_look, T_pregrasp=T_pre, T_grasp=T_grasp,
-                T_lift=T_lift, ground_z=ground)
+                T_lift=T_lift, ground_z=ground, shift_m=shift_m)
 
     reach = float(np.linalg.norm(T_look[:3, 3] - arm.world.data.body("upper_arm").xpos))
     if reach > MAX_REACH_M + 0.2 or np.hypot(*(c[:2] - arm.base_xy)) > MAX_REACH_M:
@@ -168,6 +194,8 @@ def plan_grasp(arm: Arm, estimate: TubeEstimate, *, finger_open_m: float,
     for name, path in moves:
         # The last descent points may touch the tube; only obstacles count.
         hits = arm.path_collisions(path, open_f)
+        if hits and name == "look -> pre-grasp" and route(arm, ik_look.q, ik_pre.q, open_f):
+            continue  # a raised way gets there (Pickup.finish takes the same route)
         if hits:
             return GraspPlan(**plan, q_look=ik_look.q, q_pregrasp=ik_pre.q, failure="collision",
                              detail=f"{name} would hit {hits[0]}")

@@ -299,6 +299,9 @@ class Pickup:
                 return self._result(False, replan.failure, f"after the wrist look: "
                                     f"{replan.detail}", target, rest, replan)
             plan = replan
+            if plan.shift_m:
+                ex.log.events.append(f"grasp {plan.shift_m * 1000:+.0f} mm along the tube's "
+                                     "axis (the moves down at its centre would hit)")
         else:
             arm.ground = self.ground.for_target(plan.estimate)
         for leg in route(arm, arm.q(), plan.q_pregrasp, self._open()) or []:

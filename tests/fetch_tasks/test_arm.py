@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 from fetch_tasks.arm import Arm, Trajectory, cartesian_line, joint_move
-from fetch_tasks.grasp import grasp_frame, route
+from fetch_tasks.grasp import GRASP_SHIFTS_M, grasp_frame, plan_grasp, route
+from fetch_tasks.ground import ExactGround
+from perception.estimate import TubeEstimate
 from sim import rover
 
 
@@ -106,3 +108,87 @@ def test_route_avoids_the_ground(arm):
     assert legs is not None
     for leg in legs:
         assert not arm.path_collisions(leg.path, np.array([0.035, 0.035]), samples=40)
+
+
+class _PostInTheAir:
+    """The exact ground, and a post where the arm's joints come within ``radius`` of
+    ``q_post`` (a stand-in for an obstacle the direct joint move sweeps through)."""
+
+    kind = "exact"
+
+    def __init__(self, world, q_post: np.ndarray, radius: float) -> None:
+        self.exact = ExactGround(world)
+        self.q_post, self.radius = q_post, radius
+
+    def ground_at(self, x, y):
+        return self.exact.ground_at(x, y)
+
+    def clearance_at(self, x, y):
+        return self.exact.clearance_at(x, y)
+
+    def for_target(self, estimate):
+        return self
+
+    def arm_collisions(self, arm, d):
+        if np.linalg.norm(d.qpos[arm.qadr] - self.q_post) < self.radius:
+            return ["forearm_col~post"]
+        return self.exact.arm_collisions(arm, d)
+
+
+def test_the_plan_refuses_the_move_to_the_pre_grasp_only_when_no_route_gets_there(
+        world_factory):
+    """Pickup.finish goes from the look pose to the pre-grasp by ``route`` (direct, else
+    raised): the plan refuses that move only where ``route`` finds no way either."""
+    world = world_factory("nominal", 1)
+    T = world.tube_pose(0)
+    estimate = TubeEstimate(T[:3, 3], T[:3, 2])
+    free = plan_grasp(Arm(world), estimate, finger_open_m=0.035, q_start=Arm(world).home)
+    assert free.feasible
+    dq = free.q_pregrasp - free.q_look
+    # A post in the middle of the direct move: a raised way goes round it.
+    arm = Arm(world, _PostInTheAir(world, free.q_look + dq / 2, 0.2 * np.linalg.norm(dq)))
+    assert arm.path_collisions(joint_move(free.q_look, free.q_pregrasp).path, np.full(2, 0.035))
+    plan = plan_grasp(arm, estimate, finger_open_m=0.035, q_start=arm.home)
+    assert plan.feasible, plan.detail
+    assert route(arm, plan.q_look, plan.q_pregrasp, np.full(2, 0.035)) is not None
+    # A post around the pre-grasp pose itself (and those along the axis): no way gets there.
+    arm = Arm(world, _PostInTheAir(world, free.q_pregrasp, 0.5 * np.linalg.norm(dq)))
+    plan = plan_grasp(arm, estimate, finger_open_m=0.035, q_start=arm.home)
+    assert plan.failure == "collision"
+    assert plan.detail.startswith("look -> pre-grasp would hit forearm_col~post")
+
+
+class _SpeckBesideTheCentre(_PostInTheAir):
+    """The exact ground, and something the tcp hits within ``radius`` (in xy) of a point
+    when it is lower than 5 cm over it (a speck where the jaws come down)."""
+
+    def __init__(self, world, point: np.ndarray, radius: float) -> None:
+        self.exact = ExactGround(world)
+        self.point, self.radius = point, radius
+
+    def arm_collisions(self, arm, d):
+        p = d.site_xpos[arm.site]
+        if np.hypot(*(p[:2] - self.point[:2])) < self.radius and p[2] < self.point[2] + 0.05:
+            return ["pad_left~speck"]
+        return self.exact.arm_collisions(arm, d)
+
+
+def test_a_grasp_the_centre_refuses_moves_along_the_axis_and_keeps_the_look(world_factory):
+    world = world_factory("nominal", 1)
+    T = world.tube_pose(0)
+    estimate = TubeEstimate(T[:3, 3], T[:3, 2])
+    centre = plan_grasp(Arm(world), estimate, finger_open_m=0.035, q_start=Arm(world).home)
+    assert centre.feasible and centre.shift_m == 0.0
+    arm = Arm(world, _SpeckBesideTheCentre(world, T[:3, 3], 0.008))
+    plan = plan_grasp(arm, estimate, finger_open_m=0.035, q_start=arm.home)
+    assert plan.feasible, plan.detail
+    assert plan.shift_m == GRASP_SHIFTS_M[0]
+    along = plan.T_grasp[:3, 3] - centre.T_grasp[:3, 3]
+    assert np.linalg.norm(along) == pytest.approx(abs(plan.shift_m), abs=1e-3)
+    assert abs(np.dot(along, T[:3, 2])) == pytest.approx(abs(plan.shift_m), abs=1e-3)
+    np.testing.assert_allclose(plan.T_look, centre.T_look)  # the look stays over the centre
+    # Nothing within reach of the shifts clears: the centre's refusal.
+    arm = Arm(world, _SpeckBesideTheCentre(world, T[:3, 3], max(GRASP_SHIFTS_M) + 0.01))
+    plan = plan_grasp(arm, estimate, finger_open_m=0.035, q_start=arm.home)
+    assert plan.failure == "collision" and plan.shift_m == 0.0
+    assert "would hit pad_left~speck" in plan.detail

@@ -47,6 +47,13 @@ hidden end) 65 changed, all learned or plug-in records, 17 of them on the exact 
 fell in 40 and grew in 25 (median change -0.14 mm; p90 27.9 -> 4.2 mm; dusty 210001-
 210006 on the perceived ground 23-40 -> 0.8-2.3 mm, occluded 6008 32.6 -> 4.8 mm). Six
 took a second look they had not taken. The oracle's were unchanged.
+On 2026-12-24, fourth session (the NavCam map's islands, the move to the pre-grasp
+refused only where no route gets there, a grasp that steps along the axis) 2 changed:
+learned occluded 210006 on the perceived ground won (its route to the look pose had
+been refused before any look; lifted now, grasped 2.2 mm off after two looks), and
+learned occluded 1000 on the perceived ground kept its failure (a NavCam estimate 139
+mm off, the pad on a rock) with the map's ground under its fingers 3.5 -> -2.1 mm off.
+The oracle's and the exact ground's were unchanged.
 
 The default run replays a few (3 learned, 6 oracle); ``-m slow`` replays all.
 """
