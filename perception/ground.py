@@ -570,12 +570,15 @@ def elevation_map(points: StereoPoints, *, bounds: MapBounds = MapBounds(),
 
 
 def _islands(cells: np.ndarray, min_cells: int) -> np.ndarray:
-    """The cells of ``cells`` (bool) in 8-connected patches of fewer than ``min_cells``."""
+    """The cells of ``cells`` (bool) in 8-connected patches of fewer than ``min_cells``,
+    but the largest patch (the rest of the seen ground, however small)."""
     labels, n = ndimage.label(cells, structure=np.ones((3, 3), bool))
     if n == 0:
         return np.zeros_like(cells)
-    small = np.bincount(labels.ravel(), minlength=n + 1) < min_cells
+    sizes = np.bincount(labels.ravel(), minlength=n + 1)
+    small = sizes < min_cells
     small[0] = False  # the unseen cells
+    small[1 + int(np.argmax(sizes[1:]))] = False
     return small[labels]
 
 

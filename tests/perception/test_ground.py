@@ -15,6 +15,7 @@ from perception.ground import (
     SelfBox,
     StereoPoints,
     TubeFootprint,
+    _islands,
     _nanmedian_first_axis,
     _on_boxes,
     _ray_bound,
@@ -100,6 +101,12 @@ def test_a_patch_cut_off_from_the_seen_ground_fills_no_ground_around_it():
     assert not m.observed[int((-0.205 + 0.5) / m.cell_m), int((0.805 - 0.5) / m.cell_m)]
     # The seen ground around the hole is untouched.
     assert (m.observed == patch.observed & ~(patch.surface > 0.5)).all()
+    # A map that saw only a small patch keeps it (it is all the ground there is).
+    alone = elevation_map(StereoPoints(p[hidden[keep]], pts.range_m[hidden[keep]],
+                                       pts.sigma_z_m[hidden[keep]]),
+                          bounds=BOUNDS, island_cells=400)
+    assert alone.observed.sum() == 9
+    assert _islands(np.pad(np.ones((3, 3), bool), 2), 400).sum() == 0
 
 
 def test_a_tube_footprint_is_cut_out_and_refilled_from_the_ground():
