@@ -149,7 +149,7 @@ def _plan_at(arm: Arm, estimate: TubeEstimate, shift_m: float, finger_open_m: fl
     axis = np.asarray(estimate.axis_world, float)
     at = c + shift_m * axis / np.linalg.norm(axis)
     T_centre = grasp_frame(estimate.axis_world, c)
-    T_at = grasp_frame(estimate.axis_world, at) if shift_m else T_centre
+    T_at = grasp_frame(estimate.axis_world, at)
     z_grasp, ground = grasp_height(arm.ground, T_at, float(at[2]), finger_open_m)
     T_grasp = T_at.copy()
     T_grasp[2, 3] = z_grasp
@@ -177,29 +177,26 @@ def _plan_at(arm: Arm, estimate: TubeEstimate, shift_m: float, finger_open_m: fl
     if not ik_pre.ok:
         return GraspPlan(**plan, failure="unreachable" if ik_pre.pos_err_m > 0.01 else "ik_failed",
                          detail=f"pre-grasp: IK error {ik_pre.pos_err_m * 1000:.1f} mm")
-    descend = lift = None
-    moves = []
-    if descent:
-        moves.append(("look -> pre-grasp", joint_move(ik_look.q, ik_pre.q).path))
-        descend, why = cartesian_line(arm, ik_pre.q, T_grasp, speed_mps=0.06)
-        if descend is None:
-            return GraspPlan(**plan, q_look=ik_look.q, q_pregrasp=ik_pre.q, failure="ik_failed",
-                             detail=f"descent: {why}")
-        lift, why = cartesian_line(arm, descend.end, T_lift, speed_mps=0.08)
-        if lift is None:
-            return GraspPlan(**plan, q_look=ik_look.q, q_pregrasp=ik_pre.q, failure="ik_failed",
-                             detail=f"lift: {why}")
-        moves.append(("descent", descend.path))
+    plan.update(q_look=ik_look.q, q_pregrasp=ik_pre.q)
+    if not descent:
+        return GraspPlan(**plan)
+    descend, why = cartesian_line(arm, ik_pre.q, T_grasp, speed_mps=0.06)
+    if descend is None:
+        return GraspPlan(**plan, failure="ik_failed", detail=f"descent: {why}")
+    lift, why = cartesian_line(arm, descend.end, T_lift, speed_mps=0.08)
+    if lift is None:
+        return GraspPlan(**plan, failure="ik_failed", detail=f"lift: {why}")
     open_f = np.array([finger_open_m, finger_open_m])
-    for name, path in moves:
-        # The last descent points may touch the tube; only obstacles count.
-        hits = arm.path_collisions(path, open_f)
-        if hits and name == "look -> pre-grasp" and route(arm, ik_look.q, ik_pre.q, open_f):
-            continue  # a raised way gets there (Pickup.finish takes the same route)
-        if hits:
-            return GraspPlan(**plan, q_look=ik_look.q, q_pregrasp=ik_pre.q, failure="collision",
-                             detail=f"{name} would hit {hits[0]}")
-    return GraspPlan(**plan, q_look=ik_look.q, q_pregrasp=ik_pre.q, descend=descend, lift=lift)
+    # To the pre-grasp the arm takes a route (Pickup.finish): direct, else a raised way.
+    hits = arm.path_collisions(joint_move(ik_look.q, ik_pre.q).path, open_f)
+    if hits and route(arm, ik_look.q, ik_pre.q, open_f) is None:
+        return GraspPlan(**plan, failure="collision",
+                         detail=f"look -> pre-grasp would hit {hits[0]}")
+    # The last descent points may touch the tube; only obstacles count.
+    hits = arm.path_collisions(descend.path, open_f)
+    if hits:
+        return GraspPlan(**plan, failure="collision", detail=f"descent would hit {hits[0]}")
+    return GraspPlan(**plan, descend=descend, lift=lift)
 
 
 def route(arm: Arm, q_from: np.ndarray, q_to: np.ndarray,

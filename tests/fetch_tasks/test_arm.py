@@ -110,15 +110,13 @@ def test_route_avoids_the_ground(arm):
         assert not arm.path_collisions(leg.path, np.array([0.035, 0.035]), samples=40)
 
 
-class _PostInTheAir:
-    """The exact ground, and a post where the arm's joints come within ``radius`` of
-    ``q_post`` (a stand-in for an obstacle the direct joint move sweeps through)."""
+class _ExactAnd:
+    """The exact ground, and one more thing the arm hits where :meth:`hit` says so."""
 
     kind = "exact"
 
-    def __init__(self, world, q_post: np.ndarray, radius: float) -> None:
+    def __init__(self, world) -> None:
         self.exact = ExactGround(world)
-        self.q_post, self.radius = q_post, radius
 
     def ground_at(self, x, y):
         return self.exact.ground_at(x, y)
@@ -129,10 +127,25 @@ class _PostInTheAir:
     def for_target(self, estimate):
         return self
 
+    def hit(self, arm, d) -> str | None:
+        raise NotImplementedError
+
     def arm_collisions(self, arm, d):
-        if np.linalg.norm(d.qpos[arm.qadr] - self.q_post) < self.radius:
-            return ["forearm_col~post"]
-        return self.exact.arm_collisions(arm, d)
+        what = self.hit(arm, d)
+        return [what] if what else self.exact.arm_collisions(arm, d)
+
+
+class _PostInTheAir(_ExactAnd):
+    """A post where the arm's joints come within ``radius`` of ``q_post`` (a stand-in for
+    an obstacle the direct joint move sweeps through)."""
+
+    def __init__(self, world, q_post: np.ndarray, radius: float) -> None:
+        super().__init__(world)
+        self.q_post, self.radius = q_post, radius
+
+    def hit(self, arm, d):
+        near = np.linalg.norm(d.qpos[arm.qadr] - self.q_post) < self.radius
+        return "forearm_col~post" if near else None
 
 
 def test_the_plan_refuses_the_move_to_the_pre_grasp_only_when_no_route_gets_there(
@@ -158,19 +171,18 @@ def test_the_plan_refuses_the_move_to_the_pre_grasp_only_when_no_route_gets_ther
     assert plan.detail.startswith("look -> pre-grasp would hit forearm_col~post")
 
 
-class _SpeckBesideTheCentre(_PostInTheAir):
-    """The exact ground, and something the tcp hits within ``radius`` (in xy) of a point
-    when it is lower than 5 cm over it (a speck where the jaws come down)."""
+class _SpeckBesideTheCentre(_ExactAnd):
+    """Something the tcp hits within ``radius`` (in xy) of a point when it is lower than
+    5 cm over it (a speck where the jaws come down)."""
 
     def __init__(self, world, point: np.ndarray, radius: float) -> None:
-        self.exact = ExactGround(world)
+        super().__init__(world)
         self.point, self.radius = point, radius
 
-    def arm_collisions(self, arm, d):
+    def hit(self, arm, d):
         p = d.site_xpos[arm.site]
-        if np.hypot(*(p[:2] - self.point[:2])) < self.radius and p[2] < self.point[2] + 0.05:
-            return ["pad_left~speck"]
-        return self.exact.arm_collisions(arm, d)
+        near = np.hypot(*(p[:2] - self.point[:2])) < self.radius
+        return "pad_left~speck" if near and p[2] < self.point[2] + 0.05 else None
 
 
 def test_a_grasp_the_centre_refuses_moves_along_the_axis_and_keeps_the_look(world_factory):
