@@ -24,6 +24,7 @@ import numpy as np
 from fetch_tasks.episode import EstimatorConfig
 from fetch_tasks.metrics import wilson_interval
 from fetch_tasks.runner import EpisodeSpec, write_text_atomic
+from perception.figures import pyplot, save_figure
 from sim.errors import ResumeError, ScenarioError
 from sim.scenario import Scenario, load_scenario, override
 
@@ -264,8 +265,6 @@ def _row(s: dict) -> str:
 def plot(summary: dict, out_dir: Path) -> list[Path]:
     """``sweep_<key>.png`` per factor (success with its interval and the pose errors
     against the factor's levels) and, for two factors, ``sweep_heatmap.png``."""
-    from perception.figures import pyplot, save_figure
-
     plt = pyplot()
     written = []
     for key, rows in summary["by_factor"].items():

@@ -65,10 +65,16 @@ from perception.shards import (
     Chunk,
     DatasetError,
     WristPoser,
+    as_ranges,
     generate_shards,
     write_shard,
 )
+from sim.camera import project_cam
 from sim.errors import FetchbenchError
+from sim.scenario import load_scenario
+from sim.scene import LABEL_SKY, build_scene
+from sim.transforms import invert_T
+from sim.truth import in_view_fraction, silhouettes_alone, tube_views
 from sim.tube import TubeGeometry
 
 FORMAT_VERSION = 1
@@ -182,8 +188,6 @@ def bbox_xywh(mask: np.ndarray) -> list[int]:
 def _projected_bbox(geometry: TubeGeometry, T_cam_tube: np.ndarray,
                     K: np.ndarray) -> list[int] | None:
     """Pixel-index box of the tube's projected mesh (extends beyond the image), or None."""
-    from sim.camera import project_cam
-
     v = np.concatenate([geometry.body_mesh().vertices, geometry.cap_mesh().vertices])
     p = v @ T_cam_tube[:3, :3].T + T_cam_tube[:3, 3]
     if (p[:, 2] <= 1e-3).any():
@@ -198,10 +202,6 @@ def render_scene(scenario_name: str, seed: int, renderer, *, out: str, split: st
                  scene_ids: dict[str, int], wrist_poser: WristPoser | None, n_wrist: int = 4,
                  cameras: str = "all") -> list[dict]:
     """Renders one scene into ``out/split/SCENE_ID/`` and returns one index record per image."""
-    from sim.scenario import load_scenario
-    from sim.scene import LABEL_SKY, build_scene
-    from sim.truth import in_view_fraction, silhouettes_alone, tube_views
-
     world = build_scene(load_scenario(scenario_name), seed)
     renderer.bind(world)
     scene_id = scene_ids[f"{scenario_name}:{seed}"]
@@ -327,8 +327,6 @@ def export(scenarios: Sequence[str], seeds: Sequence[int], out_dir: str | Path, 
 
     One folder holds one split; its scenarios must share one tube geometry (one model).
     """
-    from sim.scenario import load_scenario
-
     if cameras not in CAMERA_GROUPS:
         raise ValueError(f"cameras must be one of {', '.join(CAMERA_GROUPS)}, got {cameras!r}")
     if not split or "/" in split or split.startswith("."):
@@ -445,8 +443,6 @@ def _T(R_rowmajor, t_mm) -> np.ndarray:
 
 def read_split(root: str | Path, split: str = "test") -> list[BopImage]:
     """Every image of ``root/split`` with its camera and targets, scene by scene."""
-    from sim.transforms import invert_T
-
     d = Path(root) / split
     if not d.is_dir():
         found = sorted(p.name for p in Path(root).iterdir() if p.is_dir()) \
@@ -503,6 +499,4 @@ def read_model_info(root: str | Path, obj_id: int = OBJ_ID) -> dict:
 
 def seed_ranges(images: Sequence[BopImage]) -> list[list[int]]:
     """The fetchbench scene seeds of these images as [start, stop) ranges ([] if none)."""
-    from perception.shards import as_ranges
-
     return as_ranges(im.seed for im in images if im.seed is not None)

@@ -27,11 +27,13 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from perception.bop import OBJ_ID, VISIB_GT_MIN, BopError, BopImage
 from perception.cameras import CAMERA_CODES
 from perception.crops import CROP_SIZE, cut, make_crop
 from perception.estimate import Observation
+from perception.figures import pyplot, save_figure
 from perception.keypoints.data import CropSet
 from perception.keypoints.evaluate import metrics_table
 from perception.pose import (
@@ -44,6 +46,10 @@ from perception.pose import (
     pose_errors,
 )
 from perception.shards import MIN_BOX_PX, MIN_VISIBLE_FRACTION
+from sim.camera import CameraModel, project_cam
+from sim.render import Frame
+from sim.transforms import invert_T, make_T, rotation_between
+from sim.truth import KEYPOINT_MASK_RADIUS_PX, mask_distance
 from sim.tube import SCHEMES, TubeGeometry
 
 BOXES = ("detector", "truth")
@@ -57,9 +63,6 @@ def crops_from_bop(images: Sequence[BopImage], geometry: TubeGeometry | None = N
     made from a BOP folder: one per target at least ``min_visible`` visible (fetchbench's
     fraction where the folder has it, else BOP's ``visib_fract``) with a box of at least
     ``MIN_BOX_PX``, around the box of its ``mask_visib``."""
-    from sim.camera import project_cam
-    from sim.truth import KEYPOINT_MASK_RADIUS_PX, mask_distance
-
     geometry = geometry or TubeGeometry()
     recs: list[dict] = []
     for im in images:
@@ -104,8 +107,6 @@ def crops_from_bop(images: Sequence[BopImage], geometry: TubeGeometry | None = N
 # -- detector boxes: the whole estimator, BOP's protocol ---------------------------------
 def _T_cam_from_estimate(est, T_world_cam: np.ndarray) -> np.ndarray:
     """A 5-DoF estimate as a camera-frame pose (roll canonical; the symmetry makes it moot)."""
-    from sim.transforms import invert_T, make_T, rotation_between
-
     T_cam_world = invert_T(T_world_cam)
     z = T_cam_world[:3, :3] @ est.axis_world
     R = rotation_between(np.array([0.0, 0.0, 1.0]), z)
@@ -161,11 +162,6 @@ def evaluate_estimator(estimator, images: Sequence[BopImage], *, obj_id: int = O
     estimates are the pair's, in that image's camera), ``navcam_mono``, ``wrist``,
     ``other`` (a camera the folder does not name).
     """
-    from tqdm import tqdm
-
-    from sim.camera import CameraModel
-    from sim.render import Frame
-
     geometry = geometry or TubeGeometry()
     pts = model_points(geometry)
     diameter = model_diameter_m(pts)
@@ -278,8 +274,6 @@ def format_table(report: dict) -> str:
 
 def plot_recalls(report: dict, path: Path, title: str = "") -> None:
     """BOP's recall curves: recall against the MSSD and the MSPD threshold, per camera."""
-    from perception.figures import pyplot, save_figure
-
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.8))
     curves = report["recall_curves"]

@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from perception.shards import training_seeds
 from sim.errors import FetchbenchError
 
 
@@ -77,8 +78,6 @@ def checkpoint_train_seeds(ckpt: dict) -> list[list[int]]:
     """The scene seeds a checkpoint was trained on, as [start, stop) ranges: its
     ``train_seeds``, else (older checkpoints) those of the dataset folders its ``data``
     names, where they still exist; [] when unknown."""
-    from perception.shards import training_seeds
-
     if ckpt.get("train_seeds"):
         return [[int(a), int(b)] for a, b in ckpt["train_seeds"]]
     data = ckpt.get("data") or []

@@ -35,11 +35,12 @@ import cv2
 import numpy as np
 
 from perception.cameras import CAMERA_CODES, CAMERA_GROUPS, INV_CAMERA_CODES
-from perception.detector.data import FrameSet, ImageList
+from perception.detector.data import FrameSet, ImageList, render_scene_frames
 from perception.shards import (
     Chunk,
     DatasetError,
     WristPoser,
+    as_ranges,
     generate_shards,
     write_shard,
 )
@@ -99,8 +100,6 @@ def render_scene(scenario_name: str, seed: int, renderer, *, out: str,
                  cameras: str = "all", store_scale: float = 1.0) -> list[dict]:
     """Renders one scene's frames into ``out/images/`` and returns one record per frame
     with its COCO image and annotation entries (ids are given when the file is written)."""
-    from perception.detector.data import render_scene_frames
-
     frames = render_scene_frames(scenario_name, seed, renderer, wrist_poser=wrist_poser,
                                  n_wrist=n_wrist, negatives=negatives, cameras=cameras,
                                  store_scale=store_scale, with_masks=True)
@@ -278,8 +277,6 @@ def _category_id(categories: list[dict], category, path: Path) -> int:
 
 def seed_ranges(frames: FrameSet) -> list[list[int]]:
     """The fetchbench scene seeds of a file's images as [start, stop) ranges ([] if none)."""
-    from perception.shards import as_ranges
-
     return as_ranges(int(s) for s in frames.arrays["seed"] if s >= 0)
 
 

@@ -39,6 +39,9 @@ from perception.shards import (
     load_shards,
     write_shard,
 )
+from sim.scenario import load_scenario
+from sim.scene import build_scene
+from sim.truth import tube_views
 
 STORE_SIZE = (416, 312)
 MAX_TUBES = 8
@@ -68,10 +71,6 @@ def render_scene_frames(scenario_name: str, seed: int, renderer, *,
         with_masks: also return ``masks``, each box's visible mask at the stored size
             (area-resampled, then half-covered pixels kept): what a COCO export needs.
     """
-    from sim.scenario import load_scenario
-    from sim.scene import build_scene
-    from sim.truth import tube_views
-
     world = build_scene(load_scenario(scenario_name), seed)
     renderer.bind(world)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 4242]))

@@ -24,6 +24,7 @@ import numpy as np
 from perception.cameras import INV_CAMERA_CODES
 from perception.detector.boxes import Detection, box_iou
 from perception.detector.data import FrameSet
+from perception.figures import pyplot, save_figure
 
 if TYPE_CHECKING:  # the detector's users pass it in; scoring alone needs no PyTorch
     from perception.detector.model import TubeDetector
@@ -202,8 +203,6 @@ def format_table(report: dict) -> str:
 
 def plot_pr(report: dict, path: Path) -> None:
     """Precision-recall curve at IoU 0.5 (the paper's figure), one line per scenario set."""
-    from perception.figures import pyplot, save_figure
-
     plt = pyplot()
 
     rec, prec = report["pr50"]
@@ -247,8 +246,6 @@ def pick_examples(frames: FrameSet, n: int = 6, seed: int = 0) -> list[int]:
 def plot_examples(detector: TubeDetector, frames: FrameSet, idx: Sequence[int],
                   path: Path) -> None:
     """Frames with the true boxes (green; ignored: grey) and the detections (red, score)."""
-    from perception.figures import pyplot, save_figure
-
     plt = pyplot()
     from matplotlib.patches import Rectangle
 

@@ -31,6 +31,7 @@ import numpy as np
 
 from perception.defaults import DETECTOR_WIDTH
 from perception.detector.data import FrameSet, load
+from perception.detector.evaluate import coco_ap
 from perception.detector.model import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_VERSION,
@@ -39,10 +40,12 @@ from perception.detector.model import (
     STRIDE,
     DetectorConfig,
     TinyYolo,
+    TubeDetector,
     decode_outputs,
     kmeans_anchors,
     letterbox,
 )
+from perception.figures import pyplot, save_figure
 from perception.shards import split_by_scene, training_seeds
 from perception.training import (
     EpochStats,
@@ -448,9 +451,6 @@ def _best(history: list[dict]) -> dict:
 
 def validate(net: TinyYolo, frames: FrameSet, idx: np.ndarray, batch: int = 16) -> dict:
     """COCO AP of ``net`` on frames ``idx`` (at the stored resolution)."""
-    from perception.detector.evaluate import coco_ap
-    from perception.detector.model import TubeDetector
-
     det = TubeDetector(net, score_threshold=0.001)
     preds = []
     for k in range(0, len(idx), batch):
@@ -464,8 +464,6 @@ def validate(net: TinyYolo, frames: FrameSet, idx: np.ndarray, batch: int = 16) 
 
 def plot_history(history: list[dict], path: Path) -> None:
     """Loss curves and validation AP per epoch."""
-    from perception.figures import pyplot, save_figure
-
     plt = pyplot()
 
     ep = [h["epoch"] for h in history]

@@ -29,6 +29,9 @@ from perception.shards import (
     load_shards,
     write_shard,
 )
+from sim.scenario import load_scenario
+from sim.scene import build_scene
+from sim.truth import tube_views
 from sim.tube import SCHEMES
 
 SHARD_ARRAYS = ("rgb", "mask", "K", "A", "K_frame", "T_cam_tube", "T_world_cam",
@@ -45,10 +48,6 @@ def render_scene_crops(scenario_name: str, seed: int, renderer, *, wrist_poser: 
     ``jitter_boxes=False`` cuts one crop per tube and view around its true visible box
     (``jitter`` 0), as :func:`perception.bop.crops_from_bop` does from a BOP folder.
     """
-    from sim.scenario import load_scenario
-    from sim.scene import build_scene
-    from sim.truth import tube_views
-
     scenario = load_scenario(scenario_name)
     world = build_scene(scenario, seed)
     renderer.bind(world)

@@ -27,6 +27,7 @@ import numpy as np
 
 from perception.checkpoint import WeightsError, checkpoint_train_seeds, load_checkpoint
 from perception.defaults import KEYPOINT_EPOCHS
+from perception.figures import pyplot, save_figure
 from perception.keypoints.data import CropSet, load
 from perception.keypoints.encodings import decode, encode_batch
 from perception.keypoints.model import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, TRAIN_COMMAND
@@ -335,8 +336,6 @@ def _val_loss(net: KeypointUNet, crops: CropSet, val_idx: np.ndarray,
 
 def plot_history(history: list[dict], path: Path, title: str = "") -> None:
     """Loss curves (train, validation) and the validation keypoint error (the paper's Fig. 8)."""
-    from perception.figures import pyplot, save_figure
-
     plt = pyplot()
 
     ep = [h["epoch"] for h in history]
