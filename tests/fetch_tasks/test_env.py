@@ -12,22 +12,20 @@ from gymnasium.utils.env_checker import check_env
 
 import fetch_tasks  # noqa: F401  (registers fetchbench/TubeFetch-v0)
 from fetch_tasks.env import TubeFetchEnv
-from tests.fetch_tasks.small_scenes import SMALL, TINY
+from tests.fetch_tasks.small_scenes import SMALL, TINY, write_scenario
 
 pytestmark = pytest.mark.renderer  # the env's observations are images
 
+
 @pytest.fixture(scope="module")
-def small_scenario(tmp_path_factory):
-    path = tmp_path_factory.mktemp("scen") / "small.yaml"
-    path.write_text(SMALL)
-    return str(path)
+def small_scenario(tmp_path_factory) -> str:
+    return write_scenario(tmp_path_factory.mktemp("scen"), SMALL)
 
 
 @pytest.fixture(scope="module")
-def tiny_scenario(tmp_path_factory):
-    path = tmp_path_factory.mktemp("scen") / "tiny.yaml"
-    path.write_text(TINY)
-    return str(path)
+def tiny_scenario(tmp_path_factory) -> str:
+    """A cheap scene, for what checks the interface rather than the scene."""
+    return write_scenario(tmp_path_factory.mktemp("scen"), TINY)
 
 
 def _truth_action(env) -> np.ndarray:
@@ -205,15 +203,12 @@ FAR = [2.5, 1.0, 0.0, 1.0, 0.0, 0.0]  # out of the arm's reach: refused before t
 
 
 def test_a_non_finite_action_is_refused_and_a_step_after_the_end_needs_a_reset(
-        tmp_path, monkeypatch):
+        tiny_scenario, monkeypatch):
     from gymnasium.error import ResetNeeded
 
     from fetch_tasks.env import InvalidActionError
 
-    small_scenario = str(tmp_path / "tiny.yaml")  # a cheap scene: no step here needs detail
-    (tmp_path / "tiny.yaml").write_text(TINY)
-
-    env = gym.make("fetchbench/TubeFetch-v0", scenario=small_scenario, wrist_looks=1)
+    env = gym.make("fetchbench/TubeFetch-v0", scenario=tiny_scenario, wrist_looks=1)
     env.reset(seed=3)
     truth = _truth_action(env).astype(np.float64)
     for i in range(7):
@@ -231,7 +226,7 @@ def test_a_non_finite_action_is_refused_and_a_step_after_the_end_needs_a_reset(
         env.step(np.r_[truth, 1.0])  # a look after the end
     env.close()
 
-    env = gym.make("fetchbench/TubeFetch-v0", scenario=small_scenario)
+    env = gym.make("fetchbench/TubeFetch-v0", scenario=tiny_scenario)
     env.reset(seed=3)
     obs, reward, terminated, truncated, info = env.step(np.array(FAR))
     assert terminated and reward == 0.0
@@ -241,12 +236,11 @@ def test_a_non_finite_action_is_refused_and_a_step_after_the_end_needs_a_reset(
 
 
 def test_an_env_over_a_built_world_renders_what_it_is_asked_with_the_callers_renderer(
-        tmp_path):
+        tiny_scenario):
     import sim
     from sim.render import Renderer
 
-    (tmp_path / "tiny.yaml").write_text(TINY)
-    scenario = sim.load_scenario(str(tmp_path / "tiny.yaml"))
+    scenario = sim.load_scenario(tiny_scenario)
     world = sim.build_scene(scenario, 3)
     renderer = Renderer.for_scenario(scenario)
     ticks, plans = [], []
@@ -258,7 +252,7 @@ def test_an_env_over_a_built_world_renders_what_it_is_asked_with_the_callers_ren
     assert info["world_seed"] == 3 and env._world is world
     assert env.observation_space.contains(obs)
     assert obs["navcam_left"].any() and not obs["navcam_right"].any() and not obs["wrist"].any()
-    plain = TubeFetchEnv(str(tmp_path / "tiny.yaml"))
+    plain = TubeFetchEnv(tiny_scenario)
     np.testing.assert_array_equal(plain.reset(seed=3)[0]["navcam_left"], obs["navcam_left"])
     plain.close()
     obs, _, terminated, _, info = env.step(np.r_[FAR, 1.0])  # refused before moving
