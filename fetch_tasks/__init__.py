@@ -15,16 +15,21 @@ Layout, by concept (a module imports only those listed above it)::
     metrics.py       pose errors against the truth, Wilson intervals
     ground.py        what the planner knows of the ground: exact, or perceived
     arm.py           IK, trajectories, execution with contact checks
-    grasp.py         grasp planning; oracle.py the oracle estimator
+    grasp.py, oracle.py
+                     grasp planning; the oracle estimator
     pickup.py        one grasp attempt on the physics, and its judgement
     env.py           TubeFetch-v0/v1/v2: the episode as a gymnasium environment
+    plugins.py       estimators users bring: found by name or ``module:function``, checked
     resources.py     EpisodeResources: the renderer and loaded estimators episodes share
     recording.py     rerun recordings of episodes (meshes from sim.meshes)
     closed_loop.py   the agents: an estimator in the loop (looks, settling), the oracle
     episode.py       one episode: the env over a world, played by an agent -> Outcome
+    ray_backend.py   episodes as Ray tasks (the runner passes its episode function in)
     runner.py        many episodes in worker processes; results, resume, summaries
     tolerance.py, plots.py, views.py
                      the tolerance map, a run's figures, data-set views
+    compare.py       a leaderboard of finished runs on the seeds they share
+    sweep.py         condition sweeps: scenario keys over values, every combination
     cli/             the ``fetchbench`` command line, one module per command
 """
 

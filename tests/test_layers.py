@@ -252,3 +252,44 @@ if __name__ == "__main__":  # print the graph's numbers: python tests/test_layer
         for place in places:
             if "in a function" in place:
                 print(f"  {a} -> {b}  {place}")
+
+
+def _layout(package: str) -> dict[str, int]:
+    """The modules the package docstring's layout block lists (after ``::``), with their
+    rank: a line of the block names one or several modules (``a.py, b.py``) or a
+    sub-package (``cli/``: all of its modules), before two spaces and its description."""
+    doc = ast.get_docstring(ast.parse((ROOT / package / "__init__.py").read_text())) or ""
+    assert "::\n" in doc, f"{package}/__init__.py has no layout block"
+    rank: dict[str, int] = {}
+    for line in doc.split("::\n", 1)[1].splitlines():
+        if not line.startswith("    ") or line.startswith("     "):
+            continue  # not an entry (a description's continuation is indented further)
+        names = re.split(r",\s*", line.strip().split("  ")[0])
+        for name in names:
+            assert re.fullmatch(r"\w+(\.py|/)", name), f"{package} layout: {line!r}"
+            stem = f"{package}.{name.removesuffix('.py').removesuffix('/')}"
+            rank[stem] = len(set(rank.values()))
+    return rank
+
+
+@pytest.mark.parametrize("package", ["perception", "fetch_tasks"])
+def test_the_package_docstring_lists_every_module_in_import_order(graph, package):
+    """The layout block of ``package/__init__.py`` names every module, and a module imports
+    only modules on its own line or above it: the docstring is the map of the package."""
+    edges, where, _ = graph
+    rank = _layout(package)
+
+    def listed(module: str) -> str | None:
+        for name in rank:
+            if module == name or module.startswith(name + "."):
+                return name
+        return None
+
+    own = [m for m in edges if m.startswith(package + ".")]
+    unlisted = sorted(m for m in own if listed(m) is None)
+    assert not unlisted, f"{package}/__init__.py's layout does not list: {', '.join(unlisted)}"
+    below = [f"{a} -> {b}  ({', '.join(where[a, b])})" for a in sorted(own)
+             for b in sorted(edges[a]) if b.startswith(package + ".") and listed(b) != listed(a)
+             and rank[listed(b)] > rank[listed(a)]]
+    assert not below, f"{package}/__init__.py lists these imports' targets below the " \
+        "module that imports them:\n" + "\n".join(below)
