@@ -14,10 +14,12 @@ What goes wrong stays contained:
   (:class:`~sim.errors.RenderError`) stops the run, since every later episode
   would fail the same way;
 - Ctrl-C, and SIGTERM inside :func:`sigterm_as_interrupt`, raise
-  :class:`RunInterrupted` carrying the finished records (workers ignore both
-  signals; the parent stops them, and a worker dies with its parent), and a
-  worker that dies stops the run with a :class:`RunIncompleteError`;
-  finished lines stay on disk in both cases;
+  :class:`RunInterrupted` carrying the finished records, and a worker that dies
+  stops the run with a :class:`RunIncompleteError` counting the episodes that
+  did not finish; finished lines stay on disk in both cases. The worker
+  processes are :func:`sim.workers.run_in_workers`' (the dataset generators' as
+  well): they ignore both signals, the parent kills them at once, and a worker
+  dies with its parent;
 - a file that cannot be written (full disk, read-only folder) stops the run
   with a :class:`RunIncompleteError` naming it; ``config.json`` and the
   summaries are replaced atomically, and the results stream loses at most its
@@ -50,16 +52,11 @@ import json
 import math
 import os
 import signal
-import sys
 import threading
-import time
 import traceback
 from collections import Counter
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass
-from multiprocessing import get_context
 from pathlib import Path
 from typing import IO
 
@@ -71,6 +68,7 @@ from fetch_tasks.metrics import wilson_interval
 from fetch_tasks.resources import EpisodeResources
 from sim.errors import FetchbenchError, OutDirError, RenderError, ResumeError
 from sim.scenario import Scenario
+from sim.workers import WorkerDiedError, run_in_workers
 
 
 @dataclass(frozen=True)
@@ -275,30 +273,6 @@ def _run_one(spec: EpisodeSpec, record_dir: Path | None = None,
         release_freed_memory()
 
 
-_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
-
-
-def _die_with_parent(parent_pid: int) -> None:
-    """Ends this worker when the parent process dies, even by SIGKILL, so that no worker
-    is left orphaned (blocked on its pipe to a dead parent)."""
-    armed = False
-    if sys.platform.startswith("linux"):
-        try:
-            libc = ctypes.CDLL(None, use_errno=True)
-            armed = libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0
-        except (OSError, AttributeError):
-            armed = False
-    if os.getppid() != parent_pid:  # the parent died before the signal was armed
-        os._exit(1)
-    if not armed:  # elsewhere: watch the parent
-        def watch() -> None:
-            while os.getppid() == parent_pid:
-                time.sleep(1.0)
-            os._exit(1)
-
-        threading.Thread(target=watch, name="parent-watch", daemon=True).start()
-
-
 def _close_at_exit(resources: EpisodeResources) -> None:
     """Closes a worker's resources as it exits. MuJoCo's EGL module terminates its display
     in an exit handler of its own, registered later and so run first; a context that can
@@ -309,20 +283,15 @@ def _close_at_exit(resources: EpisodeResources) -> None:
         pass
 
 
-def _init_worker(parent_pid: int | None = None) -> None:
-    """Sets up a worker process of :func:`_run_pool`: its resources (closed at its exit),
-    one thread, the parent's signals left to the parent."""
+def _init_worker() -> None:
+    """Sets up a worker process of :func:`_run_pool` (once :func:`sim.workers.run_in_workers`
+    has left the signals to the parent and tied the worker to it): its resources (closed at
+    its exit), one thread."""
     global _worker_resources
     _worker_resources = EpisodeResources()
     atexit.register(_close_at_exit, _worker_resources)
     # One thread per worker: processes, not threads, share the cores.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    # Ctrl-C reaches the whole process group, and so may SIGTERM (`timeout`, a scheduler
-    # killing the group); the parent alone handles them and stops us (with SIGKILL).
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    if parent_pid is not None:
-        _die_with_parent(parent_pid)
 
 
 def read_results(path: Path) -> tuple[list[dict], int]:
@@ -450,18 +419,6 @@ def _write_atomic(path: Path, records: list[dict]) -> None:
     write_text_atomic(path, "".join(strict_json(r) + "\n" for r in records))
 
 
-def _stop_pool(pool: ProcessPoolExecutor) -> None:
-    """Cancels what has not started and ends the workers now (their episodes are redone
-    on ``--resume``)."""
-    processes = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for proc in processes:  # ProcessPoolExecutor has no public terminate before 3.14
-        if proc.is_alive():
-            proc.kill()  # not terminate(): the workers ignore SIGTERM
-    for proc in processes:
-        proc.join(timeout=10)
-
-
 def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
                  progress: bool = True, finished: dict[int, dict] | None = None,
                  on_record: Callable[[int, dict], None] | None = None,
@@ -552,26 +509,15 @@ def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
 def _run_pool(specs: list[EpisodeSpec], todo: list[int], workers: int,
               done: Callable[[int, dict], None], out_dir: Path,
               record_dir: Path | None = None) -> None:
-    ctx = get_context("spawn")  # EGL contexts and MuJoCo state do not survive fork
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
-                               initializer=_init_worker, initargs=(os.getpid(),))
-    n_done = 0
     try:
-        futures = {pool.submit(_run_one, specs[i], record_dir): i for i in todo}
-        for fut in as_completed(futures):
-            done(futures[fut], fut.result())
-            n_done += 1
-    except BrokenProcessPool:
-        _stop_pool(pool)
-        unfinished = len(todo) - n_done
+        run_in_workers(functools.partial(_run_one, record_dir=record_dir),
+                       [specs[i] for i in todo], lambda k, rec: done(todo[k], rec),
+                       workers=workers, initializer=_init_worker)
+    except WorkerDiedError as exc:
         raise RunIncompleteError(
             f"a worker process died (killed, out of memory or crashed inside MuJoCo); "
-            f"{unfinished} episodes did not finish. The finished ones are kept in "
+            f"{len(exc.unfinished)} episodes did not finish. The finished ones are kept in "
             f"{out_dir}/results.jsonl", out_dir=out_dir, worker_died=True) from None
-    except BaseException:
-        _stop_pool(pool)
-        raise
-    pool.shutdown()
 
 
 def summarise(records: list[dict]) -> dict:
