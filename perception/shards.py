@@ -255,7 +255,8 @@ def training_seeds(data_dirs: str | Path | Sequence[str | Path]) -> list[list[in
 def write_manifest(out: Path) -> int:
     lines = []
     for p in sorted((out / "shards").glob("*.jsonl")):
-        if (out / "shards" / f"{p.stem}.npz").exists():
+        # A worker killed while writing leaves hidden temporaries, never a shard's name.
+        if not p.name.startswith(".") and (out / "shards" / f"{p.stem}.npz").exists():
             lines.append(p.read_text())
     (out / "manifest.jsonl").write_text("".join(lines))
     return sum(t.count("\n") for t in lines)
