@@ -13,6 +13,12 @@ is skipped, so an interrupted generation resumes where it stopped. Shards are
 written to a temporary name and renamed, so a killed run never leaves half a
 shard behind. What a record holds is the kind's: crops
 (:mod:`perception.keypoints.data`) or frames (:mod:`perception.detector.data`).
+
+With several workers the chunks render in :func:`sim.workers.run_in_workers`' processes,
+the pool ``fetchbench run`` uses: Ctrl-C stops them at once, and a worker that dies
+(killed, out of memory) stops the generation with a :class:`DatasetIncompleteError`
+naming the chunks that did not finish. Either way the finished shards stay, and the
+same generation again renders only the rest.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ from tqdm import tqdm
 from sim.errors import FetchbenchError
 from sim.render import Renderer
 from sim.scenario import load_scenario
+from sim.workers import WorkerDiedError, run_in_workers
 
 FORMAT_VERSION = 1
 SCENES_PER_SHARD = 4
@@ -76,6 +83,20 @@ class NoDatasetError(DatasetError):
     def __init__(self, message: str, *, path=None, kind: str = "") -> None:
         super().__init__(message)
         self.path, self.kind = path, kind
+
+
+class DatasetIncompleteError(DatasetError):
+    """A worker process died while a dataset was generated; the shards that finished are
+    on disk, and generating the same dataset again renders the rest.
+
+    Attributes:
+        path: the dataset folder.
+        unfinished: the names of the chunks that have no shard yet.
+    """
+
+    def __init__(self, message: str, *, path=None, unfinished=()) -> None:
+        super().__init__(message)
+        self.path, self.unfinished = path, tuple(unfinished)
 
 
 @dataclass(frozen=True)
@@ -205,27 +226,40 @@ def generate_shards(kind: str, scenarios: Sequence[str], seeds: Sequence[int],
     bar = tqdm(total=total_scenes, initial=done_scenes, unit="scene", disable=not progress,
                desc=f"rendering {kind}")
     n_new = 0
-    jobs = [(c, str(out), render, write, options) for c in chunks]
-    if workers <= 1:
-        _worker_init()
-        results = map(_do_chunk, jobs)
-        pool = None
-    else:
-        import multiprocessing as mp
 
-        pool = mp.get_context("spawn").Pool(workers, initializer=_worker_init)
-        results = pool.imap_unordered(_do_chunk, jobs)
+    def finished(_k: int, result: tuple[str, int, int]) -> None:  # a chunk's shard is written
+        nonlocal n_new
+        n, scenes = result[1:]
+        n_new += n
+        bar.update(scenes)
+        bar.set_postfix({unit: n_new})
+
+    jobs = [(c, str(out), render, write, options) for c in chunks]
     try:
-        for _, n, k in results:
-            n_new += n
-            bar.update(k)
-            bar.set_postfix({unit: n_new})
+        if workers <= 1:
+            _worker_init()
+            for k, job in enumerate(jobs):
+                finished(k, _do_chunk(job))
+        else:
+            run_in_workers(_do_chunk, jobs, finished, workers=workers,
+                           initializer=_worker_init)
+    except WorkerDiedError:
+        raise _died(out, all_chunks) from None
     finally:
-        if pool is not None:
-            pool.terminate()
-            pool.join()
         bar.close()
     return {**meta, "n_records": write_manifest(out)}
+
+
+def _died(out: Path, chunks: list[Chunk]) -> DatasetIncompleteError:
+    """The error of a generation whose worker died, naming the chunks of the request that
+    have no shard yet (not those whose shard was written while the result was on its way)."""
+    left = [c.name for c in chunks if not (out / "shards" / f"{c.name}.npz").exists()]
+    shown = ", ".join(left[:5]) + (f" and {len(left) - 5} more" if len(left) > 5 else "")
+    return DatasetIncompleteError(
+        f"a worker process died (killed, out of memory or crashed inside MuJoCo); "
+        f"{len(left)} of {len(chunks)} chunks did not finish ({shown}). The finished "
+        f"shards are kept in {out / 'shards'}; generating the same dataset there again "
+        "renders only the rest", path=out, unfinished=left)
 
 
 def as_ranges(seeds: Iterable[int]) -> list[list[int]]:

@@ -158,9 +158,12 @@ def _cmd_dataset_keypoints(args: argparse.Namespace) -> int:
 
 def _explain(exc: FetchbenchError, args: argparse.Namespace) -> str | None:
     """A dataset folder made with other settings: the flags that differ (none when it is
-    another kind of dataset, which no flag of this command changes)."""
-    from perception.shards import DatasetOptionsError
+    another kind of dataset, which no flag of this command changes); a worker that died:
+    how to go on."""
+    from perception.shards import DatasetIncompleteError, DatasetOptionsError
 
+    if isinstance(exc, DatasetIncompleteError):
+        return f"{exc}: run the same command again (with --workers 1 to see which scene crashes)"
     if isinstance(exc, DatasetOptionsError):
         differing = [] if "kind" in exc.differing else exc.differing
         flags = [SETTING_FLAGS[k] for k in differing if k in SETTING_FLAGS]

@@ -12,8 +12,9 @@ from fetch_tasks.cli import build_parser
 from fetch_tasks.cli.errors import explain
 from fetch_tasks.runner import RunIncompleteError
 from perception.checkpoint import WeightsNotFoundError
-from perception.shards import DatasetOptionsError
+from perception.shards import DatasetIncompleteError, DatasetOptionsError
 from sim.errors import OutDirError, ParameterError, ResumeError
+from sim.workers import WorkerDiedError
 
 
 def _args(*argv: str) -> argparse.Namespace:
@@ -26,6 +27,8 @@ def _args(*argv: str) -> argparse.Namespace:
     ResumeError("m", path=Path("o"), reason="damaged"),
     RunIncompleteError("m", out_dir=Path("o"), worker_died=True),
     DatasetOptionsError("m", path=Path("d"), found={"n_wrist": 2}, asked={"n_wrist": 4}),
+    DatasetIncompleteError("m", path=Path("d"), unfinished=["nominal-0000031-0000034"]),
+    WorkerDiedError("m", unfinished=[3, 5]),
     WeightsNotFoundError("m", path=Path("w.pt"), what="detector"),
 ])
 def test_fields_survive_a_worker_process(exc):
@@ -58,6 +61,14 @@ def test_a_dataset_made_otherwise_names_the_flags_that_differ():
                                      asked={"kind": "detector"})
     text = explain(other_kind, _args("dataset", "detector", "--seeds", "0:1", "--out", "d"))
     assert text.endswith("({'kind': 'keypoints'}); choose another --out")
+
+
+def test_a_dataset_whose_worker_died_says_how_to_go_on():
+    exc = DatasetIncompleteError("a worker process died; ...", path=Path("d"),
+                                 unfinished=["nominal-0000031-0000034"])
+    text = explain(exc, _args("dataset", "detector", "--seeds", "0:1", "--out", "d"))
+    assert text == ("a worker process died; ...: run the same command again (with "
+                    "--workers 1 to see which scene crashes)")
 
 
 def test_a_busy_out_folder_says_what_force_and_resume_do():

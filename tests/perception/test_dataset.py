@@ -1,8 +1,11 @@
-"""Keypoint crops: truth lands on the crop's mask, generation resumes, bad shards are named."""
+"""Keypoint crops: truth lands on the crop's mask, generation resumes (after a worker
+died too), bad shards are named."""
 
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -11,6 +14,7 @@ from perception import shards
 from perception.keypoints import data as dataset
 from perception.keypoints.data import load
 from perception.shards import DatasetError, parse_seeds
+from tests.fetch_tasks.small_scenes import TINY
 
 
 def test_crop_truth_is_consistent(renderer):
@@ -71,6 +75,75 @@ def test_generation_resumes_and_skips_corrupt_shards(tmp_path, monkeypatch):
     shard.write_bytes(shard.read_bytes()[:100])
     with pytest.warns(UserWarning, match=shard.name):
         assert 0 < len(load(out)) < n3
+
+
+_DOOMED_WORKER = '''
+"""Two workers render keypoint crops of two one-scene chunks; the worker that renders
+the second dies (SIGKILL, as the out-of-memory killer kills) once the first's shard is on
+disk."""
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+from perception import shards
+from perception.keypoints import data
+
+shards.SCENES_PER_SHARD = 1
+FIRST, DOOMED = 31, 32
+real_render = data.render_scene_crops
+
+
+def render_or_die(scenario, seed, renderer, **options):
+    if seed == DOOMED:
+        first = Path("ds/shards") / f"{scenario}-{FIRST:07d}-{FIRST:07d}.npz"
+        t0 = time.monotonic()
+        while not first.exists() and time.monotonic() - t0 < 60:
+            time.sleep(0.05)
+        os.kill(os.getpid(), signal.SIGKILL)
+    return real_render(scenario, seed, renderer, **options)
+
+
+data.render_scene_crops = render_or_die  # what generate() hands the workers
+if __name__ == "__main__":
+    try:
+        data.generate(["tiny.yaml"], [FIRST, DOOMED], "ds", workers=2, n_wrist=0, jitters=1,
+                      progress=False)
+    except shards.DatasetIncompleteError as exc:
+        sys.exit(f"{exc.unfinished}\\n{exc}")
+'''
+
+
+@pytest.mark.renderer
+def test_a_dead_worker_names_what_is_missing_and_the_dataset_resumes(tmp_path, monkeypatch):
+    (tmp_path / "tiny.yaml").write_text(TINY)
+    (tmp_path / "doomed_worker.py").write_text(_DOOMED_WORKER)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(shards, "SCENES_PER_SHARD", 1)
+    options = {"n_wrist": 0, "jitters": 1, "progress": False}
+    dataset.generate(["tiny.yaml"], [31, 32], "whole", **options)
+
+    died = subprocess.run([sys.executable, "doomed_worker.py"], capture_output=True,
+                          text=True, timeout=180)
+    assert died.returncode == 1, died.stderr
+    assert died.stderr.startswith("('tiny.yaml-0000032-0000032',)\n"
+                                  "a worker process died"), died.stderr
+    assert "1 of 2 chunks did not finish (tiny.yaml-0000032-0000032). The finished shards " \
+           "are kept in ds/shards; generating the same dataset there again renders only " \
+           "the rest" in died.stderr
+    kept = tmp_path / "ds" / "shards" / "tiny.yaml-0000031-0000031.npz"
+    written = kept.stat().st_mtime_ns
+    assert not (tmp_path / "ds" / "manifest.jsonl").exists()
+
+    dataset.generate(["tiny.yaml"], [31, 32], "ds", **options)
+    assert kept.stat().st_mtime_ns == written  # resumed: the finished chunk is not redone
+    files = sorted(p.relative_to(tmp_path / "whole")
+                   for p in (tmp_path / "whole").rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(tmp_path / "ds")
+                           for p in (tmp_path / "ds").rglob("*") if p.is_file())
+    for f in files:  # the same bytes as a generation that nothing interrupted
+        assert (tmp_path / "ds" / f).read_bytes() == (tmp_path / "whole" / f).read_bytes(), f
 
 
 def test_bad_folders_and_seeds_are_explained(tmp_path):
