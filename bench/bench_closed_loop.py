@@ -59,15 +59,15 @@ def _child(workers: int, episodes: int, seed: int, record: bool) -> dict:
     child_peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     stage: dict[str, list[float]] = {k: [] for k in STAGES}
     for r in records:
-        t = r["timings"]
+        t = r.timings
         motion = t.get("pickup_s", 0.0) - t.get("wrist_perception_s", 0.0)
         for k, v in (*((k, t.get(k)) for k in STAGES if k != "motion_s"), ("motion_s", motion)):
             if v is not None:
                 stage[k].append(v)
     return {
         "workers": workers, "recorded": record, "episodes": len(records),
-        "successes": sum(r["success"] for r in records),
-        "errors": sum(r["failure"] == "error" for r in records),
+        "successes": sum(r.success for r in records),
+        "errors": sum(r.failure == "error" for r in records),
         "wall_s": round(wall, 1), "episodes_per_min": round(len(records) / wall * 60, 2),
         "stage_median_s": {k: round(statistics.median(v), 3) for k, v in stage.items() if v},
         "peak_rss_per_worker_mib": round(self_peak if workers == 1 else child_peak, 1),

@@ -45,7 +45,7 @@ def episodes_per_minute(n: int, workers: int, first_seed: int = BENCH_SEED) -> t
         t0 = time.perf_counter()
         records = run_episodes(specs, Path(tmp), workers=workers, progress=False)
         wall = time.perf_counter() - t0
-    return 60.0 * n / wall, sum(r["success"] for r in records)
+    return 60.0 * n / wall, sum(r.success for r in records)
 
 
 def time_split(n: int, first_seed: int = BENCH_SEED + 100) -> dict[str, float]:

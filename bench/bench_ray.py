@@ -28,13 +28,18 @@ import shutil
 import statistics
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 from sim.seeds import BENCH_SEED  # noqa: E402
 
+if TYPE_CHECKING:
+    from fetch_tasks.records import Outcome
 
-def _one(backend: str, specs, workers: int) -> tuple[float, float, list[dict]]:
+
+def _one(backend: str, specs, workers: int) -> tuple[float, float, list[Outcome]]:
     from fetch_tasks.runner import run_episodes
 
     out = Path(tempfile.mkdtemp(prefix=f"bench-ray-{backend}-"))
@@ -48,8 +53,8 @@ def _one(backend: str, specs, workers: int) -> tuple[float, float, list[dict]]:
     return wall, steady, records
 
 
-def _strip(records: list[dict]) -> list[dict]:
-    return [{k: v for k, v in r.items() if k != "timings"} for r in records]
+def _strip(records: list[Outcome]) -> list[Outcome]:
+    return [replace(r, timings={}) for r in records]
 
 
 def main() -> None:

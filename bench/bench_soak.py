@@ -33,6 +33,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import sim  # noqa: E402
 from fetch_tasks.episode import EstimatorConfig  # noqa: E402
+from fetch_tasks.records import Outcome  # noqa: E402
 from fetch_tasks.runner import (  # noqa: E402
     EpisodeSpec,
     read_results,
@@ -58,7 +59,7 @@ def soak(scenario: str, episodes: int, first_seed: int, out_dir: Path) -> dict:
     samples: list[dict] = []
     t0 = time.perf_counter()
 
-    def sample(_index: int, _record: dict) -> None:
+    def sample(_index: int, _record: Outcome) -> None:
         rss, hwm = memory_mb()
         samples.append({"episode": len(samples) + 1, "rss_mb": round(rss, 1),
                         "peak_rss_mb": round(hwm, 1),
@@ -70,7 +71,7 @@ def soak(scenario: str, episodes: int, first_seed: int, out_dir: Path) -> dict:
     records = run_episodes(specs, out_dir, workers=1, on_record=sample)
     wall = time.perf_counter() - t0
     on_disk, unreadable = read_results(out_dir / "results.jsonl")
-    keys = {(r["scenario"], r["seed"]) for r in on_disk}
+    keys = {(r.scenario, r.seed) for r in on_disk}
     at10 = samples[min(9, len(samples) - 1)]
     last = samples[-1]
     return {
@@ -83,8 +84,8 @@ def soak(scenario: str, episodes: int, first_seed: int, out_dir: Path) -> dict:
         "rss_at_10_mb": at10["rss_mb"], "rss_at_end_mb": last["rss_mb"],
         "results_lines": len(on_disk), "unreadable_lines": unreadable,
         "lost_results": episodes - len(keys),
-        "successes": sum(r["success"] for r in records),
-        "errors": sum(r["failure"] == "error" for r in records),
+        "successes": sum(r.success for r in records),
+        "errors": sum(r.failure == "error" for r in records),
         "wall_s": round(wall, 1), "episodes_per_min": round(60 * episodes / wall, 1),
         "samples": samples,
     }

@@ -13,6 +13,7 @@ every worker process that imports a module of this package.
 Layout, by concept (a module imports only those listed above it)::
 
     metrics.py       pose errors against the truth, Wilson intervals
+    records.py       Outcome: an episode's record (a results.jsonl line), its perception log
     ground.py        what the planner knows of the ground: exact, or perceived
     arm.py           IK, trajectories, execution with contact checks
     grasp.py, oracle.py

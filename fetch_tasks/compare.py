@@ -23,6 +23,7 @@ import numpy as np
 
 from fetch_tasks.metrics import wilson_interval
 from fetch_tasks.plots import success_bars
+from fetch_tasks.records import Outcome
 from fetch_tasks.runner import read_results, write_text_atomic
 from perception.figures import pyplot, save_figure
 from sim.errors import FetchbenchError
@@ -49,7 +50,7 @@ class Run:
 
     label: str
     path: Path
-    records: tuple[dict, ...]
+    records: tuple[Outcome, ...]
 
 
 def load_runs(paths: list[Path]) -> list[Run]:
@@ -64,7 +65,7 @@ def load_runs(paths: list[Path]) -> list[Run]:
         records, _ = read_results(results)
         if not records:
             raise CompareError(f"{results} holds no episodes", path=path, reason="empty")
-        labels = sorted({r["estimator"] for r in records})
+        labels = sorted({r.estimator for r in records})
         if len(labels) > 1:
             raise CompareError(f"{results} holds episodes of several estimators "
                                f"({', '.join(labels)})", path=path, reason="mixed")
@@ -76,8 +77,8 @@ def load_runs(paths: list[Path]) -> list[Run]:
             for label, path, records in loaded]
 
 
-def _key(r: dict) -> tuple[str, int]:
-    return (r["scenario"], int(r["seed"]))
+def _key(r: Outcome) -> tuple[str, int]:
+    return (r.scenario, int(r.seed))
 
 
 def shared_episodes(runs: list[Run]) -> list[tuple[str, int]]:
@@ -114,9 +115,9 @@ def _sign_free(deg: float | None) -> float | None:
     return None if deg is None else min(float(deg), 180.0 - float(deg))
 
 
-def _per_look_s(r: dict) -> float | None:
-    looks = r.get("wrist_looks") or 0
-    t = (r.get("timings") or {}).get("wrist_perception_s")
+def _per_look_s(r: Outcome) -> float | None:
+    looks = r.wrist_looks or 0
+    t = (r.timings or {}).get("wrist_perception_s")
     return t / looks if looks and t is not None else None
 
 
@@ -134,25 +135,25 @@ def leaderboard(runs: list[Run]) -> dict:
         rows = {}
         for name in [*scenarios, "all"]:
             ks = [k for k in keys if name in ("all", k[0])]
-            ok = sum(bool(recs[k]["success"]) for k in ks)
+            ok = sum(bool(recs[k].success) for k in ks)
             lo, hi = wilson_interval(ok, len(ks))
             rows[name] = {"successes": ok, "episodes": len(ks),
                           "rate": round(ok / len(ks), 4), "ci95": [round(lo, 4), round(hi, 4)]}
         out["success"][run.label] = rows
         shared = [recs[k] for k in keys]
         out["stages"][run.label] = {
-            stage: {"position_mm": _stat([r.get(p) for r in shared]),
-                    "axis_deg": _stat([_sign_free(r.get(a)) for r in shared])}
+            stage: {"position_mm": _stat([getattr(r, p) for r in shared]),
+                    "axis_deg": _stat([_sign_free(getattr(r, a)) for r in shared])}
             for stage, (p, a) in STAGES.items()}
-        t = [(r.get("timings") or {}) for r in shared]
+        t = [(r.timings or {}) for r in shared]
         out["time_s"][run.label] = {
             "navcam": _stat([x.get("navcam_perception_s", x.get("estimate_s")) for x in t]),
             "wrist_look": _stat([_per_look_s(r) for r in shared]),
             "episode": _stat([x.get("total_s") for x in t])}
     for a, b in itertools.combinations(runs, 2):
         ra, rb = by_run[a.label], by_run[b.label]
-        a_only = [k for k in keys if ra[k]["success"] and not rb[k]["success"]]
-        b_only = [k for k in keys if rb[k]["success"] and not ra[k]["success"]]
+        a_only = [k for k in keys if ra[k].success and not rb[k].success]
+        b_only = [k for k in keys if rb[k].success and not ra[k].success]
         out["paired"].append({
             "a": a.label, "b": b.label, "a_only": len(a_only), "b_only": len(b_only),
             "difference_points": round(100 * (len(a_only) - len(b_only)) / len(keys), 2),
@@ -219,7 +220,7 @@ def plot(board: dict, runs: list[Run], path: Path) -> None:
     shared = set(shared_episodes(runs))
     by_run = {run.label: [r for r in run.records if _key(r) in shared] for run in runs}
     success_bars(ax, by_run)
-    data = [[r["position_error_mm"] for r in rs if r.get("position_error_mm") is not None]
+    data = [[r.position_error_mm for r in rs if r.position_error_mm is not None]
             for rs in by_run.values()]
     bx.boxplot([d if d else [np.nan] for d in data], whis=(10, 90), showfliers=False)
     bx.set_xticks(np.arange(1, len(labels) + 1), labels, rotation=20, fontsize=8)

@@ -7,7 +7,9 @@ test as an :class:`~fetch_tasks.closed_loop.EstimatorAgent`, or the privileged
 saw and estimated (its :class:`~fetch_tasks.closed_loop.AgentLog`) is scored against the
 truth here, stage by stage while the world is as the stage saw it, never in the agent.
 
-``Outcome.to_json()`` is one line of ``results.jsonl``. Wall-clock timings sit
+The record is an :class:`~fetch_tasks.records.Outcome` (its perception log a
+:class:`~fetch_tasks.records.PerceptionLog`); ``Outcome.to_json()`` is one line of
+``results.jsonl``. Wall-clock timings sit
 under ``"timings"`` and are the only part that differs between two runs of the
 same seeds.
 
@@ -25,7 +27,7 @@ worker process), else one made for the episode and closed after it.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +40,14 @@ from fetch_tasks.ground import GROUNDS
 from fetch_tasks.metrics import errors_to_truth
 from fetch_tasks.oracle import OracleNoise
 from fetch_tasks.pickup import PickupResult
+from fetch_tasks.records import (
+    CameraDetections,
+    Detections,
+    NavcamLog,
+    Outcome,
+    PerceptionLog,
+    WristLook,
+)
 from fetch_tasks.resources import EpisodeResources
 from perception.defaults import DETECTOR_THRESHOLD
 from perception.detector.evaluate import match
@@ -129,54 +139,6 @@ class EstimatorConfig:
             return (f"oracle+{self.oracle_position_mm:g}mm/{self.oracle_axis_deg:g}deg"
                     f"({self.oracle_direction})")
         return "oracle"
-
-
-@dataclass
-class Outcome:
-    """The record of one episode (one line of ``results.jsonl``)."""
-
-    scenario: str
-    seed: int
-    estimator: str
-    success: bool
-    failure: str | None
-    detail: str
-    ground: str | None = None
-    n_tubes: int = 0
-    target: str | None = None
-    true_centre: list[float] | None = None
-    true_axis: list[float] | None = None
-    estimated_centre: list[float] | None = None
-    estimated_axis: list[float] | None = None
-    position_error_mm: float | None = None
-    axis_error_deg: float | None = None
-    grasp_ground_error_mm: float | None = None
-    lift_m: float = 0.0
-    held_at_close: bool = False
-    pad_contacts: int = 0
-    sim_time_s: float = 0.0
-    timings: dict[str, float] = field(default_factory=dict)
-    traceback: str | None = None  # only when the episode crashed (failure 'error')
-    # Learned estimator only: what each stage saw and how far off it was.
-    navcam_detected: bool | None = None
-    navcam_position_error_mm: float | None = None
-    navcam_axis_error_deg: float | None = None
-    wrist_looks: int = 0
-    wrist_detected: bool | None = None
-    wrist_position_error_mm: float | None = None
-    wrist_axis_error_deg: float | None = None
-    estimate_source: str | None = None
-    perception: dict | None = None
-
-    def to_json(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def error(cls, scenario: str, seed: int, config: EstimatorConfig, detail: str,
-              traceback: str | None = None) -> Outcome:
-        """The record of an episode that could not finish (failure ``error``)."""
-        return cls(scenario, seed, config.label(), False, "error", detail,
-                   ground=config.ground, traceback=traceback)
 
 
 def _round(v: np.ndarray) -> list[float]:
@@ -279,7 +241,7 @@ def _run(world: World, config: EstimatorConfig, recorder,
         base.failure, base.detail = "not_detected", "the estimator reported no tube"
         if perceiving:
             base.navcam_detected = False
-            base.perception = scorer.log_json()
+            base.perception = scorer.log()
         base.timings = timings
         if recorder is not None:
             recorder.outcome(base)
@@ -340,8 +302,8 @@ class _StageScorer:
     def __init__(self, world: World, agent: EstimatorAgent, resources: EpisodeResources,
                  recorder) -> None:
         self.world, self.agent, self.resources, self.recorder = world, agent, resources, recorder
-        self.navcam: dict = {}
-        self.wrist: list[dict] = []
+        self.navcam: NavcamLog | None = None
+        self.wrist: list[WristLook] = []
         self._done = 0
         self.seconds = 0.0
         """Time spent scoring (the truth's segmentation renders, matching, logging): the
@@ -364,16 +326,15 @@ class _StageScorer:
             return
         detections = self._detection_record(stage)
         if stage.name == "navcam":
-            self.navcam = {"estimates": [e.to_json() for e in stage.estimates],
-                           "detections": detections}
+            self.navcam = NavcamLog(tuple(e.to_json() for e in stage.estimates), detections)
         else:
             best = stage.estimates[0] if stage.estimates else None
-            self.wrist.append({"estimate": best.to_json() if best else None,
-                               "n_estimates": stage.n_candidates, "detections": detections})
+            self.wrist.append(WristLook(best.to_json() if best else None, stage.n_candidates,
+                                        detections))
         if rec is not None:
             rec.perception(stage.name, stage.observation, stage.views, stage.estimates)
 
-    def _detection_record(self, stage: Stage) -> dict:
+    def _detection_record(self, stage: Stage) -> Detections:
         """Per camera: detections, and which true tubes they found (IoU >= 0.5); {} for
         an estimator that reports no detections."""
         if not stage.views:
@@ -388,14 +349,14 @@ class _StageScorer:
             names = [self.world.tubes[i].name for i, tv in enumerate(tvs)
                      if tv.bbox_xyxy is not None]
             found = match(boxes.reshape(-1, 4), dets) if len(boxes) else np.zeros(0, bool)
-            out[cam] = {"n_detections": len(dets),
-                        "tubes_in_view": names,
-                        "tubes_found": [n for n, f in zip(names, found, strict=True) if f],
-                        "used": views[cam].to_json() if cam in views else None}
+            out[cam] = CameraDetections(
+                len(dets), tuple(names),
+                tuple(n for n, f in zip(names, found, strict=True) if f),
+                views[cam].to_json() if cam in views else None)
         return out
 
-    def log_json(self) -> dict:
-        return {"navcam": self.navcam, "wrist": self.wrist}
+    def log(self) -> PerceptionLog:
+        return PerceptionLog(self.navcam, tuple(self.wrist))
 
     def timings(self) -> dict[str, float]:
         out: dict[str, float] = {}
@@ -417,21 +378,22 @@ class _StageScorer:
         chosen = settled.wrist if settled is not None and settled.wrist is not None else \
             (found[-1] if found else None)
         wr = errors_to_truth(chosen, T)
-        navdet = self.navcam.get("detections", {})
+        navdet = self.navcam.detections if self.navcam is not None else {}
         scored = bool(navdet)  # the estimator reported its detections
         return {
-            "navcam_detected": any(name in d["tubes_found"] for d in navdet.values())
+            "navcam_detected": any(name in d.tubes_found for d in navdet.values())
             if scored else None,
             "navcam_position_error_mm": nav["position_error_mm"],
             "navcam_axis_error_deg": nav["axis_error_deg"],
             "wrist_looks": len(self.wrist),
-            "wrist_detected": any(name in w["detections"].get("wrist", {}).get("tubes_found", [])
+            "wrist_detected": any("wrist" in w.detections and
+                                  name in w.detections["wrist"].tubes_found
                                   for w in self.wrist) if self.wrist and scored
             else None,
             "wrist_position_error_mm": wr["position_error_mm"],
             "wrist_axis_error_deg": wr["axis_error_deg"],
             "estimate_source": used.source if used is not None else None,
-            "perception": self.log_json(),
+            "perception": self.log(),
         }
 
 

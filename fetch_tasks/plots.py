@@ -13,35 +13,36 @@ from pathlib import Path
 import numpy as np
 
 from fetch_tasks.metrics import wilson_interval
+from fetch_tasks.records import Outcome
 from perception.figures import pyplot, save_figure
 
 
-def _by_scenario(records: list[dict]) -> dict[str, list[dict]]:
-    out: dict[str, list[dict]] = {}
+def _by_scenario(records: list[Outcome]) -> dict[str, list[Outcome]]:
+    out: dict[str, list[Outcome]] = {}
     for r in records:
-        out.setdefault(r["scenario"], []).append(r)
+        out.setdefault(r.scenario, []).append(r)
     return out
 
 
-def compare_success(runs: dict[str, list[dict]], path: Path) -> None:
+def compare_success(runs: dict[str, list[Outcome]], path: Path) -> None:
     """Success rate per scenario, one bar per run (e.g. learned and oracle), with 95 % CIs."""
     plt = pyplot()
-    names = list(dict.fromkeys(r["scenario"] for rs in runs.values() for r in rs))
+    names = list(dict.fromkeys(r.scenario for rs in runs.values() for r in rs))
     fig, ax = plt.subplots(figsize=(1.3 * len(names) + 2.5, 3.6))
     success_bars(ax, runs)
     save_figure(fig, path)
 
 
-def success_bars(ax, runs: dict[str, list[dict]]) -> None:
+def success_bars(ax, runs: dict[str, list[Outcome]]) -> None:
     """On ``ax``: success rate per scenario, one bar per run, with 95 % Wilson intervals."""
-    names = list(dict.fromkeys(r["scenario"] for rs in runs.values() for r in rs))
+    names = list(dict.fromkeys(r.scenario for rs in runs.values() for r in rs))
     width = 0.8 / max(1, len(runs))
     for k, (label, rs) in enumerate(runs.items()):
         by = _by_scenario(rs)
         rates, lo, hi = [], [], []
         for n in names:
             s = by.get(n, [])
-            ok = sum(bool(r["success"]) for r in s)
+            ok = sum(bool(r.success) for r in s)
             a, b = wilson_interval(ok, len(s))
             p = ok / len(s) if s else 0.0
             rates.append(100 * p)
@@ -57,15 +58,15 @@ def success_bars(ax, runs: dict[str, list[dict]]) -> None:
     ax.legend(loc="lower left", fontsize=8)
 
 
-def failure_reasons(records: list[dict], path: Path) -> None:
+def failure_reasons(records: list[Outcome], path: Path) -> None:
     """Stacked bars: failures per scenario by reason."""
     plt = pyplot()
     by = _by_scenario(records)
-    reasons = sorted({r["failure"] for r in records if not r["success"]})
+    reasons = sorted({r.failure for r in records if not r.success})
     fig, ax = plt.subplots(figsize=(1.3 * len(by) + 2.5, 3.4))
     bottom = np.zeros(len(by))
     for reason in reasons:
-        v = np.array([sum(r["failure"] == reason for r in rs) for rs in by.values()], float)
+        v = np.array([sum(r.failure == reason for r in rs) for rs in by.values()], float)
         ax.bar(list(by), v, bottom=bottom, label=reason)
         bottom += v
     ax.set_ylabel("failed episodes")
@@ -76,15 +77,15 @@ def failure_reasons(records: list[dict], path: Path) -> None:
     save_figure(fig, path)
 
 
-def stage_errors(records: list[dict], path: Path) -> None:
+def stage_errors(records: list[Outcome], path: Path) -> None:
     """Histograms of position and axis error: NavCam stereo, wrist, and the estimate used."""
     plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.4))
     for stage, key_p, key_a in (("NavCam", "navcam_position_error_mm", "navcam_axis_error_deg"),
                                 ("wrist", "wrist_position_error_mm", "wrist_axis_error_deg"),
                                 ("used", "position_error_mm", "axis_error_deg")):
-        pos = [r[key_p] for r in records if r.get(key_p) is not None]
-        ax_ = [r[key_a] for r in records if r.get(key_a) is not None]
+        pos = [getattr(r, key_p) for r in records if getattr(r, key_p) is not None]
+        ax_ = [getattr(r, key_a) for r in records if getattr(r, key_a) is not None]
         if pos:
             ax[0].hist(np.clip(pos, 0, 60), bins=np.arange(0, 62, 2), histtype="step", lw=1.5,
                        label=f"{stage} (median {np.median(pos):.1f} mm, n {len(pos)})")
@@ -101,14 +102,14 @@ def stage_errors(records: list[dict], path: Path) -> None:
     save_figure(fig, path)
 
 
-def write_plots(out_dir: Path, records: list[dict]) -> list[Path]:
+def write_plots(out_dir: Path, records: list[Outcome]) -> list[Path]:
     """The run's pictures in ``out_dir``; returns their paths."""
-    label = Counter(r["estimator"] for r in records).most_common(1)[0][0]
+    label = Counter(r.estimator for r in records).most_common(1)[0][0]
     paths = [out_dir / "success.png", out_dir / "failures.png"]
     compare_success({label: records}, paths[0])
     failure_reasons(records, paths[1])
-    if any(r.get("navcam_detected") is not None or r.get("navcam_position_error_mm")
-           is not None for r in records):  # a camera estimator's (a plug-in: no detections)
+    if any(r.navcam_detected is not None or r.navcam_position_error_mm is not None
+           for r in records):  # a camera estimator's (a plug-in: no detections)
         paths.append(out_dir / "errors.png")
         stage_errors(records, paths[-1])
     return paths

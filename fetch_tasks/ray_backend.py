@@ -35,7 +35,7 @@ import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from fetch_tasks.episode import Outcome
+from fetch_tasks.records import Outcome
 from fetch_tasks.resources import EpisodeResources
 from sim.errors import FetchbenchError
 
@@ -184,7 +184,7 @@ def _signals_noted() -> Iterator[Callable[[], None]]:
 
 
 def _result(ray, ref, spec) -> dict:
-    """The task's record; a worker that died on every try gives an ``error`` record."""
+    """The task's record (its JSON); a worker that died on every try gives an ``error`` record."""
     try:
         return ray.get(ref)
     except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError,

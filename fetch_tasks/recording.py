@@ -48,6 +48,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from fetch_tasks.metrics import errors_to_truth
+from fetch_tasks.records import Outcome
 from perception.estimate import Observation, TubeEstimate
 from sim.errors import FetchbenchError
 from sim.meshes import TriangleMesh, body_mesh, rock_mesh, terrain_mesh
@@ -308,8 +309,8 @@ class EpisodeRecorder:
         self._now()
         self.rec.log("events", rr.TextLog(text, level=level))
 
-    def outcome(self, outcome) -> None:
-        """The episode's :class:`~fetch_tasks.episode.Outcome` as the last event."""
+    def outcome(self, outcome: Outcome) -> None:
+        """The episode's :class:`~fetch_tasks.records.Outcome` as the last event."""
         verdict = "success" if outcome.success else f"failure: {outcome.failure}"
         self.event(f"{verdict} ({outcome.detail}); estimate {outcome.estimate_source or ''} "
                    f"{outcome.position_error_mm} mm / {outcome.axis_error_deg} deg off",
@@ -369,7 +370,7 @@ def part_path(parts_dir: Path, scenario: str, seed: int) -> Path:
     return parts_dir / f"{scenario}-{seed}.rrd"
 
 
-def finish_recording(parts_dir: Path, records: list[dict], out: Path, *, only: str = "all",
+def finish_recording(parts_dir: Path, records: list[Outcome], out: Path, *, only: str = "all",
                      append: bool = False) -> tuple[int, int]:
     """Merges the episodes' recordings (in ``records``' order; ``only='failures'`` keeps
     the failed ones) into ``out`` and removes ``parts_dir``; returns (episodes, bytes).
@@ -377,8 +378,8 @@ def finish_recording(parts_dir: Path, records: list[dict], out: Path, *, only: s
     ``append`` adds them after what ``out`` already holds (a resumed run)."""
     if only not in RECORD_ONLY:
         raise ValueError(f"only={only!r}; allowed: {', '.join(RECORD_ONLY)}")
-    parts = [p for p in (part_path(parts_dir, r["scenario"], r["seed"]) for r in records
-                         if only == "all" or not r["success"]) if p.is_file()]
+    parts = [p for p in (part_path(parts_dir, r.scenario, r.seed) for r in records
+                         if only == "all" or not r.success) if p.is_file()]
     inputs = ([out] if append and out.is_file() else []) + parts
     if inputs:
         merge_recordings(inputs, out)

@@ -25,7 +25,9 @@ What goes wrong stays contained:
   summaries are replaced atomically, and the results stream loses at most its
   last line;
 - ``run_episodes(..., finished=...)`` resumes: it keeps records read back with
-  :func:`read_results` (a line torn by a kill is dropped) and runs the rest;
+  :func:`read_results` (a line torn by a kill is dropped; a line of an older version
+  takes the defaults of the fields added since, and is written back with them) and
+  runs the rest;
   :func:`split_finished` also returns the lines that fit no episode of the plan,
   for :func:`keep_orphans` to set aside;
 - :func:`prepare_out_dir` locks the output folder (``DIR/.lock``) for the run's
@@ -35,7 +37,9 @@ Each worker process owns one :class:`~fetch_tasks.resources.EpisodeResources` (i
 renderer and loaded estimators), made when the worker starts and closed when it exits;
 a run in this process makes one for the run and closes it at the end.
 
-Every JSON file is strict JSON: a non-finite number in a record or a summary
+A record is an :class:`~fetch_tasks.records.Outcome` (read back with
+``Outcome.from_json``); a worker sends it to the parent as its JSON, the line it
+becomes. Every JSON file is strict JSON: a non-finite number in a record or a summary
 becomes ``null``.
 """
 
@@ -63,8 +67,9 @@ from typing import IO
 import numpy as np
 from tqdm import tqdm
 
-from fetch_tasks.episode import EstimatorConfig, Outcome, run_episode
+from fetch_tasks.episode import EstimatorConfig, run_episode
 from fetch_tasks.metrics import wilson_interval
+from fetch_tasks.records import Outcome
 from fetch_tasks.resources import EpisodeResources
 from sim.errors import FetchbenchError, OutDirError, RenderError, ResumeError
 from sim.scenario import Scenario
@@ -184,7 +189,7 @@ class RunInterrupted(KeyboardInterrupt):  # noqa: N818 (it is a KeyboardInterrup
         signum: the signal that stopped the run (SIGINT for Ctrl-C).
     """
 
-    def __init__(self, records: dict[int, dict], signum: int = signal.SIGINT) -> None:
+    def __init__(self, records: dict[int, Outcome], signum: int = signal.SIGINT) -> None:
         super().__init__(f"interrupted after {len(records)} finished episodes")
         self.records = records
         self.signum = signum
@@ -212,9 +217,9 @@ def sigterm_as_interrupt() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
-def episode_key(record: dict) -> tuple[str, int, str]:
+def episode_key(record: Outcome) -> tuple[str, int, str]:
     """What identifies an episode in ``results.jsonl``: scenario, seed, estimator label."""
-    return (record["scenario"], int(record["seed"]), record["estimator"])
+    return (record.scenario, int(record.seed), record.estimator)
 
 
 def _spec_key(spec: EpisodeSpec) -> tuple[str, int, str]:
@@ -249,7 +254,8 @@ _worker_resources: EpisodeResources | None = None
 
 def _run_one(spec: EpisodeSpec, record_dir: Path | None = None,
              resources: EpisodeResources | None = None) -> dict:
-    """One episode's record; ``resources`` default to this worker process's."""
+    """One episode's record as its JSON (what a worker sends back); ``resources`` default
+    to this worker process's."""
     try:
         recording = {}
         if record_dir is not None:
@@ -294,11 +300,12 @@ def _init_worker() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def read_results(path: Path) -> tuple[list[dict], int]:
+def read_results(path: Path) -> tuple[list[Outcome], int]:
     """The records of a (possibly killed) run's ``results.jsonl`` and the unreadable lines.
 
     A kill can tear the last line in half; such lines (and any that is not a
-    record) are counted and skipped, never fatal.
+    record) are counted and skipped, never fatal. Lines of older versions are read as
+    :meth:`Outcome.from_json` reads them.
     """
     if not path.is_file():
         return [], 0
@@ -308,17 +315,17 @@ def read_results(path: Path) -> tuple[list[dict], int]:
             if not line.strip():
                 continue
             try:
-                rec = json.loads(line)
+                rec = Outcome.from_json(json.loads(line))
                 episode_key(rec)
-            except (ValueError, KeyError, TypeError):
+            except (ValueError, KeyError, TypeError, AttributeError):
                 bad += 1
                 continue
             records.append(rec)
     return records, bad
 
 
-def split_finished(specs: list[EpisodeSpec], records: list[dict]
-                   ) -> tuple[dict[int, dict], list[tuple[dict, str]]]:
+def split_finished(specs: list[EpisodeSpec], records: list[Outcome]
+                   ) -> tuple[dict[int, Outcome], list[tuple[Outcome, str]]]:
     """The records that belong to ``specs`` and those that do not.
 
     Returns:
@@ -330,8 +337,8 @@ def split_finished(specs: list[EpisodeSpec], records: list[dict]
     slots: dict[tuple[str, int, str], list[int]] = {}
     for i, spec in enumerate(specs):
         slots.setdefault(_spec_key(spec), []).append(i)
-    finished: dict[int, dict] = {}
-    left: list[tuple[dict, str]] = []
+    finished: dict[int, Outcome] = {}
+    left: list[tuple[Outcome, str]] = []
     for rec in records:
         free = slots.get(episode_key(rec))
         if free:
@@ -341,7 +348,7 @@ def split_finished(specs: list[EpisodeSpec], records: list[dict]
     return finished, left
 
 
-def match_finished(specs: list[EpisodeSpec], records: list[dict]) -> dict[int, dict]:
+def match_finished(specs: list[EpisodeSpec], records: list[Outcome]) -> dict[int, Outcome]:
     """Spec index -> record for the records that belong to ``specs`` (first one wins)."""
     return split_finished(specs, records)[0]
 
@@ -349,7 +356,7 @@ def match_finished(specs: list[EpisodeSpec], records: list[dict]) -> dict[int, d
 ORPHANS_NAME = "results.orphaned.jsonl"
 
 
-def keep_orphans(out_dir: Path, records: list[dict]) -> Path:
+def keep_orphans(out_dir: Path, records: list[Outcome]) -> Path:
     """Appends ``records`` (finished lines that fit no episode of the plan) to
     ``out_dir/results.orphaned.jsonl`` before ``results.jsonl`` is rewritten without them.
 
@@ -359,7 +366,7 @@ def keep_orphans(out_dir: Path, records: list[dict]) -> Path:
     path = out_dir / ORPHANS_NAME
     try:
         with open(path, "ab", buffering=0) as f:
-            _write_all(f, "".join(strict_json(r) + "\n" for r in records).encode())
+            _write_all(f, _lines(records).encode())
             os.fsync(f.fileno())
     except OSError as exc:
         raise _cannot_write(path, exc) from None
@@ -415,16 +422,27 @@ def write_text_atomic(path: Path, text: str) -> None:
         raise _cannot_write(path, exc) from None
 
 
-def _write_atomic(path: Path, records: list[dict]) -> None:
-    write_text_atomic(path, "".join(strict_json(r) + "\n" for r in records))
+def _lines(records: list[Outcome]) -> str:
+    """``records`` as lines of ``results.jsonl``."""
+    return "".join(strict_json(r.to_json()) + "\n" for r in records)
+
+
+def _write_atomic(path: Path, records: list[Outcome]) -> None:
+    write_text_atomic(path, _lines(records))
+
+
+def _finite(record: dict) -> Outcome:
+    """The record of a JSON line, every non-finite number in it None (as written)."""
+    return Outcome.from_json(finite_or_null(record))
 
 
 def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
-                 progress: bool = True, finished: dict[int, dict] | None = None,
-                 on_record: Callable[[int, dict], None] | None = None,
+                 progress: bool = True, finished: dict[int, Outcome] | None = None,
+                 on_record: Callable[[int, Outcome], None] | None = None,
                  record_dir: Path | None = None, backend: str = "local",
-                 ray_address: str | None = None) -> list[dict]:
-    """Runs ``specs``, streaming ``out_dir/results.jsonl``; returns the records in spec order.
+                 ray_address: str | None = None) -> list[Outcome]:
+    """Runs ``specs``, streaming ``out_dir/results.jsonl``; returns the records
+    (:class:`~fetch_tasks.records.Outcome`) in spec order.
 
     Args:
         specs: the episodes.
@@ -452,7 +470,7 @@ def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise _cannot_write(results_path, exc) from None
-    records: dict[int, dict] = {i: finite_or_null(r) for i, r in (finished or {}).items()}
+    records = {i: _finite(r.to_json()) for i, r in (finished or {}).items()}
     # Start the file from the kept records only: drops a line a kill tore in half.
     _write_atomic(results_path, [records[i] for i in sorted(records)])
     todo = [i for i in range(len(specs)) if i not in records]
@@ -466,10 +484,10 @@ def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
         except OSError as exc:
             raise _cannot_write(results_path, exc) from None
         with f:
-            def done(i: int, rec: dict) -> None:
-                rec = finite_or_null(rec)
+            def done(i: int, line: dict) -> None:
+                rec = _finite(line)
                 try:
-                    _write_all(f, (strict_json(rec) + "\n").encode())
+                    _write_all(f, _lines([rec]).encode())
                 except OSError as exc:
                     raise RunIncompleteError(
                         f"cannot write {results_path}: {exc.strerror or exc}; the "
@@ -478,7 +496,7 @@ def run_episodes(specs: list[EpisodeSpec], out_dir: Path, *, workers: int = 1,
                 records[i] = rec
                 if on_record is not None:
                     on_record(i, rec)
-                ok = sum(r["success"] for r in records.values())
+                ok = sum(r.success for r in records.values())
                 bar.set_postfix_str(f"success {ok}/{len(records)}")
                 bar.update(1)
 
@@ -520,22 +538,22 @@ def _run_pool(specs: list[EpisodeSpec], todo: list[int], workers: int,
             f"{out_dir}/results.jsonl", out_dir=out_dir, worker_died=True) from None
 
 
-def summarise(records: list[dict]) -> dict:
+def summarise(records: list[Outcome]) -> dict:
     """Per-scenario (and overall) success rates, intervals and failure reasons."""
-    by: dict[str, list[dict]] = {}
+    by: dict[str, list[Outcome]] = {}
     for r in records:
-        by.setdefault(r["scenario"], []).append(r)
+        by.setdefault(r.scenario, []).append(r)
     out = {}
     for name, rs in [*by.items(), ("all", records)]:
         n = len(rs)
-        k = sum(bool(r["success"]) for r in rs)
+        k = sum(bool(r.success) for r in rs)
         lo, hi = wilson_interval(k, n)
-        pos = sorted(r["position_error_mm"] for r in rs if r.get("position_error_mm") is not None)
-        ax = sorted(r["axis_error_deg"] for r in rs if r.get("axis_error_deg") is not None)
+        pos = sorted(r.position_error_mm for r in rs if r.position_error_mm is not None)
+        ax = sorted(r.axis_error_deg for r in rs if r.axis_error_deg is not None)
         out[name] = {
             "episodes": n, "successes": k, "success_rate": round(k / n, 4) if n else 0.0,
             "ci95": [round(lo, 4), round(hi, 4)],
-            "failures": dict(Counter(r["failure"] for r in rs if not r["success"])),
+            "failures": dict(Counter(r.failure for r in rs if not r.success)),
             "position_error_mm_median": round(pos[len(pos) // 2], 2) if pos else None,
             "axis_error_deg_median": round(ax[len(ax) // 2], 2) if ax else None,
             "position_error_mm_p90": _p90(pos), "axis_error_deg_p90": _p90(ax),
@@ -552,25 +570,23 @@ STAGE_KEYS = ("navcam_position_error_mm", "navcam_axis_error_deg", "wrist_positi
               "wrist_axis_error_deg")
 
 
-def _stage_summary(rs: list[dict]) -> dict:
+def _stage_summary(rs: list[Outcome]) -> dict:
     """A camera estimator's per-stage figures (absent for oracle runs); the detection rates
     are None for an estimator that reports no detections."""
-    learned = [r for r in rs if r.get("navcam_detected") is not None
-               or r.get("perception") is not None]
+    learned = [r for r in rs if r.navcam_detected is not None or r.perception is not None]
     if not learned:
         return {}
-    nav = [r for r in learned if r.get("navcam_detected") is not None]
+    nav = [r for r in learned if r.navcam_detected is not None]
     out: dict = {"navcam_detection_rate": round(float(np.mean(
-        [bool(r["navcam_detected"]) for r in nav])), 4) if nav else None}
-    wr = [r for r in learned if r.get("wrist_detected") is not None]
-    out["wrist_detection_rate"] = round(float(np.mean([bool(r["wrist_detected"]) for r in wr])),
+        [bool(r.navcam_detected) for r in nav])), 4) if nav else None}
+    wr = [r for r in learned if r.wrist_detected is not None]
+    out["wrist_detection_rate"] = round(float(np.mean([bool(r.wrist_detected) for r in wr])),
                                         4) if wr else None
     for key in STAGE_KEYS:
-        v = [r[key] for r in learned if r.get(key) is not None]
+        v = [getattr(r, key) for r in learned if getattr(r, key) is not None]
         out[f"{key}_median"] = round(float(np.median(v)), 2) if v else None
         out[f"{key}_p90"] = _p90(v)
-    out["wrist_looks_mean"] = round(float(np.mean([r.get("wrist_looks", 0) for r in learned])),
-                                    2)
+    out["wrist_looks_mean"] = round(float(np.mean([r.wrist_looks for r in learned])), 2)
     out["look_worse_share"] = look_worse_share(learned)
     return out
 
@@ -580,12 +596,11 @@ LOOK_WORSE_MM = 5.0
 from counts as a look that made it worse."""
 
 
-def look_worse_share(records: list[dict]) -> float | None:
+def look_worse_share(records: list[Outcome]) -> float | None:
     """Share of the episodes with a NavCam and a grasped estimate whose grasped estimate is
     more than :data:`LOOK_WORSE_MM` worse than the NavCam one (None without any)."""
-    pairs = [(r["position_error_mm"], r["navcam_position_error_mm"]) for r in records
-             if r.get("position_error_mm") is not None and
-             r.get("navcam_position_error_mm") is not None]
+    pairs = [(r.position_error_mm, r.navcam_position_error_mm) for r in records
+             if r.position_error_mm is not None and r.navcam_position_error_mm is not None]
     if not pairs:
         return None
     return round(sum(used - nav > LOOK_WORSE_MM for used, nav in pairs) / len(pairs), 4)
@@ -712,7 +727,7 @@ def prepare_out_dir(out_dir: Path, force: bool) -> IO:
     return lock
 
 
-def write_summary(out_dir: Path, records: list[dict], meta: dict) -> dict:
+def write_summary(out_dir: Path, records: list[Outcome], meta: dict) -> dict:
     """Writes ``summary.json`` and ``summary.md`` of ``records``; returns the summary.
 
     Plots are not drawn here: they are optional extras that the caller draws after

@@ -23,6 +23,7 @@ import numpy as np
 
 from fetch_tasks.episode import EstimatorConfig
 from fetch_tasks.metrics import wilson_interval
+from fetch_tasks.records import Outcome
 from fetch_tasks.runner import EpisodeSpec, write_text_atomic
 from perception.figures import pyplot, save_figure
 from sim.errors import ResumeError, ScenarioError
@@ -192,11 +193,11 @@ class SweepPlan:
                               reason="damaged") from None
 
 
-def summarise(plan: SweepPlan, records: list[dict]) -> dict:
+def summarise(plan: SweepPlan, records: list[Outcome]) -> dict:
     """Per cell: success with its interval, the failures and the grasped and NavCam pose
     errors (median, p90); per factor: the same pooled over the other factors' levels."""
     cells = plan.cells()
-    by = {c.name: [r for r in records if r["scenario"] == c.name] for c in cells}
+    by = {c.name: [r for r in records if r.scenario == c.name] for c in cells}
     out = {"factors": [f.key for f in plan.factors], "cells": [], "by_factor": {}}
     for cell in cells:
         out["cells"].append({"scenario": cell.name,
@@ -212,16 +213,16 @@ def summarise(plan: SweepPlan, records: list[dict]) -> dict:
     return out
 
 
-def _stats(rs: list[dict]) -> dict:
-    n, k = len(rs), sum(bool(r["success"]) for r in rs)
+def _stats(rs: list[Outcome]) -> dict:
+    n, k = len(rs), sum(bool(r.success) for r in rs)
     lo, hi = wilson_interval(k, n)
     failures: dict[str, int] = {}
     for r in rs:
-        if not r["success"]:
-            failures[r["failure"]] = failures.get(r["failure"], 0) + 1
+        if not r.success:
+            failures[r.failure] = failures.get(r.failure, 0) + 1
 
     def q(key: str, p: float):
-        v = [r[key] for r in rs if r.get(key) is not None]
+        v = [getattr(r, key) for r in rs if getattr(r, key) is not None]
         return round(float(np.percentile(v, p)), 2) if v else None
 
     return {"episodes": n, "successes": k, "success_rate": round(k / n, 4) if n else None,
@@ -322,7 +323,7 @@ def plot(summary: dict, out_dir: Path) -> list[Path]:
     return written
 
 
-def write_summary(plan: SweepPlan, records: list[dict], out_dir: Path) -> dict:
+def write_summary(plan: SweepPlan, records: list[Outcome], out_dir: Path) -> dict:
     """``sweep_summary.json`` and ``sweep.md`` (the plots are the caller's, after)."""
     summary = summarise(plan, records)
     write_text_atomic(out_dir / "sweep_summary.json", json.dumps(

@@ -22,6 +22,7 @@ import numpy as np
 from fetch_tasks.episode import EstimatorConfig
 from fetch_tasks.metrics import wilson_interval
 from fetch_tasks.oracle import VERTICAL_DIRECTIONS
+from fetch_tasks.records import Outcome
 from fetch_tasks.runner import EpisodeSpec, write_text_atomic
 from sim.errors import ResumeError
 from sim.scenario import Scenario
@@ -121,7 +122,7 @@ class TolerancePlan:
                               reason="damaged") from None
 
 
-def rows(plan: TolerancePlan, records: dict[int, dict]) -> list[dict]:
+def rows(plan: TolerancePlan, records: dict[int, Outcome]) -> list[dict]:
     """The attempts finished (``records``: spec index -> record) as rows, sorted by cell.
 
     For 'up' and 'down' the row's ``position_mm`` is the height error. An attempt that
@@ -129,7 +130,7 @@ def rows(plan: TolerancePlan, records: dict[int, dict]) -> list[dict]:
     """
     attempts = plan.attempts()
     out = [{"direction": d, "position_mm": pos, "axis_deg": ax, "seed": seed,
-            "success": bool(records[i]["success"]), "failure": records[i]["failure"]}
+            "success": bool(records[i].success), "failure": records[i].failure}
            for i, (seed, d, pos, ax) in enumerate(attempts) if i in records]
     return sorted(out, key=lambda r: (r["direction"], r["position_mm"], r["axis_deg"],
                                       r["seed"]))
@@ -158,7 +159,8 @@ def plot_title(plan: TolerancePlan) -> str:
     return f"{plan.scenario.name}: pick success vs oracle error (seeds {plan.first_seed}-{last})"
 
 
-def write_tables(out_dir: Path, plan: TolerancePlan, records: dict[int, dict]) -> list[dict]:
+def write_tables(out_dir: Path, plan: TolerancePlan, records: dict[int, Outcome]
+                 ) -> list[dict]:
     """tolerance.csv (the cells) and attempts.jsonl (every finished attempt), written
     atomically; returns the cells. The plot (:func:`plot`) is the caller's, after."""
     attempts = rows(plan, records)

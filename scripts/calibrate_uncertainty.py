@@ -36,6 +36,7 @@ from scipy.stats import norm
 
 import sim
 from fetch_tasks.episode import EstimatorConfig
+from fetch_tasks.records import Outcome
 from fetch_tasks.runner import EpisodeSpec, match_finished, read_results, run_episodes  # noqa: E501
 from perception.defaults import KEYPOINT_WEIGHTS
 from perception.uncertainty import (
@@ -58,17 +59,19 @@ SCENARIOS = ("nominal", "low_sun", "dusty", "occluded", "multi_tube", "high_mast
 NEAR_TRUTH_M = 0.10  # estimates of another tube (multi_tube) are left out
 
 
-def samples(records: list[dict]) -> dict[str, list[tuple[np.ndarray, np.ndarray, float, float]]]:
+def samples(records: list[Outcome]
+            ) -> dict[str, list[tuple[np.ndarray, np.ndarray, float, float]]]:
     """Per source kind: (centre error (3,) m, raw centre covariance (3, 3) m², axis angle
-    rad, raw axis sigma rad) of every logged estimate near the target's truth."""
+    rad, raw axis sigma rad) of every logged estimate near the target's truth (read from
+    its JSON: the covariance as logged, not as :class:`TubeEstimate` re-derives it)."""
     out: dict[str, list] = {}
     for r in records:
-        p = r.get("perception")
-        if not p or r.get("true_centre") is None:
+        p = r.perception
+        if p is None or r.true_centre is None:
             continue
-        c_true, a_true = np.array(r["true_centre"]), np.array(r["true_axis"])
-        ests = list(p["navcam"].get("estimates", []))
-        ests += [w["estimate"] for w in p.get("wrist", []) if w.get("estimate")]
+        c_true, a_true = np.array(r.true_centre), np.array(r.true_axis)
+        ests = list(p.navcam.estimates) if p.navcam is not None else []
+        ests += [w.estimate for w in p.wrist if w.estimate]
         for e in ests:
             if "cov_centre_mm2" not in e:
                 continue
@@ -126,7 +129,7 @@ def _axis_outside(s, f: float) -> np.ndarray:
                      > AXIS_AGREE_SIGMAS for _, _, a, sa in s])
 
 
-def calibrate(records: list[dict]) -> dict[str, dict]:
+def calibrate(records: list[Outcome]) -> dict[str, dict]:
     """Per source kind: three centre factors (one per principal direction of the raw
     covariance, most certain first) and an axis factor, with what they were fitted on."""
     factors = {}

@@ -19,13 +19,12 @@ scoring only, as in the run's own scoring).
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
 from fetch_tasks.closed_loop import settle
-from perception.estimate import TubeEstimate
+from fetch_tasks.runner import read_results
 
 
 def split(centre: np.ndarray, true_centre: np.ndarray, true_axis: np.ndarray
@@ -46,30 +45,28 @@ def main() -> None:
     n = replayed = 0
     worse = []
     for run in args.runs:
-        for line in (run / "results.jsonl").read_text().splitlines():
-            r = json.loads(line)
-            per = r.get("perception")
-            if not per or r["position_error_mm"] is None or r["navcam_position_error_mm"] is None:
+        for r in read_results(run / "results.jsonl")[0]:
+            per = r.perception
+            if per is None or r.position_error_mm is None or r.navcam_position_error_mm is None:
                 continue
-            tc, ta = np.array(r["true_centre"]), np.array(r["true_axis"])
-            navs = [TubeEstimate.from_json(e) for e in per["navcam"]["estimates"]]
+            tc, ta = np.array(r.true_centre), np.array(r.true_axis)
+            navs = per.navcam.tube_estimates()
             nav = min(navs, key=lambda e: abs(np.linalg.norm(e.centre_world - tc) * 1000
-                                              - r["navcam_position_error_mm"]))
-            looks = [TubeEstimate.from_json(w["estimate"]) if w["estimate"] else None
-                     for w in per.get("wrist", [])]
+                                              - r.navcam_position_error_mm))
+            looks = [w.tube_estimate() for w in per.wrist]
             n += 1
             if looks:
                 s = settle(nav, looks[:1], final=len(looks) == 1)
                 if s.estimate is None or len(looks) > 1:
                     s = settle(nav, looks[:2], final=True)
                 replayed += abs(np.linalg.norm(s.estimate.centre_world - tc) * 1000
-                                - r["position_error_mm"]) < 0.05
+                                - r.position_error_mm) < 0.05
             else:
                 replayed += 1
-            if r["position_error_mm"] - r["navcam_position_error_mm"] > args.threshold_mm:
-                worse.append((r["scenario"], r["seed"], r["success"], r["estimate_source"],
+            if r.position_error_mm - r.navcam_position_error_mm > args.threshold_mm:
+                worse.append((r.scenario, r.seed, r.success, r.estimate_source,
                               split(nav.centre_world, tc, ta),
-                              split(r["estimated_centre"], tc, ta)))
+                              split(r.estimated_centre, tc, ta)))
     print(f"{n} episodes with a NavCam and a grasped estimate; settle() reproduces "
           f"{replayed}; grasped more than {args.threshold_mm:g} mm worse: {len(worse)} "
           f"({100 * len(worse) / max(n, 1):.1f} %)")

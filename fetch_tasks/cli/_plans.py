@@ -14,14 +14,17 @@ import signal
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from fetch_tasks.cli.errors import CommandError
+
+if TYPE_CHECKING:
+    from fetch_tasks.records import Outcome
 
 
 @contextlib.contextmanager
 def resumed(folder: Path, plan_file: str, load: Callable[[Path], Any], given: list[str],
-            command: str) -> Iterator[tuple[Any, dict[int, dict]]]:
+            command: str) -> Iterator[tuple[Any, dict[int, Outcome]]]:
     """``--resume FOLDER``: yields its plan and the episodes already finished (spec index ->
     record), with the folder locked.
 
@@ -64,8 +67,8 @@ def resumed(folder: Path, plan_file: str, load: Callable[[Path], Any], given: li
             lock.close()
 
 
-def play(out: Path, plan: Any, *, workers: int, finished: dict[int, dict], backend: dict,
-         command: str, summarise: Callable[[dict[int, dict]], Any],
+def play(out: Path, plan: Any, *, workers: int, finished: dict[int, Outcome], backend: dict,
+         command: str, summarise: Callable[[dict[int, Outcome]], Any],
          report: Callable[[Any], str], plot: Callable[[Any], list[Path]],
          summary_file: str) -> int:
     """Plays ``plan`` into ``out`` and returns the command's exit status.

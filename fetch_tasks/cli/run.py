@@ -32,6 +32,7 @@ from sim.errors import FetchbenchError, ResumeError
 from sim.seeds import REPORT_SEED
 
 if TYPE_CHECKING:
+    from fetch_tasks.records import Outcome
     from fetch_tasks.runner import RunPlan
 
 _RUN_DEFAULTS = {"episodes": 10, "seed": REPORT_SEED, "estimator": "learned",
@@ -194,7 +195,7 @@ def _recording_options(args: argparse.Namespace, out: Path, *, append: bool = Fa
     return (path, args.rerun_only, append, args.rerun_spawn)
 
 
-def _load_compare(compare: Path | None) -> tuple[Path, list[dict]] | None:
+def _load_compare(compare: Path | None) -> tuple[Path, list[Outcome]] | None:
     """``--compare DIR`` and its run's records, read before any episode runs."""
     if compare is None:
         return None
@@ -221,8 +222,8 @@ def _optional(what: str, out: Path, draw) -> bool:
         return False
 
 
-def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dict],
-                 compare: tuple[Path, list[dict]] | None = None, recording=None,
+def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, Outcome],
+                 compare: tuple[Path, list[Outcome]] | None = None, recording=None,
                  backend: dict | None = None) -> int:
     """Runs (the rest of) ``plan`` in ``out`` and writes its summary; 130 after Ctrl-C,
     143 after SIGTERM (the summary of what finished is written in both cases).
@@ -238,7 +239,7 @@ def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dic
 
     from fetch_tasks.runner import RunInterrupted, run_episodes, summary_table, write_summary
 
-    def summarise(records: list[dict], meta: dict) -> dict:
+    def summarise(records: list[Outcome], meta: dict) -> dict:
         try:
             return write_summary(out, records, meta)
         except FetchbenchError as exc:  # a full disk: the results are safe
@@ -279,15 +280,15 @@ def _execute_run(out: Path, plan: RunPlan, workers: int, finished: dict[int, dic
         from fetch_tasks.plots import compare_success
 
         other_dir, other = compare
-        runs = {records[0]["estimator"]: records,
-                f"{other[0]['estimator']} ({other_dir.name})": other}
+        runs = {records[0].estimator: records,
+                f"{other[0].estimator} ({other_dir.name})": other}
         if _optional("the comparison", out,
                      lambda: compare_success(runs, out / "success_compare.png")):
             print(f"comparison with {other_dir}: {out}/success_compare.png")
     return 0
 
 
-def _draw_plots(out: Path, records: list[dict]) -> list[Path]:
+def _draw_plots(out: Path, records: list[Outcome]) -> list[Path]:
     """The run's plots (none for no records); a failure is a warning, not an error."""
     if not records:
         return []
@@ -298,7 +299,7 @@ def _draw_plots(out: Path, records: list[dict]) -> list[Path]:
     return drawn
 
 
-def _finish_recording(parts: Path | None, records: list[dict], recording) -> None:
+def _finish_recording(parts: Path | None, records: list[Outcome], recording) -> None:
     """Merges the per-episode recordings into the --rerun file (and opens the viewer)."""
     if recording is None or parts is None:
         return

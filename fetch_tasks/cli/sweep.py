@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import sim
 from fetch_tasks.cli._common import (
@@ -28,6 +29,9 @@ from fetch_tasks.cli._plans import play, resumed
 from fetch_tasks.cli.errors import CommandError
 from sim.errors import FetchbenchError
 from sim.seeds import REPORT_SEED
+
+if TYPE_CHECKING:
+    from fetch_tasks.records import Outcome
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -103,7 +107,8 @@ def _sweep(args: argparse.Namespace) -> int:
         return _execute(out, plan, plan.workers, {}, backend)
 
 
-def _execute(out: Path, plan, workers: int, finished: dict[int, dict], backend: dict) -> int:
+def _execute(out: Path, plan, workers: int, finished: dict[int, Outcome], backend: dict
+             ) -> int:
     from fetch_tasks.sweep import markdown, plot, write_summary
 
     return play(out, plan, workers=workers, finished=finished, backend=backend,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import sim
 from fetch_tasks.cli._common import (
@@ -17,6 +18,9 @@ from fetch_tasks.cli._plans import play, resumed
 from fetch_tasks.cli.errors import CommandError
 from fetch_tasks.tolerance import ToleranceGrid
 from sim.seeds import REPORT_SEED
+
+if TYPE_CHECKING:
+    from fetch_tasks.records import Outcome
 
 _GRID = ToleranceGrid()  # the defaults the help names
 
@@ -133,10 +137,11 @@ def _tolerance(args: argparse.Namespace) -> int:
         return _execute(out, plan, plan.workers, {}, backend)
 
 
-def _execute(out: Path, plan, workers: int, finished: dict[int, dict], backend: dict) -> int:
+def _execute(out: Path, plan, workers: int, finished: dict[int, Outcome], backend: dict
+             ) -> int:
     from fetch_tasks.tolerance import plot, plot_title, write_tables
 
-    def summarise(records: dict[int, dict]) -> list[dict]:
+    def summarise(records: dict[int, Outcome]) -> list[dict]:
         return write_tables(out, plan, records)
 
     def report(table: list[dict]) -> str:

@@ -12,7 +12,7 @@ from fetch_tasks.compare import CompareError, leaderboard, load_runs, mcnemar_p
 
 def _record(scenario, seed, estimator, success, pos=2.0, axis=1.0, wrist=None):
     return {"scenario": scenario, "seed": seed, "estimator": estimator, "success": success,
-            "failure": None if success else "missed", "position_error_mm": pos,
+            "failure": None if success else "missed", "detail": "", "position_error_mm": pos,
             "axis_error_deg": axis, "navcam_position_error_mm": pos + 1,
             "navcam_axis_error_deg": 179.0, "wrist_position_error_mm": wrist,
             "wrist_axis_error_deg": None, "wrist_looks": 1,

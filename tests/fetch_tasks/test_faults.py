@@ -24,6 +24,7 @@ from fetch_tasks.cli import main
 from fetch_tasks.episode import EstimatorConfig
 from fetch_tasks.oracle import OracleEstimator
 from fetch_tasks.pickup import Pickup
+from fetch_tasks.records import Outcome
 from fetch_tasks.runner import EpisodeSpec, run_episodes
 from perception.estimate import TubeEstimate
 from sim.seeds import REPORT_SEED
@@ -38,15 +39,15 @@ def cached_builds(monkeypatch, world_factory, tmp_path):
     monkeypatch.chdir(tmp_path)  # MuJoCo writes MUJOCO_LOG.TXT where it runs
 
 
-def _run_two(tmp_path) -> list[dict]:
+def _run_two(tmp_path) -> list[Outcome]:
     scenario = sim.load_scenario("nominal")
     specs = [EpisodeSpec(scenario, seed, EstimatorConfig()) for seed in (FAULTY, HEALTHY)]
     records = run_episodes(specs, tmp_path / "run", progress=False)
     on_disk = [json.loads(line) for line in (tmp_path / "run" / "results.jsonl").open()]
-    assert on_disk == records
+    assert on_disk == [r.to_json() for r in records]
     faulty, healthy = records
-    assert (faulty["seed"], faulty["success"], faulty["failure"]) == (FAULTY, False, "error")
-    assert (healthy["seed"], healthy["success"], healthy["failure"]) == (HEALTHY, True, None)
+    assert (faulty.seed, faulty.success, faulty.failure) == (FAULTY, False, "error")
+    assert (healthy.seed, healthy.success, healthy.failure) == (HEALTHY, True, None)
     return records
 
 
@@ -75,8 +76,8 @@ def test_an_exception_is_recorded_with_its_traceback(cached_builds, monkeypatch,
 
     monkeypatch.setattr(Pickup, "begin", begin)
     faulty, _ = _run_two(tmp_path)
-    assert faulty["detail"] == "RuntimeError: injected bug"
-    assert "RuntimeError: injected bug" in faulty["traceback"]  # a bug keeps its trace
+    assert faulty.detail == "RuntimeError: injected bug"
+    assert "RuntimeError: injected bug" in faulty.traceback  # a bug keeps its trace
 
 
 def test_unstable_physics_is_an_error_not_a_silent_reset(cached_builds, monkeypatch, tmp_path):
@@ -86,9 +87,9 @@ def test_unstable_physics_is_an_error_not_a_silent_reset(cached_builds, monkeypa
 
     _inject_tick(monkeypatch, 40, explode)
     faulty, _ = _run_two(tmp_path)
-    assert faulty["detail"].startswith("PhysicsError: motion at t=0.40 s: MuJoCo reported "
+    assert faulty.detail.startswith("PhysicsError: motion at t=0.40 s: MuJoCo reported "
                                        "mjWARN_BADQACC x1: Nan, Inf or huge value in QACC")
-    assert faulty["traceback"] is None  # an expected fault explains itself
+    assert faulty.traceback is None  # an expected fault explains itself
 
 
 def test_a_full_contact_buffer_is_an_error(cached_builds, monkeypatch, tmp_path):
@@ -99,8 +100,8 @@ def test_a_full_contact_buffer_is_an_error(cached_builds, monkeypatch, tmp_path)
 
     _inject_tick(monkeypatch, 10, overflow)
     faulty, _ = _run_two(tmp_path)
-    assert "mjWARN_CONTACTFULL x1: Too many contacts" in faulty["detail"]
-    assert "(ncon = 5000)" in faulty["detail"]
+    assert "mjWARN_CONTACTFULL x1: Too many contacts" in faulty.detail
+    assert "(ncon = 5000)" in faulty.detail
 
 
 def test_a_nan_estimate_is_an_error(cached_builds, monkeypatch, tmp_path):
@@ -113,7 +114,7 @@ def test_a_nan_estimate_is_an_error(cached_builds, monkeypatch, tmp_path):
 
     monkeypatch.setattr(OracleEstimator, "estimate", estimate)
     faulty, _ = _run_two(tmp_path)
-    assert faulty["detail"].startswith("ValueError: invalid tube estimate: centre [nan nan nan]")
+    assert faulty.detail.startswith("ValueError: invalid tube estimate: centre [nan nan nan]")
 
 
 def test_a_renderer_that_cannot_start_stops_the_run_at_once(monkeypatch, tmp_path, capsys):

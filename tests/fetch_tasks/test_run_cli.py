@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from dataclasses import replace
 
 import pytest
 
@@ -35,9 +36,10 @@ def test_wilson_interval_is_scipys_and_exact_at_the_ends(n):
 
 def test_success_plot_draws_runs_that_never_failed_or_always_failed(tmp_path):
     from fetch_tasks.plots import compare_success
+    from fetch_tasks.records import Outcome
 
-    runs = {f"run {n}": [{"scenario": s, "success": ok} for s in ("a", "b") for ok in
-                         [s == "a"] * n] for n in (4, 10, 19, 33)}
+    runs = {f"run {n}": [Outcome(s, 0, f"run {n}", ok, None if ok else "missed", "")
+                         for s in ("a", "b") for ok in [s == "a"] * n] for n in (4, 10, 19, 33)}
     compare_success(runs, tmp_path / "s.png")  # matplotlib refused a -1e-16 error bar here
     assert (tmp_path / "s.png").stat().st_size > 1000
 
@@ -202,7 +204,7 @@ def test_a_reused_world_plays_every_attempt_as_a_fresh_one(tmp_path):
     records = {}
     for reuse in (False, True):
         specs = [EpisodeSpec(scenario, 800, c, reuse_world=reuse) for c in configs]
-        records[reuse] = [{k: v for k, v in r.items() if k != "timings"} for r in
+        records[reuse] = [replace(r, timings={}) for r in
                           run_episodes(specs, tmp_path / str(reuse), progress=False)]
     assert records[True] == records[False]
     assert records[True][1] == records[True][3]  # the same attempt after others

@@ -10,6 +10,7 @@ import pytest
 import sim
 from fetch_tasks.cli import main
 from fetch_tasks.episode import EstimatorConfig
+from fetch_tasks.records import Outcome
 from fetch_tasks.sweep import SweepPlan, parse_vary, summarise
 from sim.errors import ScenarioError
 from sim.scene import build_scene
@@ -61,9 +62,8 @@ def test_summary_pools_each_factor_over_the_others(nominal):
     plan = SweepPlan(nominal, (parse_vary("sun=10,60", nominal),
                                parse_vary("dust=0,0.5", nominal)), 1, 0,
                      EstimatorConfig("oracle"))
-    records = [{"scenario": c.name, "seed": 0, "success": i != 3, "failure":
-                None if i != 3 else "missed", "position_error_mm": float(i)}
-               for i, c in enumerate(plan.cells())]
+    records = [Outcome(c.name, 0, "oracle", i != 3, None if i != 3 else "missed", "",
+                       position_error_mm=float(i)) for i, c in enumerate(plan.cells())]
     s = summarise(plan, records)
     assert [r["successes"] for r in s["by_factor"]["sun.elevation_deg"]] == [2, 1]
     assert [r["successes"] for r in s["by_factor"]["tubes.dust"]] == [2, 1]

@@ -48,9 +48,9 @@ def _rates(play, plan: dict[str, tuple[int, int]], first_seed: int,
     out = {}
     for name, rs in play(LEARNED, plan, first_seed, out_dir).items():
         n = len(rs)
-        failures = [(r["seed"], r["failure"], r["detail"], r["navcam_position_error_mm"],
-                     r["wrist_position_error_mm"]) for r in rs if not r["success"]]
-        rate = sum(r["success"] for r in rs) / n
+        failures = [(r.seed, r.failure, r.detail, r.navcam_position_error_mm,
+                     r.wrist_position_error_mm) for r in rs if not r.success]
+        rate = sum(r.success for r in rs) / n
         print(f"learned {name} seeds {first_seed}..{first_seed + n - 1}: "
               f"{round(rate * n)}/{n}; failures {failures}")
         out[name] = (rate, failures)

@@ -21,8 +21,8 @@ ORACLE = EstimatorConfig("oracle")
 def _rates(play, plan: dict[str, tuple[int, float]], first_seed: int,
            out_dir) -> dict[str, tuple[float, list]]:
     """Success rate and failures per scenario of ``plan`` (name: episodes, threshold)."""
-    return {name: (sum(r["success"] for r in rs) / len(rs),
-                   [(r["seed"], r["failure"], r["detail"]) for r in rs if not r["success"]])
+    return {name: (sum(r.success for r in rs) / len(rs),
+                   [(r.seed, r.failure, r.detail) for r in rs if not r.success])
             for name, rs in play(ORACLE, plan, first_seed, out_dir).items()}
 
 
