@@ -52,7 +52,7 @@ from fetch_tasks.resources import EpisodeResources
 from perception.defaults import DETECTOR_THRESHOLD
 from perception.detector.evaluate import match
 from perception.estimate import TubeEstimate
-from perception.two_stage import TwoStageConfig
+from perception.two_stage import TwoStageConfig, TwoStageExtras
 from sim.physics import check_physics
 from sim.scenario import Scenario
 from sim.scene import World, build_scene
@@ -341,7 +341,7 @@ class _StageScorer:
             return {}
         r = self.resources.renderer(self.world)
         out = {}
-        views = {v.camera: v for e in stage.estimates[:1] for v in e.extras.get("views", [])}
+        views = {v.camera: v for e in stage.estimates[:1] for v in TwoStageExtras.of(e).views}
         for cam in stage.observation.view_frames:
             dets = [v.detection for v in stage.views.get(cam, [])]
             tvs = tube_views(self.world, r, cam)

@@ -13,6 +13,7 @@ never the world. The learned two-stage estimator is one; users plug in their own
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Protocol, runtime_checkable
@@ -24,6 +25,12 @@ from sim.render import Frame
 
 
 @dataclass(frozen=True)
+class EstimateExtras:
+    """Base of an estimator's typed :attr:`TubeEstimate.extras` (the two-stage
+    estimator's is :class:`perception.two_stage.TwoStageExtras`)."""
+
+
+@dataclass(frozen=True)
 class TubeEstimate:
     """One tube's estimated pose.
 
@@ -32,7 +39,12 @@ class TubeEstimate:
         axis_world: (3,) unit vector along the tube axis toward the seal end.
         confidence: in [0, 1]; planners may refuse low-confidence estimates.
         source: which estimator or camera produced it ('oracle', 'navcam', 'wrist', ...).
-        extras: estimator-specific details (detections, keypoints, errors).
+        extras: estimator-specific details (detections, keypoints, errors), kept out of
+            the records: an :class:`EstimateExtras` (the two-stage estimator's
+            :class:`~perception.two_stage.TwoStageExtras`), or a plain mapping (a plug-in
+            estimator's, the oracle's ``{"tube": name}``, :func:`~perception.uncertainty.fuse`'s
+            ``{"fused_from": [...]}``). Read the two-stage views with
+            :meth:`~perception.two_stage.TwoStageExtras.of`, which takes either.
         cov_centre: (3, 3) covariance of the centre in the world frame (m²), or None when
             the estimator gives no uncertainty.
         cov_axis: (3, 3) covariance of the unit axis in the world frame (rank 2: it lies
@@ -43,7 +55,7 @@ class TubeEstimate:
     axis_world: np.ndarray
     confidence: float = 1.0
     source: str = ""
-    extras: dict = field(default_factory=dict)
+    extras: EstimateExtras | Mapping[str, object] = field(default_factory=dict)
     cov_centre: np.ndarray | None = None
     cov_axis: np.ndarray | None = None
 

@@ -17,7 +17,7 @@ the mask's width. A NavCam estimate whose centre is far from its detections' anc
 moved onto it, and a detection without any pose becomes an estimate at its anchor.
 
 Every tube becomes one :class:`TubeEstimate` in the world frame with the
-detections, keypoints and poses behind it in ``extras``.
+detections, keypoints and poses behind it in its ``extras`` (a :class:`TwoStageExtras`).
 
 Importing this module does not import PyTorch (the oracle's runs use its
 :class:`TwoStageConfig` and never load a network): the networks' modules are imported by
@@ -26,7 +26,8 @@ Importing this module does not import PyTorch (the oracle's runs use its
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -39,7 +40,15 @@ from perception.defaults import DETECTOR_THRESHOLD
 from perception.defaults import DETECTOR_WEIGHTS as DET
 from perception.defaults import KEYPOINT_WEIGHTS as KP
 from perception.detector.boxes import Detection, box_iou
-from perception.estimate import NAVCAMS, SIDE_FRAMES, Method, Observation, Source, TubeEstimate
+from perception.estimate import (
+    NAVCAMS,
+    SIDE_FRAMES,
+    EstimateExtras,
+    Method,
+    Observation,
+    Source,
+    TubeEstimate,
+)
 from perception.ground import WRIST_RANGE_M, MovedPair, NotRectifiedError, rectify_moved_pair
 from perception.pose import solve_pnp, solve_stereo
 from perception.uncertainty import (
@@ -194,6 +203,56 @@ class ViewResult:
                 "keypoint_confidence": np.round(self.keypoint_confidence, 3).tolist(),
                 "pnp": self.T_world_tube is not None,
                 "pose_confidence": round(self.pose_confidence, 4)}
+
+
+@dataclass(frozen=True)
+class TwoStageExtras(EstimateExtras):
+    """What lies behind a two-stage estimate (its :attr:`TubeEstimate.extras`); a later
+    step adds to it with :func:`dataclasses.replace`.
+
+    Attributes:
+        views: the detections it was solved from (two for a stereo estimate, one for a
+            PnP, mask or anchor one).
+        T_world_tube: (4, 4) the pose solved (PnP or stereo), or None (a mask or anchor
+            estimate).
+        stereo: a stereo solve's figures, its numbers and strings ({} for the others).
+        refined: how the predicted masks refined it: '' (not), ``mask_line`` (a top-down
+            view's mask line, :func:`line_estimate`), ``mask_line_stereo`` (the NavCam
+            pair's mask lines).
+        centre_before_line: (3,) the centre before the NavCam pair's mask lines moved it.
+        line_plane_angle_deg: the angle between those lines' planes.
+        pnp_centre_world: (3,) the PnP centre a mask line refined.
+        pair_depth: the wrist pair's depth of the mask (:func:`pair_depth`), or None.
+        pair_ground_z: the ground's height around the mask (:func:`pair_ground`), or None.
+        mask_ends: what the mask's ends said along the axis (:func:`mask_along`), or None.
+        unscaled_centre_world: (3,) a monocular centre before :func:`at_depth` moved it.
+        anchor: the NavCam detection's depth-only centre it was moved onto or made from.
+        centre_before_anchor: (3,) the centre before it was moved onto ``anchor``.
+    """
+
+    views: tuple[ViewResult, ...] = ()
+    T_world_tube: np.ndarray | None = None
+    stereo: Mapping[str, int | float | str] = field(default_factory=dict)
+    refined: str = ""
+    centre_before_line: np.ndarray | None = None
+    line_plane_angle_deg: float | None = None
+    pnp_centre_world: np.ndarray | None = None
+    pair_depth: PairDepth | None = None
+    pair_ground_z: float | None = None
+    mask_ends: MaskEnds | None = None
+    unscaled_centre_world: np.ndarray | None = None
+    anchor: Anchor | None = None
+    centre_before_anchor: np.ndarray | None = None
+
+    @classmethod
+    def of(cls, estimate: TubeEstimate) -> TwoStageExtras:
+        """``estimate``'s extras as the two-stage estimator's: its own, or for another
+        estimator's plain mapping, one holding only that mapping's ``views`` (if any)."""
+        extras = estimate.extras
+        if isinstance(extras, TwoStageExtras):
+            return extras
+        views = extras.get("views", ()) if isinstance(extras, Mapping) else ()
+        return cls(views=tuple(views))
 
 
 class TwoStageEstimator:
@@ -396,7 +455,7 @@ class TwoStageEstimator:
         pair = _wrist_pair(observation)
         pnp_of: dict[int, TubeEstimate] = {}
         for e in self.estimate(observation):
-            views = e.extras.get("views", [])
+            views = TwoStageExtras.of(e).views
             if len(views) == 1 and views[0].camera not in NAVCAMS:
                 pnp_of[id(views[0])] = e
             else:
@@ -429,11 +488,10 @@ class TwoStageEstimator:
     def _estimate(T: np.ndarray, conf: float, source: str, views: list[ViewResult],
                   info: dict, cov_centre: np.ndarray | None = None,
                   cov_axis: np.ndarray | None = None) -> TubeEstimate:
+        extras = TwoStageExtras(tuple(views), T, {k: v for k, v in info.items()
+                                                  if isinstance(v, (int, float, str))})
         return TubeEstimate(T[:3, 3].copy(), T[:3, 2].copy(), float(np.clip(conf, 0, 1)), source,
-                            {"T_world_tube": T, "views": views,
-                             "stereo": {k: v for k, v in info.items()
-                                        if isinstance(v, (int, float, str))}},
-                            cov_centre, cov_axis)
+                            extras, cov_centre, cov_axis)
 
 
 def mask_estimate(mask_uv: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray,
@@ -557,9 +615,8 @@ def line_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
     if np.trace(P @ cov_line @ P) >= np.trace(P @ cov_est @ P):
         return None  # the keypoints place the axis better (a line near the baseline's plane)
     cov_c = P @ cov_line @ P + along * np.outer(axis, axis)
-    extras = {**est.extras, "refined": "mask_line_stereo",
-              "centre_before_line": np.round(est.centre_world, 5).tolist(),
-              "line_plane_angle_deg": round(angle, 2)}
+    extras = replace(TwoStageExtras.of(est), refined="mask_line_stereo",
+                     centre_before_line=est.centre_world, line_plane_angle_deg=round(angle, 2))
     return TubeEstimate(x, axis, est.confidence, est.source, extras, cov_c, est.cov_axis)
 
 
@@ -589,10 +646,26 @@ MASK_END_SIGMA_M = 0.004
 true end (the same seeds: 0.1-6 mm, most under 2 mm, where the end was known)."""
 
 
+@dataclass(frozen=True)
+class MaskEnds:
+    """What a mask's ends said along the tube (:func:`mask_along`).
+
+    Attributes:
+        extent_mm: the mask's length along the axis on the tube's plane.
+        ends: 2 (the mask is the tube's length: both ends seen) or 1 (shorter: one hidden).
+        hidden: with one end hidden, which (-1: before the mask's low end along the axis,
+            1: past its high end, 0: the pair could not tell, or both ends seen).
+    """
+
+    extent_mm: float
+    ends: int
+    hidden: int = 0
+
+
 def mask_along(mask_uv: np.ndarray, camera: CameraModel, plane_z: float,
                centroid: np.ndarray, axis_h: np.ndarray, tube: TubeGeometry, tilt_rad: float,
                pair: MovedPair | None = None, ground_z: float | None = None
-               ) -> tuple[float, float, dict] | None:
+               ) -> tuple[float, float, MaskEnds] | None:
     """The tube's centre along its axis from the ends of its mask and the tube's length.
 
     The mask's pixels, back-projected onto the plane z = ``plane_z``, span [lo, hi]
@@ -609,9 +682,9 @@ def mask_along(mask_uv: np.ndarray, camera: CameraModel, plane_z: float,
     visible part's middle as well. (The centroid of such a mask lies a median 30 mm off
     along the axis, and a dusty tube's PnP centre 24 mm.)
 
-    Returns (offset from ``centroid`` along ``axis_h``, its sigma, a record), or None when
-    the mask is longer than the tube, shorter than :data:`MASK_MIN_EXTENT` of it, or its
-    pixels miss the plane.
+    Returns (offset from ``centroid`` along ``axis_h``, its sigma, :class:`MaskEnds`), or
+    None when the mask is longer than the tube, shorter than :data:`MASK_MIN_EXTENT` of
+    it, or its pixels miss the plane.
     """
     uv = np.asarray(mask_uv, float)
     rays = (camera.T_world_cam[:3, :3] @ (np.linalg.inv(camera.K) @
@@ -625,17 +698,17 @@ def mask_along(mask_uv: np.ndarray, camera: CameraModel, plane_z: float,
     s = (c + t[:, None] * rays - centroid) @ axis_h
     lo, hi = float(s.min()), float(s.max())
     extent, length = hi - lo, tube.length_m * float(np.cos(tilt_rad))
-    record = {"extent_mm": round(extent * 1000, 1)}
+    extent_mm = round(extent * 1000, 1)
     if extent > length + MASK_FULL_TOL_M or extent < MASK_MIN_EXTENT * length:
         return None
     if extent >= length - MASK_FULL_TOL_M:
-        return 0.5 * (lo + hi), MASK_ENDS_SIGMA_M, {**record, "ends": 2}
+        return 0.5 * (lo + hi), MASK_ENDS_SIGMA_M, MaskEnds(extent_mm, 2)
     missing = length - extent
     side = 0
     if pair is not None and ground_z is not None:
         side = hidden_side(pair, camera, (centroid + lo * axis_h, centroid + hi * axis_h),
                            axis_h, missing, ground_z, tube.outer_diameter_m / 2)
-    record = {**record, "ends": 1, "hidden": side}
+    record = MaskEnds(extent_mm, 1, side)
     if side < 0:  # the rest lies before lo: hi is the true end
         return hi - length / 2, MASK_END_SIGMA_M, record
     if side > 0:
@@ -699,32 +772,32 @@ def line_estimate(view: ViewResult, camera: CameraModel, prior: TubeEstimate,
         tilt = float(np.arcsin(np.clip(pnp.axis_world[2], -1.0, 1.0)))
         sigma_tilt = pnp.sigma_axis_deg if pnp.sigma_axis_deg is not None else \
             NO_PNP_TILT_SIGMA_DEG
-        source, extras = pnp.source, {**pnp.extras, "refined": "mask_line",
-                                      "pnp_centre_world": np.round(pnp.centre_world,
-                                                                   5).tolist()}
+        source = pnp.source
+        extras = replace(TwoStageExtras.of(pnp), refined="mask_line",
+                         pnp_centre_world=pnp.centre_world)
         confidence = pnp.confidence
     else:
         centre = centroid
         sigma_along, sigma_depth = MASK_ALONG_SIGMA_M, NO_PNP_DEPTH_SIGMA_M
         tilt, sigma_tilt = 0.0, NO_PNP_TILT_SIGMA_DEG
-        source, extras = str(Source(view.camera, Method.MASK)), {"views": [view]}
+        source, extras = str(Source(view.camera, Method.MASK)), TwoStageExtras((view,))
         confidence = 0.05 * view.detection.score
     if depth is not None:
         sigma_depth = depth.sigma_m * dist / depth.depth_m  # along the ray, not the axis
-        extras = {**extras, "pair_depth": depth.to_json()}
+        extras = replace(extras, pair_depth=depth)
         slope = depth.axis_world if float(np.dot(depth.axis_world[:2], axis_h[:2])) >= 0 \
             else -depth.axis_world
         tilt, sigma_tilt = float(np.arcsin(np.clip(slope[2], -1.0, 1.0))), depth.sigma_tilt_deg
     elif ground_z is not None:
         sigma_depth = GROUND_SIGMA_M / max(abs(ray[2]), 0.2)
-        extras = {**extras, "pair_ground_z": round(ground_z, 5)}
+        extras = replace(extras, pair_ground_z=round(ground_z, 5))
     if tube is not None:
         along = mask_along(view.mask_uv, camera, z_ref, centroid, axis_h, tube, tilt, pair,
                            ground_z)
         if along is not None:
             centre = centroid + along[0] * axis_h
             sigma_along = along[1]
-            extras = {**extras, "mask_ends": along[2]}
+            extras = replace(extras, mask_ends=along[2])
     A = np.column_stack([across, axis_h, ray])
     sig = np.array([MASK_LINE_SIGMA_PX * dist / fx, sigma_along, sigma_depth])
     cov_c = A @ np.diag(sig**2) @ A.T
@@ -993,7 +1066,7 @@ def at_depth(est: TubeEstimate, camera: CameraModel, depth: PairDepth) -> TubeEs
         return est
     p = p * (z_new / p[2])
     centre = camera.T_world_cam[:3, :3] @ p + camera.T_world_cam[:3, 3]
-    extras = {**est.extras, "unscaled_centre_world": np.round(est.centre_world, 5).tolist()}
+    extras = replace(TwoStageExtras.of(est), unscaled_centre_world=est.centre_world)
     return TubeEstimate(centre, est.axis_world, est.confidence, est.source, extras,
                         est.cov_centre, est.cov_axis)
 
@@ -1121,8 +1194,7 @@ def _recentred(est: TubeEstimate, anchor: Anchor | None) -> TubeEstimate:
     axis = est.axis_world if anchor.axis_world is None else anchor.axis_world
     cov_axis = est.cov_axis if anchor.axis_world is None else \
         axis_covariance(axis, np.radians(MASK_AXIS_SIGMA_DEG))
-    extras = {**est.extras, "anchor": anchor.to_json(),
-              "centre_before_anchor": np.round(est.centre_world, 4).tolist()}
+    extras = replace(TwoStageExtras.of(est), anchor=anchor, centre_before_anchor=est.centre_world)
     return TubeEstimate(anchor.centre_world, axis, est.confidence, est.source, extras,
                         anchor.cov_centre, cov_axis)
 
@@ -1142,5 +1214,5 @@ def _anchor_estimate(anchor: Anchor, name: str, camera: CameraModel,
     sigma_axis = MASK_AXIS_SIGMA_DEG if anchor.axis_world is not None else 45.0
     return TubeEstimate(anchor.centre_world, axis, scale * view.detection.score,
                         str(Source(name, Method.ANCHOR)),
-                        {"views": [view], "anchor": anchor.to_json()},
+                        TwoStageExtras((view,), anchor=anchor),
                         anchor.cov_centre, axis_covariance(axis, np.radians(sigma_axis)))

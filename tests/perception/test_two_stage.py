@@ -76,7 +76,7 @@ def test_shipped_two_stage_estimator_finds_the_tube(nominal_scene):
     best = navs[0]
     assert best.source == "navcam_stereo"
     assert np.linalg.norm(best.centre_world - T[:3, 3]) < 0.03
-    assert len(best.extras["views"]) == 2
+    assert len(best.extras.views) == 2
     w = est.estimate(wrist)
     assert w and w[0].source == "wrist"
     assert np.linalg.norm(w[0].centre_world - T[:3, 3]) < 0.02
@@ -178,7 +178,8 @@ def test_estimates_far_from_their_anchor_are_moved_onto_it():
     assert np.allclose(moved.centre_world, anchor.centre_world)
     assert np.allclose(moved.axis_world, [0, 1, 0])
     assert moved.source == "navcam_left" and moved.confidence == 0.6
-    assert moved.extras["centre_before_anchor"] == [2.2, 0.2, -0.6]
+    assert np.allclose(moved.extras.centre_before_anchor, [2.2, 0.2, -0.6])
+    assert moved.extras.anchor is anchor
     # A detection with no pose: an estimate at its anchor, ranked with the single NavCams.
     cam = CameraModel("navcam_left", intrinsics_from_fovy(45, 640, 480), np.eye(4), 640, 480)
     est = _anchor_estimate(anchor, "navcam_left", cam, _view("navcam_left", (0, 0, 9, 9)))
@@ -248,9 +249,9 @@ def test_a_masks_ends_place_the_tube_along_its_axis():
                                            found[1], found[2])
 
     err, sigma, rec = along(-L / 2, L / 2)
-    assert rec["ends"] == 2 and abs(err) < 0.0015 and sigma <= 0.003
+    assert rec.ends == 2 and abs(err) < 0.0015 and sigma <= 0.003
     err, sigma, rec = along(-L / 2 + 0.06, L / 2)  # the closed end's 60 mm hidden
-    assert rec == {"extent_mm": pytest.approx(90, abs=2), "ends": 1, "hidden": 0}
+    assert (rec.extent_mm, rec.ends, rec.hidden) == (pytest.approx(90, abs=2), 1, 0)
     assert err == pytest.approx(0.03, abs=0.002) and sigma == pytest.approx(0.03, abs=0.002)
     assert along(-L / 2 - 0.03, L / 2) is None
 
@@ -288,20 +289,20 @@ def test_the_wrist_pair_gives_the_tube_height_without_the_keypoints_scale(wrist_
 
     alone = nearest(Observation({"wrist": first}))
     paired = nearest(Observation({"wrist": first, "wrist_side": second}))
-    assert "pair_depth" not in alone.extras
-    depth = paired.extras["pair_depth"]
-    assert depth["pieces"] >= 2 and depth["ncc"] >= 0.95
+    assert alone.extras.pair_depth is None
+    depth = paired.extras.pair_depth
+    assert depth.pieces >= 2 and depth.ncc >= 0.95
     assert abs(paired.centre_world[2] - T[2, 3]) < 0.003
     assert np.linalg.norm(paired.centre_world[:2] - T[:2, 3]) < 0.01
     assert paired.sigma_centre_m[2] < 0.003
     # The tilt is the pieces' slope (the keypoints' PnP tilt was 10 deg off here).
-    assert depth["sigma_tilt_deg"] < 3.0
+    assert depth.sigma_tilt_deg < 3.0
     assert np.degrees(np.arccos(min(abs(float(paired.axis_world @ T[:3, 2])), 1.0))) < 3.0
     # The side frame is not a view of its own.
     assert set(est.last_views) == {"wrist"}
     # The two frames in the wrong order are no pair: the estimate stands without one.
     swapped = nearest(Observation({"wrist": second, "wrist_side": first}))
-    assert "pair_depth" not in swapped.extras
+    assert swapped.extras.pair_depth is None
 
 
 def test_at_depth_moves_a_monocular_estimate_along_its_ray():
@@ -319,7 +320,7 @@ def test_at_depth_moves_a_monocular_estimate_along_its_ray():
                       np.array([1.0, 0, 0]), 1.0)
     moved = at_depth(deep, cam, depth)
     assert np.linalg.norm(moved.centre_world - true) < 1e-9
-    assert moved.extras["unscaled_centre_world"] == pytest.approx(deep.centre_world, abs=1e-5)
+    assert moved.extras.unscaled_centre_world == pytest.approx(deep.centre_world, abs=1e-5)
 
 
 def test_the_wrist_pair_tells_the_ground_and_which_end_of_a_short_mask_is_hidden(wrist_pair):
@@ -352,7 +353,7 @@ def test_the_wrist_pair_tells_the_ground_and_which_end_of_a_short_mask_is_hidden
     assert hidden_side(pair, cam, ends[::-1], -axis_h, 0.06, ground, r) == 1
     est = line_estimate(view(cut), cam, TubeEstimate(T[:3, 3] + 0.03 * T[:3, 2], T[:3, 2]),
                         None, None, tube, pair)
-    assert est.extras["mask_ends"]["hidden"] != 0
+    assert est.extras.mask_ends.hidden != 0
     assert np.linalg.norm(est.centre_world - T[:3, 3]) < 0.006
 
 
