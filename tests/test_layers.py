@@ -264,11 +264,10 @@ def _layout(package: str) -> dict[str, int]:
     for line in doc.split("::\n", 1)[1].splitlines():
         if not line.startswith("    ") or line.startswith("     "):
             continue  # not an entry (a description's continuation is indented further)
-        names = re.split(r",\s*", line.strip().split("  ")[0])
-        for name in names:
+        line_rank = len(set(rank.values()))
+        for name in re.split(r",\s*", line.strip().split("  ")[0]):
             assert re.fullmatch(r"\w+(\.py|/)", name), f"{package} layout: {line!r}"
-            stem = f"{package}.{name.removesuffix('.py').removesuffix('/')}"
-            rank[stem] = len(set(rank.values()))
+            rank[f"{package}.{name.removesuffix('.py').removesuffix('/')}"] = line_rank
     return rank
 
 
