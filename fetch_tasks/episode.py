@@ -27,7 +27,7 @@ worker process), else one made for the episode and closed after it.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -269,8 +269,7 @@ def _run(world: World, config: EstimatorConfig, recorder,
     base.pad_contacts = result.pad_contacts
     base.sim_time_s = round(result.sim_time_s, 3)
     if perceiving:
-        for key, value in scorer.record(result.target, log.target, used).items():
-            setattr(base, key, value)
+        base = scorer.scored(base, result.target, log.target, used)
     base.timings = timings
     if recorder is not None:
         recorder.estimates("used", [used])
@@ -365,9 +364,9 @@ class _StageScorer:
             out[key] = out.get(key, 0.0) + stage.seconds
         return out
 
-    def record(self, target: int, navcam_estimate: TubeEstimate | None,
-               used: TubeEstimate | None) -> dict:
-        """Per-stage fields of ``results.jsonl`` for the target tube (index ``target``)."""
+    def scored(self, outcome: Outcome, target: int, navcam_estimate: TubeEstimate | None,
+               used: TubeEstimate | None) -> Outcome:
+        """``outcome`` with its per-stage fields for the target tube (index ``target``)."""
         name = self.world.tubes[target].name
         T = self.world.tubes[target].T_world_tube_rest
         nav = errors_to_truth(navcam_estimate, T)
@@ -380,21 +379,20 @@ class _StageScorer:
         wr = errors_to_truth(chosen, T)
         navdet = self.navcam.detections if self.navcam is not None else {}
         scored = bool(navdet)  # the estimator reported its detections
-        return {
-            "navcam_detected": any(name in d.tubes_found for d in navdet.values())
+        return replace(
+            outcome,
+            navcam_detected=any(name in d.tubes_found for d in navdet.values())
             if scored else None,
-            "navcam_position_error_mm": nav["position_error_mm"],
-            "navcam_axis_error_deg": nav["axis_error_deg"],
-            "wrist_looks": len(self.wrist),
-            "wrist_detected": any("wrist" in w.detections and
-                                  name in w.detections["wrist"].tubes_found
-                                  for w in self.wrist) if self.wrist and scored
-            else None,
-            "wrist_position_error_mm": wr["position_error_mm"],
-            "wrist_axis_error_deg": wr["axis_error_deg"],
-            "estimate_source": used.source if used is not None else None,
-            "perception": self.log(),
-        }
+            navcam_position_error_mm=nav["position_error_mm"],
+            navcam_axis_error_deg=nav["axis_error_deg"],
+            wrist_looks=len(self.wrist),
+            wrist_detected=any("wrist" in w.detections and
+                               name in w.detections["wrist"].tubes_found
+                               for w in self.wrist) if self.wrist and scored else None,
+            wrist_position_error_mm=wr["position_error_mm"],
+            wrist_axis_error_deg=wr["axis_error_deg"],
+            estimate_source=used.source if used is not None else None,
+            perception=self.log())
 
 
 def _rounded(t: dict[str, float]) -> dict[str, float]:
