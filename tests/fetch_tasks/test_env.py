@@ -169,14 +169,13 @@ def test_v2_a_look_on_the_perceived_ground_holds_the_wrist_pair(small_scenario):
     env.close()
 
 
-# Learned episodes of `fetchbench run` (held-out seeds) covering, on 2026-12-24's code:
-# one look (nominal 1000), a collision on the way before any look (occluded 1000), two
-# looks fused (1001), two looks and a miss at the NavCam estimate (1003), and one look
-# with a mask pose (1005, 6008). (Earlier code took them down other paths: nothing
-# detected, a refused grasp, a slip, every estimate out of reach.)
-# The default run plays one look and two looks; -m slow the others (their paths are
-# also played by test_one_loop_records).
-AGENT_EPISODES = [("nominal", 1000), ("occluded", 1001),
+# Learned episodes of `fetchbench run` (test and held-out seeds), each stored by
+# test_one_loop_records (which plays them again through the runner) and covering, on
+# 2026-12-24's code: one look (nominal 210000), a collision on the way before any look
+# (occluded 1000), two looks fused (1001), two looks and a miss at the NavCam estimate
+# (1003), and two looks with a mask pose (1005, 6008). The default run plays one look and
+# two looks; -m slow the others.
+AGENT_EPISODES = [("nominal", 210000), ("occluded", 1001),
                   *(pytest.param(*e, marks=pytest.mark.slow) for e in [
                       ("occluded", 1000), ("occluded", 1003), ("occluded", 1005),
                       ("occluded", 6008)])]
@@ -184,19 +183,18 @@ AGENT_EPISODES = [("nominal", 1000), ("occluded", 1001),
 
 @pytest.mark.parametrize(("scenario", "seed"), AGENT_EPISODES)
 def test_learned_agent_in_the_env_matches_fetchbench_run(scenario, seed):
-    import sim
     from fetch_tasks.closed_loop import LearnedAgent
-    from fetch_tasks.episode import EstimatorConfig, run_episode
+    from tests.fetch_tasks.test_one_loop_records import stored_record
 
+    ref = stored_record({"kind": "learned"}, scenario, seed)  # fetchbench run's record
     env = gym.make("fetchbench/TubeFetch-v2", scenario=scenario, wrist_looks=2)
     info = LearnedAgent().run(env, seed)
     env.close()
-    ref = run_episode(sim.load_scenario(scenario), seed, EstimatorConfig("learned"))
-    assert info["success"] == ref.success
-    assert info["failure"] == ref.failure
-    if ref.position_error_mm is not None and "position_error_mm" in info:
+    assert info["success"] == ref["success"]
+    assert info["failure"] == ref["failure"]
+    if ref["position_error_mm"] is not None and "position_error_mm" in info:
         # the same estimate was grasped, to the micrometre
-        assert info["position_error_mm"] == pytest.approx(ref.position_error_mm, abs=1e-3)
+        assert info["position_error_mm"] == pytest.approx(ref["position_error_mm"], abs=1e-3)
 
 
 FAR = [2.5, 1.0, 0.0, 1.0, 0.0, 0.0]  # out of the arm's reach: refused before the arm moves

@@ -94,6 +94,13 @@ def _stored() -> list[tuple[dict, dict]]:
     return [(e["config"], e["record"]) for e in map(json.loads, DATA.read_text().splitlines())]
 
 
+def stored_record(config: dict, scenario: str, seed: int) -> dict:
+    """The stored (trimmed) record of ``EstimatorConfig(**config)`` on ``scenario``, ``seed``."""
+    (record,) = [r for c, r in _stored() if c == config and r["scenario"] == scenario
+                 and r["seed"] == seed]
+    return record
+
+
 def _id(entry: tuple[dict, dict]) -> str:
     r = entry[1]
     return f"{r['estimator']}-{r['scenario']}-{r['seed']}"

@@ -14,6 +14,7 @@ import pytest
 
 from fetch_tasks.cli import main
 from fetch_tasks.ray_backend import import_ray
+from tests.fetch_tasks.test_one_loop_records import stored_record, trim
 
 ray = import_ray()  # the dev set installs it: a missing Ray is a failure, not a skip
 
@@ -38,12 +39,13 @@ def test_ray_gives_the_records_of_the_local_pool(tmp_path):
 def test_ray_gives_the_learned_estimator_s_records_bit_for_bit(tmp_path):
     """The networks' sums depend on PyTorch's thread count: every process that plays
     learned episodes sets the same one (the perception log's covariances differ in the
-    6th digit otherwise)."""
-    common = ["run", "--scenario", "multi_tube", "--episodes", "2", "--seed", "200000",
-              "--workers", "2"]
-    assert main([*common, "--out", str(tmp_path / "local")]) == 0
-    assert main([*common, "--backend", "ray", "--out", str(tmp_path / "ray")]) == 0
-    assert _records(tmp_path / "ray") == _records(tmp_path / "local")
+    6th digit otherwise). The local pool's records are those test_one_loop_records
+    stores and plays again (the perception log as a digest of every digit)."""
+    assert main(["run", "--scenario", "multi_tube", "--episodes", "2", "--seed", "210000",
+                 "--workers", "2", "--backend", "ray", "--out", str(tmp_path / "ray")]) == 0
+    rows = (tmp_path / "ray" / "results.jsonl").read_text().splitlines()
+    assert [trim(json.loads(x)) for x in rows] == \
+        [stored_record({"kind": "learned"}, "multi_tube", seed) for seed in (210000, 210001)]
 
 
 def test_a_local_run_is_resumed_on_ray(tmp_path):

@@ -48,19 +48,19 @@ def _column(path, entity: str, suffix: str) -> list:
 
 @pytest.mark.renderer
 def test_a_learned_episode_recorded_reads_back_and_changes_nothing(tmp_path):
-    scenario = sim.load_scenario("nominal")
-    cfg = EstimatorConfig("learned")
-    plain = run_episode(scenario, 5003, cfg).to_json()
+    from tests.fetch_tasks.test_one_loop_records import stored_record, trim
+
     path = tmp_path / "episode.rrd"
-    recorded = run_episode(scenario, 5003, cfg, record_to=path).to_json()
-    plain.pop("timings")
-    recorded.pop("timings")
-    assert recorded == plain  # recording only reads the simulation
+    recorded = run_episode(sim.load_scenario("nominal"), 210000, EstimatorConfig("learned"),
+                           record_to=path).to_json()
+    # Recording only reads the simulation: the record is the one stored from a plain
+    # fetchbench run (and played again by test_one_loop_records), to the perception log.
+    assert trim(recorded) == stored_record({"kind": "learned"}, "nominal", 210000)
 
     rec = read_recordings(path)
     assert rec.pop("__meta__") == Counter(recordings=1, blueprints=1)  # and no mixed chunk
-    assert list(rec) == ["nominal-5003"]  # nothing but the episode's own timeline
-    rows = rec["nominal-5003"]
+    assert list(rec) == ["nominal-210000"]  # nothing but the episode's own timeline
+    rows = rec["nominal-210000"]
     for entity in ("/world/terrain", "/world/rocks", "/world/robot/rover/mesh",
                    "/world/tubes/tube_0/mesh", "/world/plan", "/world/estimates/navcam",
                    "/world/estimates/used", "/events",
@@ -74,7 +74,7 @@ def test_a_learned_episode_recorded_reads_back_and_changes_nothing(tmp_path):
     assert rows["/metrics/tube_lift_mm/tube_0"] > 100
     lift = [v[0] if isinstance(v, list) else v
             for v in _column(path, "/metrics/tube_lift_mm/tube_0", "scalars")]
-    assert plain["success"]
+    assert recorded["success"]
     assert max(lift) > 100 and abs(lift[0]) < 5  # at rest first, lifted (mm) at the end
     width = _column(path, "/metrics/gripper_width_mm", "scalars")
     assert np.ptp(np.ravel(width)) > 20  # the jaws opened and closed

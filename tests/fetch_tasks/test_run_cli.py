@@ -103,16 +103,19 @@ def test_run_writes_results_and_summary_and_is_deterministic(tmp_path, capsys):
 
 @pytest.mark.renderer
 def test_learned_run_is_the_same_with_one_or_two_workers(tmp_path):
-    # The default estimator: each worker loads its own weights and renderer.
-    args = ["run", "--scenario", "occluded", "--episodes", "2", "--seed", "1005"]
-    assert main([*args, "--out", str(tmp_path / "a"), "--workers", "1"]) == 0
-    assert main([*args, "--out", str(tmp_path / "b"), "--workers", "2"]) == 0
-    a, b = _records(tmp_path / "a" / "results.jsonl"), _records(tmp_path / "b" / "results.jsonl")
-    assert a == b
-    assert all(r["estimator"] == "learned" and r["perception"] for r in a)
+    """The default estimator on two workers, each loading its own weights and renderer,
+    gives the records of one process: those test_one_loop_records stores and plays again
+    in its own process (as ``--workers 1`` plays them), to the perception log's digits."""
+    from tests.fetch_tasks.test_one_loop_records import stored_record, trim
+
+    assert main(["run", "--scenario", "occluded", "--episodes", "2", "--seed", "1004",
+                 "--out", str(tmp_path / "b"), "--workers", "2"]) == 0
+    lines = [json.loads(x) for x in (tmp_path / "b" / "results.jsonl").read_text().splitlines()]
+    assert [trim(r) for r in lines] == \
+        [stored_record({"kind": "learned"}, "occluded", seed) for seed in (1004, 1005)]
+    assert all(r["estimator"] == "learned" and r["perception"] for r in lines)
     # Scoring against the truth is timed apart from the estimator's stages and the pickup.
-    for line in (tmp_path / "a" / "results.jsonl").read_text().splitlines():
-        t = json.loads(line)["timings"]
+    for t in (r["timings"] for r in lines):
         parts = ("build_s", "reset_s", "estimate_s", "pickup_s", "scoring_s")
         assert 0 < t["scoring_s"] and sum(t[k] for k in parts) <= t["total_s"] + 0.01, t
 
