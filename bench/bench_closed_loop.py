@@ -2,7 +2,8 @@
 
 Usage:
     python bench/bench_closed_loop.py [--episodes 2] [--seed 300000] [--workers 1,2]
-                                      [--rerun-episodes 6] [--json out/bench_closed_loop.json]
+                                      [--profiles full,fast] [--rerun-episodes 6]
+                                      [--json out/bench_closed_loop.json]
 
 Runs ``--episodes`` learned episodes (shipped weights) of every scenario of the
 default suite through the real runner (``fetchbench run``'s code path), once per
@@ -12,7 +13,10 @@ loading), the median seconds per stage from ``results.jsonl``'s timings (scene
 build, NavCam perception, wrist perception, the arm's motion and physics), and the
 peak resident memory of one worker (``ru_maxrss`` of the pool's workers; with one
 worker the episodes run in the runner's own process, whose peak is reported).
-``--rerun-episodes N`` also times N recorded episodes (``--rerun``) on one worker.
+``--profiles`` plays the same episodes with each ``render.profile`` (``full``, the
+scenarios as shipped; ``fast``, :data:`sim.scenario.FAST_PROFILE`), one after the other in
+this run. ``--rerun-episodes N`` also times N recorded episodes (``--rerun``) on one worker
+(full profile).
 Seeds: the bench range (300,000+, docs/seeds.md).
 """
 
@@ -38,15 +42,16 @@ STAGES = ("build_s", "navcam_perception_s", "wrist_perception_s", "motion_s", "s
           "total_s")
 
 
-def _child(workers: int, episodes: int, seed: int, record: bool) -> dict:
+def _child(workers: int, episodes: int, seed: int, record: bool, profile: str) -> dict:
     """One configuration, in this (fresh) process."""
     import sim
     from fetch_tasks.episode import EstimatorConfig
     from fetch_tasks.runner import EpisodeSpec, run_episodes
+    from sim.scenario import override
 
     cfg = EstimatorConfig("learned")
-    specs = [EpisodeSpec(sc, seed + i, cfg) for sc in sim.load_suite("default")
-             for i in range(episodes)]
+    specs = [EpisodeSpec(override(sc, {"render.profile": profile}), seed + i, cfg)
+             for sc in sim.load_suite("default") for i in range(episodes)]
     out = Path(tempfile.mkdtemp(prefix="bench-closed-loop-"))
     t0 = time.perf_counter()
     records = run_episodes(specs, out, workers=workers, progress=False,
@@ -65,7 +70,7 @@ def _child(workers: int, episodes: int, seed: int, record: bool) -> dict:
             if v is not None:
                 stage[k].append(v)
     return {
-        "workers": workers, "recorded": record, "episodes": len(records),
+        "workers": workers, "profile": profile, "recorded": record, "episodes": len(records),
         "successes": sum(r.success for r in records),
         "errors": sum(r.failure == "error" for r in records),
         "wall_s": round(wall, 1), "episodes_per_min": round(len(records) / wall * 60, 2),
@@ -76,9 +81,10 @@ def _child(workers: int, episodes: int, seed: int, record: bool) -> dict:
     }
 
 
-def run_config(workers: int, episodes: int, seed: int, record: bool = False) -> dict:
+def run_config(workers: int, episodes: int, seed: int, record: bool = False,
+               profile: str = "full") -> dict:
     cmd = [sys.executable, __file__, "--child", str(workers), "--episodes", str(episodes),
-           "--seed", str(seed)] + (["--record"] if record else [])
+           "--seed", str(seed), "--profile", profile] + (["--record"] if record else [])
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if done.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed:\n{done.stderr[-3000:]}")
@@ -90,26 +96,32 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=2, help="per scenario (default 2)")
     ap.add_argument("--seed", type=int, default=BENCH_SEED)
     ap.add_argument("--workers", default="1,2", help="worker counts (default 1,2)")
+    ap.add_argument("--profiles", default="full",
+                    help="render profiles, each on the same episodes (default full; e.g. "
+                    "full,fast)")
     ap.add_argument("--rerun-episodes", type=int, default=1,
                     help="per scenario, recorded, one worker (0: skip; default 1)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--record", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--profile", default="full", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child is not None:
-        print(json.dumps(_child(a.child, a.episodes, a.seed, a.record)))
+        print(json.dumps(_child(a.child, a.episodes, a.seed, a.record, a.profile)))
         return
 
-    rows = [run_config(int(w), a.episodes, a.seed) for w in a.workers.split(",")]
+    rows = [run_config(int(w), a.episodes, a.seed, profile=prof)
+            for prof in a.profiles.split(",") for w in a.workers.split(",")]
     if a.rerun_episodes:
         rows.append(run_config(1, a.rerun_episodes, a.seed, record=True))
-    print("| workers | recorded | episodes | successes | episodes/min | build | NavCam "
-          "perception | wrist perception | motion + physics | scoring | episode | "
+    print("| profile | workers | recorded | episodes | successes | episodes/min | build | "
+          "NavCam perception | wrist perception | motion + physics | scoring | episode | "
           "peak RSS / worker |")
-    print("|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         s = r["stage_median_s"]
-        print(f"| {r['workers']} | {'yes' if r['recorded'] else 'no'} | {r['episodes']} | "
+        print(f"| {r['profile']} | {r['workers']} | {'yes' if r['recorded'] else 'no'} | "
+              f"{r['episodes']} | "
               f"{r['successes']} | {r['episodes_per_min']:.1f} | {s['build_s']:.2f} s | "
               f"{s['navcam_perception_s']:.2f} s | {s.get('wrist_perception_s', 0):.2f} s | "
               f"{s['motion_s']:.2f} s | {s.get('scoring_s', 0):.2f} s "

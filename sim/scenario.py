@@ -265,9 +265,28 @@ class PhysicsConfig(_Strict):
                                 description="3.721 on Mars, 9.807 on Earth")
 
 
+RENDER_PROFILES = ("full", "fast")
+
+FAST_PROFILE: dict[str, tuple[str, float]] = {
+    "render.shadow_size": ("at most", 1024),
+    "render.msaa_samples": ("at most", 0),
+    "terrain.resolution_m": ("at least", 0.06),
+    "terrain.texture_px": ("at most", 1024),
+}
+"""What ``render.profile: fast`` does to the scenario's own values (its file's, else the
+defaults): a smaller shadow map, no MSAA, a terrain mesh of 6 cm cells and a coarser
+texture over the whole patch (the workspace's detail texture is kept: the wrist camera
+looks at it from 30 cm). A value already coarser is kept, so the profile can be applied
+twice (a resumed run, a sweep cell) and gives the same scenario."""
+
+
 class RenderConfig(_Strict):
     """Off-screen rendering quality."""
 
+    profile: Literal["full", "fast"] = Field(
+        "full", description="full: the values as set; fast: coarser images and terrain for "
+        "speed (FAST_PROFILE: shadow map <= 1024, no MSAA, terrain cells >= 6 cm, texture "
+        "<= 1024 px)")
     shadow_size: int = Field(4096, ge=256, le=16384)
     msaa_samples: int = Field(4, ge=0, le=16)
 
@@ -291,6 +310,27 @@ class Scenario(_Strict):
         "name, so every scenario draws its own scenes. Scenarios that set the same group "
         "share the layout of every seed (paired conditions, as sweeps use)")
     source: str = Field("", description="file the scenario was read from (set by the loader)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _render_profile(cls, data: Any) -> Any:
+        """Applies ``render.profile: fast`` (:data:`FAST_PROFILE`) to the values as read;
+        what is not a number is left for the schema to refuse."""
+        render = data.get("render") if isinstance(data, dict) else None
+        if not isinstance(render, dict) or render.get("profile") != "fast":
+            return data
+        data = dict(data)
+        models = {"render": RenderConfig, "terrain": TerrainConfig}
+        for dotted, (how, limit) in FAST_PROFILE.items():
+            group, key = dotted.split(".")
+            values = data.get(group, {})
+            if not isinstance(values, dict):
+                continue
+            value = values.get(key, models[group].model_fields[key].default)
+            if isinstance(value, int | float) and not isinstance(value, bool):
+                value = min(value, limit) if how == "at most" else max(value, limit)
+                data[group] = values = {**values, key: value}
+        return data
 
 
 class Suite(_Strict):

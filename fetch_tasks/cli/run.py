@@ -29,6 +29,7 @@ from fetch_tasks.cli._common import (
 )
 from fetch_tasks.cli.errors import CommandError
 from sim.errors import FetchbenchError, ResumeError
+from sim.scenario import RENDER_PROFILES, override
 from sim.seeds import REPORT_SEED
 
 if TYPE_CHECKING:
@@ -59,6 +60,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help=f"first seed (default: {REPORT_SEED}, the first report seed; tune on "
                    "the dev seeds instead, see `fetchbench seeds`)")
     add_estimator_args(p)
+    p.add_argument("--render-profile", choices=RENDER_PROFILES, default=None,
+                   help="set every scenario's render.profile: fast renders coarser images "
+                   "on a coarser terrain mesh for speed (smaller shadow map, no MSAA; "
+                   "docs/scale.md); default: each scenario's own (full)")
     p.add_argument("--out", type=Path, default=None,
                    help="output folder (default: a new out/run-YYYYmmdd-HHMMSS)")
     p.add_argument("--force", action="store_true", help="replace results already in --out")
@@ -114,6 +119,7 @@ def _run(args: argparse.Namespace) -> int:
             ("--detector-threshold", args.detector_threshold),
             ("--min-pose-confidence", args.min_pose_confidence),
             ("--no-stereo", args.no_stereo), ("--ground", args.ground),
+            ("--render-profile", args.render_profile),
             ("--out", args.out), ("--force", args.force)) if value not in (None, False)]
         if given:
             raise CommandError(
@@ -161,6 +167,8 @@ def _run(args: argparse.Namespace) -> int:
         scenarios = [sim.load_scenario(s) for s in args.scenario]
     else:
         scenarios = sim.load_suite(args.suite or "default")
+    if args.render_profile is not None:
+        scenarios = [override(sc, {"render.profile": args.render_profile}) for sc in scenarios]
     if args.out is None:
         args.out = Path("out") / time.strftime("run-%Y%m%d-%H%M%S")
     recording = _recording_options(args, args.out)

@@ -221,3 +221,15 @@ def test_tolerance_z_row_alone_draws_its_figure(tmp_path):
     assert [(r["direction"], r["position_mm"], r["axis_deg"]) for r in rows] == \
         [("down", "0.0", "0.0"), ("down", "0.0", "10.0")]
     assert (out / "tolerance.png").stat().st_size > 5_000
+
+
+def test_a_render_profile_is_kept_in_the_plan_and_resume_refuses_another(tmp_path, capsys):
+    out = tmp_path / "fast"
+    assert main(["run", "--estimator", "oracle", "--scenario", "nominal", "--episodes", "1",
+                 "--seed", "800", "--render-profile", "fast", "--out", str(out)]) == 0
+    (config,) = json.loads((out / "config.json").read_text())["scenario_configs"]
+    assert config["render"] == {"profile": "fast", "shadow_size": 1024, "msaa_samples": 0}
+    assert config["terrain"]["resolution_m"] == 0.06 and config["name"] == "nominal"
+    capsys.readouterr()
+    assert main(["run", "--resume", str(out), "--render-profile", "full"]) == 2
+    assert "drop --render-profile" in capsys.readouterr().err

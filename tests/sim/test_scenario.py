@@ -133,3 +133,27 @@ def test_any_edit_either_validates_or_explains(tmp_path, edits):
         assert str(path) in message
         assert "key '" in message or "not valid YAML" in message
         assert "Traceback" not in message
+
+
+def test_the_fast_render_profile_coarsens_the_scene_and_keeps_what_is_coarser(tmp_path):
+    from sim.scenario import FAST_PROFILE, override
+
+    full = sim.load_scenario("nominal")
+    assert full.render.profile == "full" and full.render.shadow_size == 4096
+    fast = override(full, {"render.profile": "fast"})
+    assert (fast.render.shadow_size, fast.render.msaa_samples) == (1024, 0)
+    assert (fast.terrain.resolution_m, fast.terrain.texture_px) == (0.06, 1024)
+    assert fast.terrain.detail_texture_px == full.terrain.detail_texture_px  # the workspace's
+    assert fast.name == full.name and fast.rocks == full.rocks  # the same draws per seed
+    assert override(fast, {"render.profile": "fast"}) == fast  # applied twice: the same
+    assert set(FAST_PROFILE) == {"render.shadow_size", "render.msaa_samples",
+                                 "terrain.resolution_m", "terrain.texture_px"}
+    # A file's coarser value is kept; the profile is read from the file as well.
+    path = tmp_path / "coarse.yaml"
+    path.write_text("base: nominal\nname: coarse\nrender: {profile: fast, shadow_size: 512}\n"
+                    "terrain: {resolution_m: 0.1}\n")
+    coarse = sim.load_scenario(path)
+    assert (coarse.render.shadow_size, coarse.terrain.resolution_m) == (512, 0.1)
+    assert coarse.terrain.texture_px == 1024
+    with pytest.raises(ScenarioError, match=r"render.profile.*'full', 'fast'"):
+        override(full, {"render.profile": "quick"})
