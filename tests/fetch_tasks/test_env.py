@@ -184,17 +184,17 @@ AGENT_EPISODES = [("nominal", 210000), ("occluded", 1001),
 @pytest.mark.parametrize(("scenario", "seed"), AGENT_EPISODES)
 def test_learned_agent_in_the_env_matches_fetchbench_run(scenario, seed):
     from fetch_tasks.closed_loop import LearnedAgent
-    from tests.fetch_tasks.test_one_loop_records import stored_record
+    from tests.fetch_tasks.test_one_loop_records import mismatches, stored_record
 
     ref = stored_record({"kind": "learned"}, scenario, seed)  # fetchbench run's record
     env = gym.make("fetchbench/TubeFetch-v2", scenario=scenario, wrist_looks=2)
     info = LearnedAgent().run(env, seed)
     env.close()
-    assert info["success"] == ref["success"]
-    assert info["failure"] == ref["failure"]
-    if ref["position_error_mm"] is not None and "position_error_mm" in info:
-        # the same estimate was grasped, to the micrometre
-        assert info["position_error_mm"] == pytest.approx(ref["position_error_mm"], abs=1e-3)
+    played = {"success": info["success"], "failure": info["failure"]}
+    if info.get("position_error_mm") is not None:
+        # the same estimate was grasped: to the micrometre on the platform of the records
+        played["position_error_mm"] = round(info["position_error_mm"], 3)
+    assert mismatches(played, ref) == {}
 
 
 FAR = [2.5, 1.0, 0.0, 1.0, 0.0, 0.0]  # out of the arm's reach: refused before the arm moves

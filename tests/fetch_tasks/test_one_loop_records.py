@@ -56,12 +56,34 @@ mm off, the pad on a rock) with the map's ground under its fingers 3.5 -> -2.1 m
 The oracle's and the exact ground's were unchanged.
 
 The default run replays a few (3 learned, 6 oracle); ``-m slow`` replays all.
+
+**The platform.** The learned and plug-in records hold to the last digit only on the
+numerical platform that stored them: the CPU's kernels in OpenBLAS, PyTorch and
+llvmpipe, and the number of cores (PyTorch's thread count). On 2026-12-24 a machine
+with another CPU (AMD EPYC with AVX-512, where the records had been made on another)
+played 2 of the 3 fast learned records with another perception digest, and the wrist
+estimates of occluded 1004-1005 up to 0.8 mm and 2.3 deg apart; ``OPENBLAS_CORETYPE``
+alone changes them. :func:`numerics_fingerprint` digests those libraries' results on
+fixed inputs (none of fetchbench's code); ``tests/data/one_loop_platform.txt`` holds the
+one of the machine that stored the records. Where the two agree a record must match
+every field (:func:`mismatches`); elsewhere it must match what a platform cannot change
+(the scene, the target, success and failure) and the grasped estimate's errors within
+:data:`PORTABLE_MM` / :data:`PORTABLE_DEG` (or 10 %). The oracle's records use no
+network and hold everywhere. That machine then played the records again (``--replay
+oracle``, the code unchanged): 36 of the 109 changed, none of the oracle's; no success or
+failure changed, and the grasped estimate's errors moved by at most 0.71 mm and 0.93 deg
+(the 21 that moved: median 0.007 mm). All 109 made before pass the portable comparison
+against them. The stored records and the fingerprint are now that machine's; a new
+fingerprint is written with ``python tests/fetch_tasks/test_one_loop_records.py
+--fingerprint > tests/data/one_loop_platform.txt`` whenever the records are played again.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -69,6 +91,12 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "tests" / "data" / "one_loop_records.jsonl"
+PLATFORM = ROOT / "tests" / "data" / "one_loop_platform.txt"
+PORTABLE_MM = 3.0
+PORTABLE_DEG = 3.0
+# what no numerical platform may change: the scene, the estimator, the outcome
+PORTABLE_EXACT = ("scenario", "seed", "estimator", "ground", "n_tubes", "target",
+                  "true_centre", "true_axis", "success", "failure")
 # (estimator label, scenario, seed): a re-look ending at the NavCam estimate on the
 # exact ground (the plan re-made from the look pose), two looks and a mask pose, an
 # estimate out of reach skipped first; the oracle with and without errors, one tube
@@ -87,6 +115,84 @@ def trim(record: dict) -> dict:
     if record.get("perception") is not None:
         text = json.dumps(record["perception"], sort_keys=True)
         out["perception_sha256"] = hashlib.sha256(text.encode()).hexdigest()[:16]
+    return out
+
+
+@functools.cache
+def numerics_fingerprint() -> str:
+    """A digest of what the numerical libraries give on fixed inputs, on this machine:
+    numpy's linear algebra (OpenBLAS), a small convolutional network in PyTorch at the
+    thread count every learned episode uses, OpenCV's PnP and block matching, and a
+    bare MuJoCo render with a shadow map and MSAA (the renderer must be able to start).
+    None of fetchbench's code goes in, so a change of the code leaves it as it is."""
+    import cv2
+    import mujoco
+    import numpy as np
+    import torch
+
+    rng = np.random.default_rng(0)
+    parts = [str(os.cpu_count()).encode()]
+    a, m = rng.normal(size=(64, 6)), rng.normal(size=(200, 200))
+    parts += [np.linalg.lstsq(a, a[:, 0] + 0.1, rcond=None)[0].tobytes(),
+              np.linalg.svd(a[:3, :3])[0].tobytes(), (m @ m).tobytes(),
+              np.linalg.eigh(m @ m.T)[1][:, :3].tobytes()]
+    torch.set_num_threads(os.cpu_count() or 1)  # as every learned episode does
+    gen = torch.Generator().manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Conv2d(3, 16, 3, padding=1), torch.nn.ReLU(),
+                              torch.nn.Conv2d(16, 8, 3, stride=2), torch.nn.Flatten(),
+                              torch.nn.LazyLinear(4))
+    with torch.no_grad():
+        x = torch.rand(2, 3, 64, 64, generator=gen)
+        net(x)  # sizes the lazy layer
+        for p in net.parameters():
+            p.copy_(torch.rand(p.shape, generator=gen) - 0.5)
+        parts.append(net(x).numpy().tobytes())
+    pts = rng.uniform(-0.1, 0.1, size=(12, 3)) + [0, 0, 1]
+    k = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
+    uv = (pts @ k.T)[:, :2] / pts[:, 2:] + rng.normal(scale=0.5, size=(12, 2))
+    _, rvec, tvec, _ = cv2.solvePnPRansac(pts, uv, k, None, flags=cv2.SOLVEPNP_ITERATIVE)
+    left = (rng.uniform(size=(96, 128)) * 255).astype(np.uint8)
+    disp = cv2.StereoSGBM_create(numDisparities=16, blockSize=5).compute(
+        left, np.roll(left, -4, axis=1))
+    parts += [rvec.tobytes(), tvec.tobytes(), disp.tobytes()]
+    model = mujoco.MjModel.from_xml_string(
+        '<mujoco><visual><quality shadowsize="1024" offsamples="4"/></visual>'
+        '<worldbody><light pos="0.3 0 2" dir="-0.1 0 -1" castshadow="true"/>'
+        '<geom type="plane" size="1 1 0.1" rgba="0.7 0.4 0.3 1"/>'
+        '<geom type="capsule" size="0.03 0.1" pos="0 0 0.1" euler="0 80 20" rgba="0.8 0.8 0.9 1"/>'
+        '<camera name="c" pos="0.6 -0.6 0.6" xyaxes="1 1 0 -0.4 0.4 1"/></worldbody></mujoco>')
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    with mujoco.Renderer(model, 96, 128) as renderer:
+        renderer.update_scene(data, camera="c")
+        parts.append(renderer.render().tobytes())
+    return hashlib.sha256(b"".join(parts)).hexdigest()[:16]
+
+
+def on_the_storing_platform() -> bool:
+    """Whether this machine's :func:`numerics_fingerprint` is the stored records' own."""
+    return numerics_fingerprint() == PLATFORM.read_text().strip()
+
+
+def mismatches(played: dict, stored: dict) -> dict:
+    """The fields of the trimmed record ``played`` that do not match ``stored``, as
+    ``{field: (played, stored)}``: every field to the last digit on the platform that
+    stored the records, elsewhere :data:`PORTABLE_EXACT` and the grasped estimate's
+    errors within :data:`PORTABLE_MM` and :data:`PORTABLE_DEG` or 10 % (see the module
+    docstring). A field ``played`` lacks is not compared (the env's info has fewer)."""
+    if on_the_storing_platform():
+        return {k: (played.get(k), v) for k, v in stored.items()
+                if k in played and played[k] != v} | \
+            {k: (v, None) for k, v in played.items() if k not in stored}
+    out = {k: (played[k], stored[k]) for k in PORTABLE_EXACT
+           if k in played and played[k] != stored[k]}
+    for key, tolerance in (("position_error_mm", PORTABLE_MM),
+                           ("axis_error_deg", PORTABLE_DEG)):
+        b = stored[key]
+        a = played.get(key, b)
+        if (a is None) != (b is None) or (
+                a is not None and abs(a - b) > max(tolerance, 0.1 * abs(b))):
+            out[key] = (a, b)
     return out
 
 
@@ -129,6 +235,22 @@ def test_the_fast_set_is_stored():
     assert FAST <= stored
 
 
+@pytest.mark.parametrize("storing_platform", [True, False])
+def test_off_the_storing_platform_a_record_still_keeps_its_outcome(storing_platform,
+                                                                   monkeypatch):
+    monkeypatch.setattr(sys.modules[__name__], "on_the_storing_platform",
+                        lambda: storing_platform)
+    stored = stored_record({"kind": "learned"}, "nominal", 210000)
+    digits = {**stored, "perception_sha256": "0" * 16,
+              "position_error_mm": stored["position_error_mm"] + PORTABLE_MM - 0.1}
+    assert (mismatches(digits, stored) != {}) is storing_platform
+    far = {**stored, "axis_error_deg": stored["axis_error_deg"] + PORTABLE_DEG + 0.1}
+    assert set(mismatches(far, stored)) >= {"axis_error_deg"}
+    lost = {**stored, "success": False, "failure": "slipped"}
+    assert set(mismatches(lost, stored)) >= {"success", "failure"}
+    assert mismatches(stored, stored) == {}
+
+
 @pytest.mark.parametrize("entry", list(_cases()))
 def test_a_stored_record_is_played_again_unchanged(entry, shared_resources, monkeypatch):
     import sim
@@ -140,7 +262,7 @@ def test_a_stored_record_is_played_again_unchanged(entry, shared_resources, monk
                           EstimatorConfig(**config), resources=shared_resources)
     record = trim(outcome.to_json())
     assert record.keys() == stored.keys()
-    assert {k: v for k, v in record.items() if v != stored[k]} == {}
+    assert mismatches(record, stored) == {}
 
 
 def _replay(keep: str) -> None:
@@ -179,7 +301,9 @@ def _main(run_dirs: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    if sys.argv[1:2] == ["--replay"]:
+    if sys.argv[1:2] == ["--fingerprint"]:  # > tests/data/one_loop_platform.txt
+        print(numerics_fingerprint())
+    elif sys.argv[1:2] == ["--replay"]:
         _replay(sys.argv[2])
     else:
         _main(sys.argv[1:])

@@ -14,7 +14,7 @@ import pytest
 
 from fetch_tasks.cli import main
 from fetch_tasks.ray_backend import import_ray
-from tests.fetch_tasks.test_one_loop_records import stored_record, trim
+from tests.fetch_tasks.test_one_loop_records import mismatches, stored_record, trim
 
 ray = import_ray()  # the dev set installs it: a missing Ray is a failure, not a skip
 
@@ -40,12 +40,13 @@ def test_ray_gives_the_learned_estimator_s_records_bit_for_bit(tmp_path):
     """The networks' sums depend on PyTorch's thread count: every process that plays
     learned episodes sets the same one (the perception log's covariances differ in the
     6th digit otherwise). The local pool's records are those test_one_loop_records
-    stores and plays again (the perception log as a digest of every digit)."""
+    stores and plays again (the perception log as a digest of every digit, where this
+    machine is the records' platform: :func:`mismatches`)."""
     assert main(["run", "--scenario", "multi_tube", "--episodes", "2", "--seed", "210000",
                  "--workers", "2", "--backend", "ray", "--out", str(tmp_path / "ray")]) == 0
     rows = (tmp_path / "ray" / "results.jsonl").read_text().splitlines()
-    assert [trim(json.loads(x)) for x in rows] == \
-        [stored_record({"kind": "learned"}, "multi_tube", seed) for seed in (210000, 210001)]
+    assert [mismatches(trim(json.loads(x)), stored_record({"kind": "learned"}, "multi_tube", s))
+            for x, s in zip(rows, (210000, 210001), strict=True)] == [{}, {}]
 
 
 def test_a_local_run_is_resumed_on_ray(tmp_path):

@@ -48,14 +48,14 @@ def _column(path, entity: str, suffix: str) -> list:
 
 @pytest.mark.renderer
 def test_a_learned_episode_recorded_reads_back_and_changes_nothing(tmp_path):
-    from tests.fetch_tasks.test_one_loop_records import stored_record, trim
+    from tests.fetch_tasks.test_one_loop_records import mismatches, stored_record, trim
 
     path = tmp_path / "episode.rrd"
     recorded = run_episode(sim.load_scenario("nominal"), 210000, EstimatorConfig("learned"),
                            record_to=path).to_json()
     # Recording only reads the simulation: the record is the one stored from a plain
     # fetchbench run (and played again by test_one_loop_records), to the perception log.
-    assert trim(recorded) == stored_record({"kind": "learned"}, "nominal", 210000)
+    assert mismatches(trim(recorded), stored_record({"kind": "learned"}, "nominal", 210000)) == {}
 
     rec = read_recordings(path)
     assert rec.pop("__meta__") == Counter(recordings=1, blueprints=1)  # and no mixed chunk

@@ -105,14 +105,15 @@ def test_run_writes_results_and_summary_and_is_deterministic(tmp_path, capsys):
 def test_learned_run_is_the_same_with_one_or_two_workers(tmp_path):
     """The default estimator on two workers, each loading its own weights and renderer,
     gives the records of one process: those test_one_loop_records stores and plays again
-    in its own process (as ``--workers 1`` plays them), to the perception log's digits."""
-    from tests.fetch_tasks.test_one_loop_records import stored_record, trim
+    in its own process (as ``--workers 1`` plays them), to the perception log's digits
+    where this machine is the records' platform (:func:`mismatches`)."""
+    from tests.fetch_tasks.test_one_loop_records import mismatches, stored_record, trim
 
     assert main(["run", "--scenario", "occluded", "--episodes", "2", "--seed", "1004",
                  "--out", str(tmp_path / "b"), "--workers", "2"]) == 0
     lines = [json.loads(x) for x in (tmp_path / "b" / "results.jsonl").read_text().splitlines()]
-    assert [trim(r) for r in lines] == \
-        [stored_record({"kind": "learned"}, "occluded", seed) for seed in (1004, 1005)]
+    assert [mismatches(trim(r), stored_record({"kind": "learned"}, "occluded", seed))
+            for r, seed in zip(lines, (1004, 1005), strict=True)] == [{}, {}]
     assert all(r["estimator"] == "learned" and r["perception"] for r in lines)
     # Scoring against the truth is timed apart from the estimator's stages and the pickup.
     for t in (r["timings"] for r in lines):
