@@ -35,10 +35,10 @@ def compare(models: list[KeypointModel], crops: CropSet, out_dir: Path, *,
     """Evaluates every model on ``crops``; writes reports, a table and the figure."""
     out_dir.mkdir(parents=True, exist_ok=True)
     reports = []
-    for model in models:
+    names = report_names([(m.config.representation, m.config.scheme, m.path) for m in models])
+    for model, name in zip(models, names, strict=True):
         rep = evaluate(model, crops, progress=progress)
         rep["weights"] = str(model.path)
-        name = f"{model.config.representation}-{model.config.scheme}"
         (out_dir / f"eval_{name}.json").write_text(json.dumps(rep, indent=1))
         reports.append(rep)
     (out_dir / "comparison.md").write_text(table_markdown(reports))
@@ -47,12 +47,26 @@ def compare(models: list[KeypointModel], crops: CropSet, out_dir: Path, *,
     return reports
 
 
+def report_names(models: list[tuple[str, str, Path | None]]) -> list[str]:
+    """Each model's report name, ``REPR-SCHEME`` from (representation, scheme, checkpoint
+    path); where two models share it, the checkpoint's file stem is added, so that no
+    report overwrites another's (the shipped weights next to a retrained heatmap)."""
+    base = [f"{r}-{s}" for r, s, _ in models]
+    names = [b if base.count(b) == 1 else f"{b}-{Path(p).stem if p else k}"
+             for k, (b, (_, _, p)) in enumerate(zip(base, models, strict=True))]
+    if len(set(names)) < len(names):  # the same stem twice: number them
+        names = [f"{n}-{k}" for k, n in enumerate(names)]
+    return names
+
+
 def table_markdown(reports: list[dict]) -> str:
-    head = "| representation | scheme | " + " | ".join(c[2] for c in TABLE_COLUMNS) + " |"
-    sep = "|" + "---|" * (2 + len(TABLE_COLUMNS))
+    head = ("| representation | scheme | weights | " + " | ".join(c[2] for c in TABLE_COLUMNS)
+            + " |")
+    sep = "|" + "---|" * (3 + len(TABLE_COLUMNS))
     rows = [head, sep]
     for rep in reports:
-        cells = [rep["model"]["representation"], rep["model"]["scheme"]]
+        weights = Path(rep["weights"]).name if rep.get("weights") not in (None, "None") else "-"
+        cells = [rep["model"]["representation"], rep["model"]["scheme"], weights]
         for group, key, _, fmt in TABLE_COLUMNS:
             m = rep["all"] if group == "all" else rep["by_camera"].get(group, {})
             v = m.get(key)
