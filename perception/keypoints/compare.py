@@ -51,9 +51,11 @@ def report_names(models: list[tuple[str, str, Path | None]]) -> list[str]:
     """Each model's report name, ``REPR-SCHEME`` from (representation, scheme, checkpoint
     path); where two models share it, the checkpoint's file stem is added, so that no
     report overwrites another's (the shipped weights next to a retrained heatmap)."""
-    base = [f"{r}-{s}" for r, s, _ in models]
-    names = [b if base.count(b) == 1 else f"{b}-{Path(p).stem if p else k}"
-             for k, (b, (_, _, p)) in enumerate(zip(base, models, strict=True))]
+    bases = [f"{r}-{s}" for r, s, _ in models]
+    names = []
+    for k, (base, (_, _, path)) in enumerate(zip(bases, models, strict=True)):
+        shared = bases.count(base) > 1
+        names.append(f"{base}-{path.stem if path else k}" if shared else base)
     if len(set(names)) < len(names):  # the same stem twice: number them
         names = [f"{n}-{k}" for k, n in enumerate(names)]
     return names

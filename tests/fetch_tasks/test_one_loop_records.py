@@ -130,13 +130,15 @@ def numerics_fingerprint() -> str:
     import numpy as np
     import torch
 
+    from fetch_tasks.resources import _networks_on_every_cpu
+
     rng = np.random.default_rng(0)
     parts = [str(os.cpu_count()).encode()]
     a, m = rng.normal(size=(64, 6)), rng.normal(size=(200, 200))
     parts += [np.linalg.lstsq(a, a[:, 0] + 0.1, rcond=None)[0].tobytes(),
               np.linalg.svd(a[:3, :3])[0].tobytes(), (m @ m).tobytes(),
               np.linalg.eigh(m @ m.T)[1][:, :3].tobytes()]
-    torch.set_num_threads(os.cpu_count() or 1)  # as every learned episode does
+    _networks_on_every_cpu()  # the thread count every learned episode sets
     gen = torch.Generator().manual_seed(0)
     net = torch.nn.Sequential(torch.nn.Conv2d(3, 16, 3, padding=1), torch.nn.ReLU(),
                               torch.nn.Conv2d(16, 8, 3, stride=2), torch.nn.Flatten(),
@@ -181,7 +183,7 @@ def mismatches(played: dict, stored: dict) -> dict:
     errors within :data:`PORTABLE_MM` and :data:`PORTABLE_DEG` or 10 % (see the module
     docstring). A field ``played`` lacks is not compared (the env's info has fewer)."""
     if on_the_storing_platform():
-        return {k: (played.get(k), v) for k, v in stored.items()
+        return {k: (played[k], v) for k, v in stored.items()
                 if k in played and played[k] != v} | \
             {k: (v, None) for k, v in played.items() if k not in stored}
     out = {k: (played[k], stored[k]) for k in PORTABLE_EXACT
