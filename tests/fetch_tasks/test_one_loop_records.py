@@ -54,6 +54,15 @@ been refused before any look; lifted now, grasped 2.2 mm off after two looks), a
 learned occluded 1000 on the perceived ground kept its failure (a NavCam estimate 139
 mm off, the pad on a rock) with the map's ground under its fingers 3.5 -> -2.1 mm off.
 The oracle's and the exact ground's were unchanged.
+On 2026-12-24, seventh session (new keypoint weights: heatmap + axis trained to a
+budget, and their calibration) 71 changed, every learned and plug-in record that uses
+them, 18 of them on the exact ground; the oracle's were unchanged. None won and two
+were lost, both occluded: 210002 on the perceived ground (a NavCam estimate 25 mm /
+18.7 deg off, against 46.9 mm / 11.1 deg before; no route to the look pose was found,
+so no look was taken), and 1005 on the exact ground (the wrist look's estimate, 10.3 mm
+/ 12.3 deg off, was outvoted by the NavCam one, 40.6 mm / 43 deg off, and the grasp
+missed). The grasped position fell in 38 and grew in 33 (median change -0.13 mm).
+Occluded 6008 was lifted at the NavCam estimate, 35.9 mm off (4.8 mm before).
 
 The default run replays a few (3 learned, 6 oracle); ``-m slow`` replays all.
 
