@@ -4,24 +4,23 @@ The test seeds of the protocol (``sim.seeds``, ``docs/seeds.md``): 200,000+ for 
 run, 250,000+ for the ``slow`` one; never used for training (0-99,999), tuning
 (development seeds 100,000+) or the reported figures (1,000,000+). An episode is
 deterministic for its seed, so the thresholds sit a little under what the pipeline
-reached on exactly these seeds (measured 2026-12-18, planning on the perceived ground,
-the learned estimator's default since then; the fast set again on 2026-12-23, after the
-map's rover blind spot and the wider wrist search): any regression that loses more
-episodes than the margin fails.
+reached on exactly these seeds: any regression that loses more episodes than the margin
+fails.
 
-- fast (default run), 2026-12-23: nominal 12/12, low_sun 6/6, dusty 5/6 (one not
-  detected; a tube knocked 2.5 cm away by a grasp 52 mm off is now picked), occluded
-  6/6, multi_tube 6/6, high_mast 5/6 (a descent the perceived map refused after the
-  look); one episode of margin (low_sun two).
-- ``slow`` (100 nominal and 50 per other scenario; measured 2026-12-18, not again
-  since: the changes of 2026-12-23 lost no development or fast-set episode, so these
-  floors stand): nominal 97/100 (2 descents refused
-  by the perceived map, pads 2 mm under its surface, and 1 missed), low_sun 48/50
-  (2 missed), dusty 46/50 (3 not detected, 1 slipped), occluded 43/50 (most of the 7
-  refused by the perceived map after the looks), multi_tube 50/50, high_mast 50/50; a
-  margin of 3 episodes (nominal) or 2 (the others), so a 10-point drop (10 or 5
-  episodes) is caught while a change of rendering by a driver's rounding that flips
-  one borderline grasp is not.
+- fast (default run), measured 2026-12-24 (seventh session) on the keypoint weights
+  shipped then (heatmap + axis trained to a budget, docs/keypoints.md): nominal 12/12,
+  low_sun 6/6, dusty 5/6 (200004 not detected), occluded 6/6, multi_tube 6/6, high_mast
+  6/6; one episode of margin each. The weights before had made 12, 6, 5, 6, 6 and 5
+  on the same seeds (2026-12-23).
+- ``slow`` (100 nominal and 50 per other scenario), measured the same day on the same
+  weights: nominal 100/100, low_sun 49/50 (a descent refused), dusty 45/50 (3 not
+  detected; 2 grasped at NavCam estimates 31 and 61 mm off that stood against the
+  looks, one of which was 0.8 mm off), occluded 47/50 (a grasp at a NavCam estimate
+  25 mm off that stood against a look 0.8 mm off, a move the perceived map refused, a
+  pad on a rock), multi_tube 50/50, high_mast 50/50; a margin of 3 episodes (nominal)
+  or 2 (the others), so a 10-point drop (10 or 5 episodes) is caught while a change of
+  rendering by a driver's rounding that flips one borderline grasp is not. The weights
+  before had made 97, 48, 46, 43, 50 and 50 (2026-12-18, the code of then).
 """
 
 from __future__ import annotations
@@ -35,10 +34,10 @@ pytestmark = pytest.mark.renderer
 
 LEARNED = EstimatorConfig("learned")
 # name: (episodes, minimum successes)
-FAST = {"nominal": (12, 11), "low_sun": (6, 4), "dusty": (6, 4), "occluded": (6, 5),
-        "multi_tube": (6, 5), "high_mast": (6, 4)}
+FAST = {"nominal": (12, 11), "low_sun": (6, 5), "dusty": (6, 4), "occluded": (6, 5),
+        "multi_tube": (6, 5), "high_mast": (6, 5)}
 # name: (episodes, minimum successes)
-SLOW = {"nominal": (100, 94), "low_sun": (50, 46), "dusty": (50, 44), "occluded": (50, 41),
+SLOW = {"nominal": (100, 97), "low_sun": (50, 47), "dusty": (50, 43), "occluded": (50, 45),
         "multi_tube": (50, 48), "high_mast": (50, 48)}
 
 
