@@ -89,6 +89,12 @@ CONFIDENT_NAVCAM_SIGMA_M = 0.010
 """A NavCam estimate whose centre spread (largest sigma) is under this is trusted over
 wrist estimates that contradict it and each other."""
 
+LOOKS_NEARER_RATIO = 0.5
+"""Two looks whose centres lie less than this share of the distance from either to the
+NavCam estimate outvote it even when they disagree with each other within their
+uncertainty: two views from near the tube that both place it far from where the NavCam
+pair did."""
+
 
 @dataclass(frozen=True)
 class Settled:
@@ -118,9 +124,10 @@ def settle(navcam_est: TubeEstimate, looks: list[TubeEstimate | None], *,
       estimate, asks for another look from another viewpoint: over the wrist estimate,
       or 4 cm nearer the rover when there was none.
     - After the last look, when no wrist estimate agrees with the NavCam one: two wrist
-      estimates whose centres agree outvote the NavCam (fused); otherwise a
-      confident NavCam estimate (:data:`CONFIDENT_NAVCAM_SIGMA_M`) stands, else the most
-      certain wrist estimate; with none at all, the NavCam estimate.
+      estimates whose centres agree, or lie much nearer each other than either lies to
+      the NavCam estimate (:data:`LOOKS_NEARER_RATIO`), outvote the NavCam (fused);
+      otherwise a confident NavCam estimate (:data:`CONFIDENT_NAVCAM_SIGMA_M`) stands,
+      else the most certain wrist estimate; with none at all, the NavCam estimate.
     """
     found = [w for w in looks if w is not None]
     agreeing = [w for w in found if agree(w, navcam_est)]
@@ -129,7 +136,8 @@ def settle(navcam_est: TubeEstimate, looks: list[TubeEstimate | None], *,
                        wrist=agreeing[-1])
     if not final:
         return Settled(None, found[-1] if found else shifted(navcam_est, -0.04))
-    if len(found) >= 2 and mahalanobis2(found[0], found[1]) <= CHI2_3_AGREE:
+    if len(found) >= 2 and (mahalanobis2(found[0], found[1]) <= CHI2_3_AGREE
+                            or _nearer_each_other(found[0], found[1], navcam_est)):
         # Two looks at one place outvote the NavCam; their axes are fused by their
         # spreads (a tilt the PnP got wrong in one look need not agree).
         return Settled(fuse(found[:2], fused_source(found[-1].source)), wrist=found[-1])
@@ -138,6 +146,19 @@ def settle(navcam_est: TubeEstimate, looks: list[TubeEstimate | None], *,
         return Settled(navcam_est)
     best = min(found, key=_spread)
     return Settled(best, wrist=best)
+
+
+def _nearer_each_other(a: TubeEstimate, b: TubeEstimate, navcam_est: TubeEstimate) -> bool:
+    """True when looks ``a`` and ``b`` lie nearer each other than
+    :data:`LOOKS_NEARER_RATIO` times the distance from either to ``navcam_est``.
+
+    The wrist covariance is close to the model floor (1.5 mm), so two good looks a few
+    millimetres apart already disagree at chi-square; against a NavCam estimate tens of
+    millimetres from both, they are still the consensus.
+    """
+    d_ab = float(np.linalg.norm(a.centre_world - b.centre_world))
+    d_nav = min(float(np.linalg.norm(w.centre_world - navcam_est.centre_world)) for w in (a, b))
+    return d_ab < LOOKS_NEARER_RATIO * d_nav
 
 
 def shifted(est: TubeEstimate, dx_m: float) -> TubeEstimate:

@@ -13,7 +13,10 @@ It also plays :func:`fetch_tasks.closed_loop.settle` again on each episode's sto
 estimates (NavCam target and wrist looks, with their covariances) and reports how many
 it reproduces: a check that the records describe the loop's decision, and a harness
 for trying a look policy on stored episodes in seconds (the truth is used here for
-scoring only, as in the run's own scoring).
+scoring only, as in the run's own scoring). ``--changed`` lists the episodes whose
+replayed grasped estimate differs from the recorded one (a changed ``settle()`` against
+the run's), with both errors in 3D and horizontally; run it from a checkout of the
+other rule (``PYTHONPATH=``) to replay that one.
 """
 
 from __future__ import annotations
@@ -41,9 +44,11 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("runs", nargs="+", type=Path)
     p.add_argument("--threshold-mm", type=float, default=5.0)
+    p.add_argument("--changed", action="store_true",
+                   help="list the episodes whose replayed grasped estimate differs")
     args = p.parse_args()
     n = replayed = 0
-    worse = []
+    worse, changed = [], []
     for run in args.runs:
         for r in read_results(run / "results.jsonl")[0]:
             per = r.perception
@@ -59,8 +64,13 @@ def main() -> None:
                 s = settle(nav, looks[:1], final=len(looks) == 1)
                 if s.estimate is None or len(looks) > 1:
                     s = settle(nav, looks[:2], final=True)
-                replayed += abs(np.linalg.norm(s.estimate.centre_world - tc) * 1000
-                                - r.position_error_mm) < 0.05
+                again = float(np.linalg.norm(s.estimate.centre_world - tc) * 1000)
+                if abs(again - r.position_error_mm) < 0.05:
+                    replayed += 1
+                else:
+                    changed.append((r.scenario, r.seed, r.success, r.position_error_mm, again,
+                                    np.hypot(*split(r.estimated_centre, tc, ta)[:2]),
+                                    np.hypot(*split(s.estimate.centre_world, tc, ta)[:2])))
             else:
                 replayed += 1
             if r.position_error_mm - r.navcam_position_error_mm > args.threshold_mm:
@@ -70,6 +80,11 @@ def main() -> None:
     print(f"{n} episodes with a NavCam and a grasped estimate; settle() reproduces "
           f"{replayed}; grasped more than {args.threshold_mm:g} mm worse: {len(worse)} "
           f"({100 * len(worse) / max(n, 1):.1f} %)")
+    if args.changed:
+        print("replayed differently (grasped error, recorded -> replayed, mm):")
+        for name, seed, ok, rec, again, h_rec, h_again in changed:
+            print(f"{name:<10} {seed:<9} picked {str(ok):<6} 3D {rec:6.1f} -> {again:6.1f}   "
+                  f"horizontal {h_rec:6.1f} -> {h_again:6.1f}")
     print("scenario   seed      picked source             NavCam along/across/height"
           "   grasped along/across/height (mm)")
     for name, seed, ok, src, a, b in worse:

@@ -56,6 +56,18 @@ def test_two_looks_at_one_place_outvote_the_navcam_though_their_tilts_differ():
     assert 0.0 < tilt < 18.0
 
 
+def test_two_looks_far_nearer_each_other_than_the_navcam_outvote_it():
+    # Development seed occluded 100176: two looks 1.2 and 13.4 mm from the truth (13.5 mm
+    # apart: they disagree at the wrist's 1.5 mm floor), both 40 mm from a confident
+    # NavCam estimate 41 mm off; the NavCam estimate stood.
+    w1, w2 = _est(1.340, [1, 1, 1], "wrist"), _est(1.353, [1, 1, 1], "wrist")
+    s = settle(NAV, [w1, w2], final=True)
+    assert s.estimate.source == "fused_wrist" and 1.340 < s.estimate.centre_world[0] < 1.353
+    # Looks as far from each other as from the NavCam estimate do not outvote it.
+    w3 = _est(1.380, [1, 1, 1], "wrist")
+    assert settle(NAV, [w1, w3], final=True).estimate is NAV
+
+
 def test_a_confident_navcam_estimate_stands_against_contradicting_looks():
     w1, w2 = _est(1.360, [2, 2, 15], "wrist"), _est(1.240, [2, 2, 15], "wrist")
     assert settle(NAV, [w1, w2], final=True).estimate is NAV
