@@ -21,6 +21,12 @@ fails.
   or 2 (the others), so a 10-point drop (10 or 5 episodes) is caught while a change of
   rendering by a driver's rounding that flips one borderline grasp is not. The weights
   before had made 97, 48, 46, 43, 50 and 50 (2026-12-18, the code of then).
+- The looks-nearer rule (eighth session of 2026-12-24, ``LOOKS_NEARER_RATIO``): replaying
+  ``settle()`` on the stored looks of both sets changed 2 of 388 episodes, dusty 250049
+  (grasped 61.4 -> 14.5 mm) and occluded 250044 (24.9 -> 5.2 mm), both lost before and
+  both lifted when run again; every other episode's decision, and so its outcome, is
+  unchanged (``python scripts/looks_worse.py RUN_DIR... --changed``). Slow now: dusty
+  46/50 and occluded 48/50, floors one higher (44, 46); fast unchanged.
 """
 
 from __future__ import annotations
@@ -37,7 +43,7 @@ LEARNED = EstimatorConfig("learned")
 FAST = {"nominal": (12, 11), "low_sun": (6, 5), "dusty": (6, 4), "occluded": (6, 5),
         "multi_tube": (6, 5), "high_mast": (6, 5)}
 # name: (episodes, minimum successes)
-SLOW = {"nominal": (100, 97), "low_sun": (50, 47), "dusty": (50, 43), "occluded": (50, 45),
+SLOW = {"nominal": (100, 97), "low_sun": (50, 47), "dusty": (50, 44), "occluded": (50, 46),
         "multi_tube": (50, 48), "high_mast": (50, 48)}
 
 
