@@ -1,4 +1,4 @@
-"""The shipped detector finds tubes in scenes the training never saw (seeds >= 990000)."""
+"""The shipped detector finds tubes in scenes the training never saw (test seeds 290,000+)."""
 
 from __future__ import annotations
 
@@ -21,8 +21,8 @@ def frames(renderer):
     from perception.detector.data import render_scene_frames
 
     recs = []
-    for scenario, seed in (("nominal", 990001), ("nominal", 990002), ("multi_tube", 990003),
-                           ("high_mast", 990004)):
+    for scenario, seed in (("nominal", 290001), ("nominal", 290002), ("multi_tube", 290003),
+                           ("high_mast", 290004)):
         # Full-resolution frames (store_scale 1): the detector sees what a camera gives it.
         recs += render_scene_frames(scenario, seed, renderer, wrist_poser=wrist_look_qs,
                                     n_wrist=2, negatives=2, store_scale=1.0)

@@ -1,4 +1,4 @@
-"""The shipped keypoint weights work on scenes the training never saw (seeds >= 990000)."""
+"""The shipped keypoint weights work on scenes the training never saw (test seeds 290,000+)."""
 
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ def crops(renderer):
     from perception.keypoints.data import render_scene_crops
 
     recs = []
-    for seed in (990001, 990002, 990003):
+    for seed in (290001, 290002, 290003):
         recs += render_scene_crops("nominal", seed, renderer, wrist_poser=wrist_look_qs,
                                    n_wrist=3, jitters=1)
     return recs

@@ -56,7 +56,7 @@ def nominal_scene(renderer):
     from fetch_tasks.views import wrist_look_qs
     from tests.conftest import cached_world
 
-    world = cached_world("nominal", 990011)
+    world = cached_world("nominal", 290011)
     world.reset("stow")
     renderer.bind(world)
     nav = Observation({c: renderer.frame(c) for c in ("navcam_left", "navcam_right")})
@@ -268,7 +268,7 @@ def wrist_pair(renderer):
         renderer.bind(w)
         return renderer.frame("wrist")
 
-    world = cached_world("nominal", 990011)
+    world = cached_world("nominal", 290011)
     world.reset("stow")
     first, second = wrist_pair_over_tube(world, Arm(world, ExactGround(world)), wrist)
     tube = world.tube_pose(0)
