@@ -63,6 +63,13 @@ so no look was taken), and 1005 on the exact ground (the wrist look's estimate, 
 / 12.3 deg off, was outvoted by the NavCam one, 40.6 mm / 43 deg off, and the grasp
 missed). The grasped position fell in 38 and grew in 33 (median change -0.13 mm).
 Occluded 6008 was lifted at the NavCam estimate, 35.9 mm off (4.8 mm before).
+On 2026-12-24, eighth session (the looks-nearer rule: two looks much nearer each other
+than either is to the NavCam estimate outvote it) 3 changed, all learned, none won or
+lost: dusty 210003 was grasped at the two looks fused, 10.6 mm off, instead of the better
+look alone, 1.9 mm off (lifted both times); occluded 6008 at the fused looks, 3.65 mm off,
+instead of the NavCam estimate, 35.9 mm off (lifted); and occluded 1005 on the exact
+ground at the fused looks, 15.6 mm / 13.8 deg off, instead of the NavCam estimate,
+40.6 mm / 43 deg off, still lost (it slipped, where it missed before).
 
 The default run replays a few (3 learned, 6 oracle); ``-m slow`` replays all.
 
