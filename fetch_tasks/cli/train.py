@@ -94,6 +94,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "(default 0: no limit)")
     d.add_argument("--threads", type=int, default=0, help="torch threads (default: all)")
     d.add_argument("--seed", type=int, default=0, help="initialisation and shuffling seed")
+    d.add_argument("--init", type=Path, default=None, metavar="CKPT",
+                   help="fine-tune: start from this detector checkpoint's weights and "
+                        "anchors (its width, --input-size and --frame-scale must match)")
     d.add_argument("--resume", action="store_true", help="continue from CKPT.resume.pt")
     d.add_argument("--force", action="store_true", help="overwrite an existing CKPT")
     d.set_defaults(func=_cmd_train_detector, explain=_explain)
@@ -120,7 +123,8 @@ def _cmd_train_detector(args: argparse.Namespace) -> int:
                                     epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                                     patience=args.patience, seed=args.seed, threads=args.threads,
                                     frame_scale=args.frame_scale, mars=args.mars_augment,
-                                    time_budget_min=args.time_budget_min)
+                                    time_budget_min=args.time_budget_min,
+                                    init=str(args.init) if args.init else "")
         from perception.detector.model import DetectorConfig
 
         DetectorConfig(width=args.width, input_size=args.input_size)

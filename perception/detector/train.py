@@ -81,6 +81,8 @@ class DetectorTrainOptions:
     frame_scale: float = 0.0  # see DetectorConfig; 0: letterbox every frame to input_size
     mars: bool = False  # augmentation also films tubes with dust and casts shadows
     time_budget_min: float = 0.0  # stop after the epoch that passes this much training time
+    init: str = ""  # a detector checkpoint to start from (fine-tuning): its weights, anchors
+    # and width; empty: from scratch with k-means anchors
 
 
 # -- data -------------------------------------------------------------------------------
@@ -374,6 +376,11 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
             raise ResumeError(f"{resume_path} was trained with other options "
                               f"({state.get('options')})", path=resume_path,
                               reason="other_options")
+    init = TubeDetector.load(options.init) if options.init else None
+    if init is not None:
+        _check_init(init, options)
+        anchors = init.net.anchors.detach().numpy()
+    elif state is not None:
         anchors = np.array(state["config"]["anchors"])
     else:
         anchors = training_anchors(frames, train_idx, S)
@@ -382,6 +389,8 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
                             frame_scale=options.frame_scale)
     torch.manual_seed(options.seed)
     net = TinyYolo(config)
+    if init is not None:
+        net.load_state_dict(init.net.state_dict())
     opt = torch.optim.Adam(net.parameters(), lr=options.lr, weight_decay=5e-5)
     history: list[dict] = []
     start_epoch = 0
@@ -418,10 +427,16 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
                     "spent")
         return None
 
+    # A fine-tuned detector has seen its starting point's training scenes too.
+    train_seeds = training_seeds(dirs)
+    train_seeds += [list(r) for r in (init.train_seeds if init is not None else [])
+                    if list(r) not in train_seeds]
+
     def metadata(history: list[dict]) -> dict:
         return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
                 "config": config.to_json(), "history": history, "command": command,
-                "data": [str(d) for d in dirs], "train_seeds": training_seeds(dirs),
+                "data": [str(d) for d in dirs], "train_seeds": train_seeds,
+                "init": options.init,
                 "val_data": [str(d) for d in val_dirs],
                 "val_seeds": training_seeds(val_dirs) if val_dirs else [],
                 "n_train": int(len(train_idx)),
@@ -436,6 +451,17 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
                                              "options": asdict(options)},
                history=history, start_epoch=start_epoch, clip_grad_norm=10.0,
                parts=("box", "obj", "cls"), loss_digits=3, progress=progress)
+
+
+def _check_init(init: TubeDetector, options: DetectorTrainOptions) -> None:
+    """A starting checkpoint must have the network and input scale being trained."""
+    cfg = init.config
+    for key, have, want in (("width", cfg.width, options.width),
+                            ("frame_scale", cfg.frame_scale, options.frame_scale),
+                            ("input_size", cfg.input_size, options.input_size)):
+        if abs(float(have) - float(want)) > 1e-9:
+            raise ParameterError(f"--init {options.init} has {key} {have}, this training "
+                                 f"{want}", key=key, value=want, allowed=(have,))
 
 
 def _best(history: list[dict]) -> dict:

@@ -20,6 +20,7 @@ from perception.detector.model import (
     letterbox,
     nms,
 )
+from sim.errors import ParameterError
 
 # The paper's table at 416 x 416: (filters, output side) after each module.
 PAPER_SHAPES = [(16, 208), (32, 104), (64, 52), (128, 26), (256, 13), (512, 13), (1024, 13),
@@ -162,6 +163,19 @@ def test_tiny_training_on_rendered_frames_lowers_the_loss(tmp_path):
     hist2 = train(tmp_path / "d", tmp_path / "det.pt", opts2, resume=True, progress=False)
     assert [h["epoch"] for h in hist2] == list(range(1, 8))
     assert TubeDetector.load(tmp_path / "det.pt").train_seeds == [[11, 12]]  # for overlaps
+    # Fine-tuning (--init) starts from the checkpoint: its anchors, its weights (so the
+    # first epoch's loss is the trained one's, not a fresh network's), its seeds recorded.
+    start = TubeDetector.load(tmp_path / "det.pt")
+    tuned_opts = DetectorTrainOptions(**{**opts.__dict__, "epochs": 1, "lr": 1e-9,
+                                         "init": str(tmp_path / "det.pt")})
+    tuned = train(tmp_path / "d", tmp_path / "tuned.pt", tuned_opts, progress=False)
+    assert tuned[0]["train_loss"] < 0.7 * hist[0]["train_loss"]
+    after = TubeDetector.load(tmp_path / "tuned.pt")
+    assert torch.equal(after.net.anchors, start.net.anchors)
+    assert after.train_seeds == [[11, 12]]
+    with pytest.raises(ParameterError, match="width"):
+        train(tmp_path / "d", tmp_path / "bad.pt",
+              DetectorTrainOptions(**{**tuned_opts.__dict__, "width": 0.25}), progress=False)
 
 
 def test_frame_scale_runs_frames_at_their_own_size():
