@@ -38,7 +38,7 @@ def compare(models: list[KeypointModel], crops: CropSet, out_dir: Path, *,
     names = report_names([(m.config.representation, m.config.scheme, m.path) for m in models])
     for model, name in zip(models, names, strict=True):
         rep = evaluate(model, crops, progress=progress)
-        rep["weights"] = str(model.path)
+        rep["weights"] = None if model.path is None else str(model.path)  # JSON null
         (out_dir / f"eval_{name}.json").write_text(json.dumps(rep, indent=1))
         reports.append(rep)
     (out_dir / "comparison.md").write_text(table_markdown(reports))
