@@ -32,6 +32,7 @@ if TYPE_CHECKING:  # the detector's users pass it in; scoring alone needs no PyT
 VISIBLE_BINS = ((0.3, 0.5), (0.5, 0.8), (0.8, 1.01))
 DISTANCE_BINS_M = ((0.0, 0.6), (0.6, 1.7), (1.7, 2.2), (2.2, 9.9))
 MATCH_IOU = 0.5
+LOOSE_IOU = 0.25  # "found at all": a box that overlaps the labelled one by a quarter
 
 
 def coco_ap(gts: Sequence[tuple[np.ndarray, np.ndarray]],
@@ -138,16 +139,20 @@ def evaluate(detector: TubeDetector, frames: FrameSet, *, batch: int = 8,
     cams = {"navcam": np.isin(a["camera"], [0, 1]), "wrist": a["camera"] == 2}
     report["by_camera"] = {c: sub(m) for c, m in cams.items() if (m & positive).any()}
     # Recall at the operating threshold, by visible fraction and distance (not ignored tubes).
-    rows = []
+    rows, row_scenarios = [], []
     for i in pos_idx:
         boxes, ignore = gts[i]
         found = match(boxes, op_dets[i])
+        loose = match(boxes, op_dets[i], iou=LOOSE_IOU)
         nb = len(boxes)
         for g in range(nb):
             rows.append((bool(ignore[g]), float(a["visible_fraction"][i, g]),
-                         float(a["distance_m"][i, g]), bool(found[g]), int(a["camera"][i])))
-    rows_a = np.array(rows, dtype=float).reshape(-1, 5)
+                         float(a["distance_m"][i, g]), bool(found[g]), int(a["camera"][i]),
+                         bool(loose[g])))
+            row_scenarios.append(str(a["scenario"][i]))
+    rows_a = np.array(rows, dtype=float).reshape(-1, 6)
     taught = rows_a[:, 0] == 0
+    row_scenarios_a = np.array(row_scenarios)
 
     def recall(m: np.ndarray) -> dict:
         k = int(m.sum())
@@ -158,6 +163,15 @@ def evaluate(detector: TubeDetector, frames: FrameSet, *, batch: int = 8,
         f"{lo:.1f}-{min(hi, 1.0):.1f}": recall(taught & (rows_a[:, 1] >= lo) & (rows_a[:, 1] < hi))
         for lo, hi in VISIBLE_BINS}
     report["recall_ignored_tubes"] = recall(~taught)
+    # Found at all, or found with a box that matches: a tube found at IoU >= LOOSE_IOU but
+    # not at MATCH_IOU was seen, with a box short of the labelled one (a dust film hides
+    # the part of the tube under it, which the label counts).
+    report["recall_by_scenario"] = {
+        s: {**recall(taught & (row_scenarios_a == s)),
+            f"recall_iou{LOOSE_IOU:g}": round(float(
+                rows_a[taught & (row_scenarios_a == s), 5].mean()), 4)
+            if (taught & (row_scenarios_a == s)).any() else None}
+        for s in sorted(set(row_scenarios))}
     report["recall_by_distance_m"] = {
         f"{lo:.1f}-{hi:.1f}": recall(taught & (rows_a[:, 2] >= lo) & (rows_a[:, 2] < hi))
         for lo, hi in DISTANCE_BINS_M}
@@ -195,6 +209,11 @@ def format_table(report: dict) -> str:
         lines.append(f"| {k} | {r['n']} | {r['recall']} |")
     r = report["recall_ignored_tubes"]
     lines.append(f"| ignored (< 0.3 or < 10 px) | {r['n']} | {r['recall']} |")
+    if "recall_by_scenario" in report:
+        lines += ["", f"| scenario | tubes | recall (IoU >= {MATCH_IOU:g}) | found (IoU >= "
+                  f"{LOOSE_IOU:g}) |", "|---|---:|---:|---:|"]
+        for k, r in report["recall_by_scenario"].items():
+            lines.append(f"| {k} | {r['n']} | {r['recall']} | {r[f'recall_iou{LOOSE_IOU:g}']} |")
     lines += ["", "| distance (m) | tubes | recall |", "|---|---:|---:|"]
     for k, r in report["recall_by_distance_m"].items():
         lines.append(f"| {k} | {r['n']} | {r['recall']} |")

@@ -225,3 +225,34 @@ def test_training_windows_keep_boxes_in_place():
     kept, ign = _clip_boxes(np.array([[410, 0, 440, 20.], [500, 0, 540, 20.]]),
                             np.array([False, False]), 416)
     assert len(kept) == 1 and ign.tolist() == [True]
+
+
+def test_recall_by_scenario_tells_a_short_box_from_a_miss():
+    from types import SimpleNamespace
+
+    from perception.detector.data import FrameSet, ImageList
+    from perception.detector.evaluate import evaluate, format_table
+
+    label = np.array([[100.0, 100.0, 200.0, 140.0]])
+    n = 3
+    arrays = {"image": ImageList([np.zeros((312, 416, 3), np.uint8)] * n),
+              "boxes": np.stack([label] * n), "ignore": np.zeros((n, 1), bool),
+              "visible_fraction": np.ones((n, 1)), "distance_m": np.full((n, 1), 0.4),
+              "n_boxes": np.ones(n, int), "scale": np.full(n, 0.65), "camera": np.full(n, 2),
+              "seed": np.arange(n), "scenario": np.array(["dusty", "dusty", "nominal"]),
+              "view": np.zeros(n, int), "negative": np.zeros(n, bool)}
+    found = {0: [100, 100, 140, 140],  # IoU 0.4: seen, the box short of the label
+             1: [300, 10, 330, 30],    # elsewhere: missed
+             2: [100, 100, 200, 140]}  # the label's box
+    calls = iter(range(n))
+
+    def detect(images, score_threshold, scales):
+        return [[Detection(np.array(found[next(calls)], float), 0.9)] for _ in images]
+
+    det = SimpleNamespace(score_threshold=0.25, config=SimpleNamespace(frame_scale=0.65),
+                          detect=detect)
+    report = evaluate(det, FrameSet(arrays), batch=1)
+    assert report["recall_by_scenario"] == {
+        "dusty": {"recall": 0.0, "n": 2, "recall_iou0.25": 0.5},
+        "nominal": {"recall": 1.0, "n": 1, "recall_iou0.25": 1.0}}
+    assert "| dusty | 2 | 0.0 | 0.5 |" in format_table(report)
