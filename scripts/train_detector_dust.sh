@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
-# The stage-1 detector fine-tuned for dust (2026-12-24, tenth session; issue 23): the shipped
+# REJECTED on development seeds, NOT what ships (docs/detector/dust_finetune.md: dusty AP
+# 0.801 -> 0.772 and three times the false positives on rock-only NavCam frames).
+# The stage-1 detector fine-tuned for dust (2026-12-24; issue 23): the shipped
 # detector of commit 54eae91 (made by scripts/train_detector_default.sh, seeds 0..63 of every
 # scenario) trained further, from its weights and anchors (--init), on
 #   - 160 new dusty training scenes (seeds 64..223): wrist views and the NavCam pair,
@@ -9,7 +11,7 @@
 # first training's peak learning rate, validated each epoch on development seeds
 # 100290..100295 of every scenario (the best epoch is kept). Rendering ~25 min, training
 # <= 30 min on 2 cores. Writes runs/dust/detector.pt; the evaluation on development seeds
-# that decided whether it ships follows (docs/detector.md, "Fine-tuned for dust").
+# that decided whether it ships follows (docs/detector/dust_finetune.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 FB=".venv/bin/fetchbench"
