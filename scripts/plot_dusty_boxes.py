@@ -3,7 +3,7 @@ visible pixel of the tube, the part under the dust film included) against the sh
 detector's boxes (red), on development frames of `fetchbench eval detector --seed 100290`.
 
     python scripts/plot_dusty_boxes.py out/eval-detector-100290-10-x0.65 100293 \
-        docs/detector/dusty_short_boxes.png
+        docs/detector/dusty_short_boxes.jpg
 """
 
 from __future__ import annotations
