@@ -7,7 +7,8 @@
 # time on a 2-core machine. The cosine schedule spans the epochs a representation fits
 # in the budget on the machine of 2026-12-24 (heatmap 36 epochs of about 60 s; the
 # colour encodings were planned at 28 of about 72 s, and took 79 s: three output channels
-# per keypoint), so that each would end its decay inside the budget. Then one evaluation of the finished checkpoints on
+# per keypoint), so that each would end its decay inside the budget; paper8 runs fewer
+# epochs for the same reason (heatmap 23, colour 16). Then one evaluation of the finished checkpoints on
 # report seeds (docs/keypoints.md).
 #
 #   PAIRS="heatmap-axis color-axis masked_color-axis" bash scripts/train_keypoint_convergence.sh
@@ -29,6 +30,9 @@ $FB dataset keypoints --seeds 100000:100012 --out data/kp-dev
 train() {  # REPR-SCHEME
   local repr="${1%-*}" scheme="${1#*-}" epochs=28
   [ "$repr" = heatmap ] && epochs=36
+  # paper8's 8 keypoints make epochs slower (measured 2026-12-24: heatmap ~90 s, colour
+  # ~130 s), so its schedules span the epochs that fit the same budget.
+  if [ "$scheme" = paper8 ]; then epochs=16; [ "$repr" = heatmap ] && epochs=23; fi
   $FB train keypoints --data data/kp-train --val-data data/kp-dev --repr "$repr" \
     --scheme "$scheme" --epochs "$epochs" --patience 5 --time-budget-min "$BUDGET_MIN" \
     --batch-size 8 --lr 1e-3 --schedule cosine --threads 1 --resume \
