@@ -154,9 +154,9 @@ def evaluate(detector: TubeDetector, frames: FrameSet, *, batch: int = 8,
     taught = rows_a[:, 0] == 0
     row_scenarios_a = np.array(row_scenarios)
 
-    def recall(m: np.ndarray) -> dict:
+    def recall(m: np.ndarray, column: int = 3) -> dict:  # column 5: found at LOOSE_IOU
         k = int(m.sum())
-        return {"recall": round(float(rows_a[m, 3].mean()), 4) if k else None, "n": k}
+        return {"recall": round(float(rows_a[m, column].mean()), 4) if k else None, "n": k}
 
     report["recall_at_threshold"] = recall(taught)
     report["recall_by_visible_fraction"] = {
@@ -166,12 +166,10 @@ def evaluate(detector: TubeDetector, frames: FrameSet, *, batch: int = 8,
     # Found at all, or found with a box that matches: a tube found at IoU >= LOOSE_IOU but
     # not at MATCH_IOU was seen, with a box short of the labelled one (a dust film hides
     # the part of the tube under it, which the label counts).
+    by_scenario = {s: taught & (row_scenarios_a == s) for s in sorted(set(row_scenarios))}
     report["recall_by_scenario"] = {
-        s: {**recall(taught & (row_scenarios_a == s)),
-            f"recall_iou{LOOSE_IOU:g}": round(float(
-                rows_a[taught & (row_scenarios_a == s), 5].mean()), 4)
-            if (taught & (row_scenarios_a == s)).any() else None}
-        for s in sorted(set(row_scenarios))}
+        s: {**recall(m), f"recall_iou{LOOSE_IOU:g}": recall(m, 5)["recall"]}
+        for s, m in by_scenario.items()}
     report["recall_by_distance_m"] = {
         f"{lo:.1f}-{hi:.1f}": recall(taught & (rows_a[:, 2] >= lo) & (rows_a[:, 2] < hi))
         for lo, hi in DISTANCE_BINS_M}

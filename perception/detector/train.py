@@ -46,7 +46,7 @@ from perception.detector.model import (
     letterbox,
 )
 from perception.figures import pyplot, save_figure
-from perception.shards import split_by_scene, training_seeds
+from perception.shards import as_ranges, split_by_scene, training_seeds
 from perception.training import (
     EpochStats,
     budget_spent,
@@ -379,7 +379,7 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
     init = TubeDetector.load(options.init) if options.init else None
     if init is not None:
         _check_init(init, options)
-        anchors = init.net.anchors.detach().numpy()
+        anchors = np.array(init.config.anchors)
     elif state is not None:
         anchors = np.array(state["config"]["anchors"])
     else:
@@ -428,9 +428,9 @@ def train(data_dir: str | Path, out: str | Path, options: DetectorTrainOptions, 
         return None
 
     # A fine-tuned detector has seen its starting point's training scenes too.
-    train_seeds = training_seeds(dirs)
-    train_seeds += [list(r) for r in (init.train_seeds if init is not None else [])
-                    if list(r) not in train_seeds]
+    train_seeds = as_ranges(s for a, b in training_seeds(dirs) +
+                            (init.train_seeds if init is not None else [])
+                            for s in range(a, b))
 
     def metadata(history: list[dict]) -> dict:
         return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
