@@ -161,17 +161,27 @@ class Calibration:
 
     @classmethod
     def for_weights(cls, keypoint_weights: str | Path,
-                    path: Path = CALIBRATION_FILE) -> Calibration:
-        """The calibration measured with these keypoint weights, else factors of 1."""
-        if not path.is_file():
+                    path: Path | None = None) -> Calibration:
+        """The calibration measured with these keypoint weights, else factors of 1.
+
+        Without ``path``, looks beside the weights first (``W.uncertainty.json``, then
+        ``uncertainty.json`` in W's folder), then the shipped :data:`CALIBRATION_FILE`: a
+        candidate checkpoint carries its own calibration, and the first file measured
+        with these weights (their SHA-256) wins."""
+        kp = Path(keypoint_weights)
+        paths = [path] if path is not None else calibration_candidates(kp)
+        found = [p for p in paths if p.is_file()]
+        if not found:
             return cls()
-        data = json.loads(path.read_text(encoding="utf-8"))
-        if data.get("keypoint_weights_sha256") != weights_sha256(keypoint_weights):
-            warnings.warn(f"{path} was measured with other keypoint weights than "
-                          f"{keypoint_weights}: their uncertainties are not calibrated "
-                          "(run scripts/calibrate_uncertainty.py)", stacklevel=2)
-            return cls()
-        return cls.from_json(data)
+        sha = weights_sha256(kp)
+        for p in found:
+            data = json.loads(p.read_text(encoding="utf-8"))
+            if data.get("keypoint_weights_sha256") == sha:
+                return cls.from_json(data)
+        warnings.warn(f"{', '.join(map(str, found))} were measured with other keypoint weights "
+                      f"than {kp}: their uncertainties are not calibrated "
+                      "(run scripts/calibrate_uncertainty.py)", stacklevel=2)
+        return cls()
 
     def factor(self, source: str) -> tuple[tuple[float, float, float], float]:
         """(centre factors, axis factor) of ``source`` (a camera name with a suffix is
@@ -190,6 +200,13 @@ class Calibration:
                        cov_axis=None if est.cov_axis is None else fa**2 * est.cov_axis)
 
 
+def calibration_candidates(keypoint_weights: str | Path) -> list[Path]:
+    """Where :meth:`Calibration.for_weights` looks for these weights' calibration, in order."""
+    kp = Path(keypoint_weights)
+    out = [kp.with_suffix(".uncertainty.json"), kp.parent / "uncertainty.json", CALIBRATION_FILE]
+    return list(dict.fromkeys(p.resolve() for p in out))
+
+
 def source_kind(source: str) -> str:
     """The calibration group of an estimate's source: ``navcam_stereo``, ``navcam_mono``,
     ``navcam_anchor``, ``wrist``, ``wrist_mask``, ... (left/right merged)."""
@@ -201,5 +218,5 @@ def source_kind(source: str) -> str:
     return str(replace(s, camera="navcam"))
 
 
-__all__ = ["CALIBRATION_FILE", "Calibration", "agree", "axis_covariance", "fuse",
+__all__ = ["CALIBRATION_FILE", "Calibration", "calibration_candidates", "agree", "axis_covariance", "fuse",
            "mahalanobis2", "ray_covariance", "source_kind"]

@@ -18,6 +18,9 @@ beyond the loop's agreement test.
     python scripts/calibrate_uncertainty.py --seed 100000 --episodes 20 --workers 2 \
         --out-run out/calibration-run
 
+Other keypoint weights W (``--keypoint-weights W``) get their calibration beside them,
+``W.uncertainty.json``, where the estimator finds it (``Calibration.for_weights``).
+
 Re-run it whenever the keypoint or detector weights change (the regeneration scripts
 do). Only development seeds are allowed.
 """
@@ -168,8 +171,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out-run", type=Path, default=Path("out/calibration-run"))
     ap.add_argument("--keypoint-weights", type=Path, default=KEYPOINT_WEIGHTS)
     ap.add_argument("--detector-weights", type=Path, default=None)
-    ap.add_argument("--out", type=Path, default=CALIBRATION_FILE)
+    ap.add_argument("--out", type=Path, default=None,
+                    help="default: the shipped perception/weights/uncertainty.json for the "
+                         "shipped weights, W.uncertainty.json beside other weights W (where "
+                         "the estimator looks for it)")
     a = ap.parse_args(argv)
+    if a.out is None:
+        shipped = a.keypoint_weights.resolve() == Path(KEYPOINT_WEIGHTS).resolve()
+        a.out = CALIBRATION_FILE if shipped else a.keypoint_weights.with_suffix(".uncertainty.json")
     dev = SEED_RANGES["dev"]
     if not (a.seed in dev and a.seed + a.episodes - 1 in dev):
         raise SystemExit(f"calibrate on development seeds only ({dev.describe()})")

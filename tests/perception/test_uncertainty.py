@@ -125,3 +125,25 @@ def test_a_source_string_is_read_into_its_camera_and_method_and_back(source, cam
     assert str(s) == source  # the records keep their strings
     assert source_kind(source) == kind  # the calibration's group
     assert fused_source(source) == ("fused_" + source).replace("fused_fused_", "fused_")
+
+
+def test_a_calibration_beside_the_weights_wins_and_other_weights_get_factors_of_one(tmp_path):
+    import json
+    import warnings
+
+    from perception.uncertainty import Calibration, weights_sha256
+
+    w = tmp_path / "candidate.pt"
+    w.write_bytes(b"candidate weights")
+    other = tmp_path / "other.pt"
+    other.write_bytes(b"other weights")
+    data = {"keypoint_weights_sha256": weights_sha256(w),
+            "factors": {"wrist": {"centre": [0.5, 0.6, 0.7], "axis": 0.8}}}
+    (tmp_path / "candidate.uncertainty.json").write_text(json.dumps(data))
+    assert Calibration.for_weights(w).factor("wrist") == ((0.5, 0.6, 0.7), 0.8)
+    # The same file does not describe other weights: factors of 1, with a warning naming it.
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        (tmp_path / "uncertainty.json").write_text(json.dumps(data))
+        assert Calibration.for_weights(other).factor("wrist") == ((1.0, 1.0, 1.0), 1.0)
+    assert any("uncertainty.json" in str(c.message) for c in caught)
