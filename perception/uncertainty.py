@@ -218,5 +218,5 @@ def source_kind(source: str) -> str:
     return str(replace(s, camera="navcam"))
 
 
-__all__ = ["CALIBRATION_FILE", "Calibration", "calibration_candidates", "agree", "axis_covariance", "fuse",
-           "mahalanobis2", "ray_covariance", "source_kind"]
+__all__ = ["CALIBRATION_FILE", "Calibration", "agree", "axis_covariance",
+           "calibration_candidates", "fuse", "mahalanobis2", "ray_covariance", "source_kind"]
