@@ -139,6 +139,7 @@ def floor(scenario, seed: int, tally: Tally, nets: dict, reps: int) -> dict:
     import torch
 
     import sim
+    from sim.scene import TUBE_VISUAL_GROUP
 
     world = sim.build_scene(scenario, seed)
     world.ensure_textures()
@@ -154,7 +155,6 @@ def floor(scenario, seed: int, tally: Tally, nets: dict, reps: int) -> dict:
         opt = mujoco.MjvOption()
         opt.sitegroup[:] = 0
         if kind == "segmentation_tubes":
-            from sim.scene import TUBE_VISUAL_GROUP
             opt.geomgroup[:] = 0
             opt.geomgroup[TUBE_VISUAL_GROUP] = 1
 
@@ -206,6 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     from fetch_tasks.resources import EpisodeResources
 
     config = EstimatorConfig("learned")
+    nets = _networks()
     rows = []
     with EpisodeResources() as res:
         first = True
@@ -221,7 +222,6 @@ def main(argv: list[str] | None = None) -> int:
                     t = time.perf_counter()
                     out = run_episode(scenario, seed, config, resources=res)
                     wall = time.perf_counter() - t
-                nets = _networks()
                 f = floor(scenario, seed, tally, nets, a.reps)
                 build = float(out.timings.get("build_s", 0.0)) if out.timings else 0.0
                 row = {"scenario": name, "seed": seed, "success": bool(out.success),
@@ -275,17 +275,13 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _networks() -> dict:
-    """The detector's and the U-Net's torch modules the episode used."""
+    """The detector's and the U-Net's torch modules, of the shipped weights the episodes run."""
     from perception.defaults import DETECTOR_WEIGHTS, KEYPOINT_WEIGHTS
     from perception.detector.model import TubeDetector
     from perception.keypoints.model import KeypointModel
 
-    cache = _networks.__dict__.setdefault("cache", {})
-    if not cache:
-        cache["detector"] = TubeDetector.load(DETECTOR_WEIGHTS).net
-        cache["keypoints"] = KeypointModel.load(KEYPOINT_WEIGHTS).net
-    return cache
-
+    return {"detector": TubeDetector.load(DETECTOR_WEIGHTS).net,
+            "keypoints": KeypointModel.load(KEYPOINT_WEIGHTS).net}
 
 if __name__ == "__main__":
     sys.exit(main())

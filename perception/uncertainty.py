@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from perception.defaults import KEYPOINT_WEIGHTS
 from perception.estimate import NAVCAMS, Method, Source, TubeEstimate
 
 CALIBRATION_FILE = Path(__file__).resolve().parent / "weights" / "uncertainty.json"
@@ -200,10 +201,18 @@ class Calibration:
                        cov_axis=None if est.cov_axis is None else fa**2 * est.cov_axis)
 
 
+def calibration_file(keypoint_weights: str | Path) -> Path:
+    """Where these weights' own calibration is written: the shipped
+    :data:`CALIBRATION_FILE` for the shipped weights, ``W.uncertainty.json`` beside others."""
+    kp = Path(keypoint_weights).resolve()
+    return CALIBRATION_FILE if kp == KEYPOINT_WEIGHTS.resolve() else \
+        kp.with_suffix(".uncertainty.json")
+
+
 def calibration_candidates(keypoint_weights: str | Path) -> list[Path]:
     """Where :meth:`Calibration.for_weights` looks for these weights' calibration, in order."""
     kp = Path(keypoint_weights)
-    out = [kp.with_suffix(".uncertainty.json"), kp.parent / "uncertainty.json", CALIBRATION_FILE]
+    out = [calibration_file(kp), kp.parent / "uncertainty.json", CALIBRATION_FILE]
     return list(dict.fromkeys(p.resolve() for p in out))
 
 
@@ -219,4 +228,5 @@ def source_kind(source: str) -> str:
 
 
 __all__ = ["CALIBRATION_FILE", "Calibration", "agree", "axis_covariance",
-           "calibration_candidates", "fuse", "mahalanobis2", "ray_covariance", "source_kind"]
+           "calibration_candidates", "calibration_file", "fuse", "mahalanobis2",
+           "ray_covariance", "source_kind"]

@@ -45,10 +45,10 @@ from perception.defaults import KEYPOINT_WEIGHTS
 from perception.uncertainty import (
     AXIS_AGREE_SIGMAS,
     AXIS_FLOOR_RAD,
-    CALIBRATION_FILE,
     CHI2_3_AGREE,
     MODEL_FLOOR_M,
     axis_angle_rad,
+    calibration_file,
     source_kind,
     weights_sha256,
 )
@@ -176,9 +176,7 @@ def main(argv: list[str] | None = None) -> int:
                          "shipped weights, W.uncertainty.json beside other weights W (where "
                          "the estimator looks for it)")
     a = ap.parse_args(argv)
-    if a.out is None:
-        shipped = a.keypoint_weights.resolve() == Path(KEYPOINT_WEIGHTS).resolve()
-        a.out = CALIBRATION_FILE if shipped else a.keypoint_weights.with_suffix(".uncertainty.json")
+    a.out = a.out or calibration_file(a.keypoint_weights)
     dev = SEED_RANGES["dev"]
     if not (a.seed in dev and a.seed + a.episodes - 1 in dev):
         raise SystemExit(f"calibrate on development seeds only ({dev.describe()})")
