@@ -13,6 +13,10 @@
 #
 #   PAIRS="heatmap-axis color-axis masked_color-axis" bash scripts/train_keypoint_convergence.sh
 #
+# Masked colour counts its maps' error on the tube's pixels (--map-loss mask, since
+# 2026-12-25: with the whole crop's error it learned at no learning rate,
+# docs/keypoints/masked_loss/); MASKED_MAP_LOSS=image trains it as before.
+#
 # PAIRS defaults to all six (REPR-SCHEME); they run two at a time, in the order given.
 # Each run resumes from its .resume.pt (--resume), so a stopped run continues.
 set -euo pipefail
@@ -22,6 +26,7 @@ OUT="${OUT:-runs/convergence}"
 BUDGET_MIN="${BUDGET_MIN:-35}"
 PAIRS="${PAIRS:-heatmap-axis color-axis masked_color-axis heatmap-paper8 color-paper8 masked_color-paper8}"
 EVAL_SEED="${EVAL_SEED:-1000400}"
+EVAL_OUT="${EVAL_OUT:-docs/keypoints/converged}"  # where the report-seed comparison goes
 mkdir -p "$OUT"
 
 $FB dataset keypoints --seeds 0:96 --out data/kp-train
@@ -33,9 +38,11 @@ train() {  # REPR-SCHEME
   # paper8's 8 keypoints make epochs slower (measured 2026-12-24: heatmap ~90 s, colour
   # ~130 s), so its schedules span the epochs that fit the same budget.
   if [ "$scheme" = paper8 ]; then epochs=16; [ "$repr" = heatmap ] && epochs=23; fi
+  local map_loss=image
+  [ "$repr" = masked_color ] && map_loss="${MASKED_MAP_LOSS:-mask}"
   $FB train keypoints --data data/kp-train --val-data data/kp-dev --repr "$repr" \
     --scheme "$scheme" --epochs "$epochs" --patience 5 --time-budget-min "$BUDGET_MIN" \
-    --batch-size 8 --lr 1e-3 --schedule cosine --threads 1 --resume \
+    --batch-size 8 --lr 1e-3 --schedule cosine --threads 1 --map-loss "$map_loss" --resume \
     --out "$OUT/$1.pt" > "$OUT/$1.log" 2>&1
 }
 set -- $PAIRS
@@ -48,5 +55,5 @@ done
 
 weights=()
 for p in $PAIRS; do weights+=("$OUT/$p.pt"); done
-$FB eval compare --data data/kp-report --seed "$EVAL_SEED" --n 10 --out docs/keypoints/converged \
+$FB eval compare --data data/kp-report --seed "$EVAL_SEED" --n 10 --out "$EVAL_OUT" \
   --weights "${weights[@]}"

@@ -38,6 +38,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     k.add_argument("--photometric", choices=("mild", "mars"), default="mild",
                    help="photometric augmentation: mild (gain, tint, contrast, noise; the "
                    "default) or mars (also dust films, low-sun shadows and gamma)")
+    k.add_argument("--map-loss", choices=("image", "mask"), default="image",
+                   help="where the maps' error is counted: image (the whole crop, the "
+                   "paper's; the default) or mask (the tube's pixels, PVNet's; masked_color "
+                   "only, whose voters are those pixels)")
     k.add_argument("--repr", dest="representation", choices=REPRESENTATIONS, default="color",
                    help="keypoint representation (default: color)")
     k.add_argument("--scheme", choices=SCHEMES, default="axis",
@@ -155,7 +159,7 @@ def _cmd_train_keypoints(args: argparse.Namespace) -> int:
                         lr=args.lr, seed=args.seed, threads=args.threads,
                         schedule=args.schedule, patience=args.patience,
                         time_budget_min=args.time_budget_min, photometric=args.photometric,
-                        init=str(args.init) if args.init else "")
+                        init=str(args.init) if args.init else "", map_loss=args.map_loss)
     data = args.data[0] if len(args.data) == 1 else args.data
     history = train(data, args.out, opts, val_data=args.val_data, resume=args.resume,
                     command=command_line())

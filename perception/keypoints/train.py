@@ -43,7 +43,7 @@ from perception.training import (
     restore,
     start_run,
 )
-from sim.errors import ResumeError
+from sim.errors import ParameterError, ResumeError
 
 MAP_LOSS_WEIGHT = {"heatmap": 1000.0, "color": 10.0, "masked_color": 10.0}
 JITTER_SIZE = 153
@@ -67,6 +67,18 @@ class TrainOptions:
     time_budget_min: float = 0.0  # stop after the epoch that passes this much training time
     photometric: str = "mild"  # or "mars": dust films, low-sun shadows and gamma as well
     init: str = ""  # a checkpoint to start from (its weights; a fresh optimizer and schedule)
+    map_loss: str = "image"  # or "mask" (masked_color only): the maps' error on the tube only
+
+    def __post_init__(self) -> None:
+        if self.map_loss not in MAP_LOSSES:
+            raise ParameterError(f"map_loss {self.map_loss!r}; allowed: "
+                                 f"{', '.join(MAP_LOSSES)}", key="map_loss",
+                                 value=self.map_loss, allowed=MAP_LOSSES)
+        if self.map_loss == "mask" and self.representation != "masked_color":
+            raise ParameterError(f"map_loss 'mask' is for masked_color (only its voters are "
+                                 f"the mask's pixels), not {self.representation!r}; use "
+                                 f"map_loss 'image'", key="map_loss", value=self.map_loss,
+                                 allowed=("image",))
 
 
 REGOLITH_RGB = (0.62, 0.45, 0.32)
@@ -143,13 +155,28 @@ def _batch(crops: CropSet, idx: np.ndarray, scheme: str):
     return rgb, mask, kp
 
 
-def loss_fn(out, mask, kp, representation: str):
+MAP_LOSSES = ("image", "mask")
+MAP_LOSS_DILATE_PX = 2
+"""The ``mask`` map loss counts the true mask grown by this much: the decoder's voters are
+the *predicted* mask's pixels, which reach a pixel or two past the true outline."""
+
+
+def loss_fn(out, mask, kp, representation: str, map_loss: str = "image"):
+    """The mask's binary cross-entropy plus the weighted mean squared error of the maps:
+    over the whole crop (``map_loss="image"``, the paper's), or over the tube's pixels
+    only (``"mask"``, PVNet's, for ``masked_color``, whose voters are those pixels)."""
     import torch.nn.functional as F  # noqa: N812
 
     S = out.shape[-1]
     target = encode_batch(representation, kp, S, mask)
     l_mask = F.binary_cross_entropy_with_logits(out[:, 0], mask.float())
-    l_maps = F.mse_loss(out[:, 1:], target)
+    if map_loss == "mask":
+        k = 2 * MAP_LOSS_DILATE_PX + 1
+        region = F.max_pool2d(mask.float()[:, None], k, stride=1, padding=MAP_LOSS_DILATE_PX)
+        sq = (out[:, 1:] - target) ** 2 * region
+        l_maps = sq.sum() / (region.sum() * target.shape[1]).clamp(min=1.0)
+    else:
+        l_maps = F.mse_loss(out[:, 1:], target)
     return (l_mask + MAP_LOSS_WEIGHT[representation] * l_maps, l_mask.detach().item(),
             l_maps.detach().item())
 
@@ -237,7 +264,7 @@ def train(data_dir: str | Path | list[str | Path], out: str | Path, options: Tra
     def batch_loss(b: np.ndarray, rng: np.random.Generator):
         rgb, mask, kp = _batch(crops, b, options.scheme)
         rgb, mask, kp = augment(rgb, mask, kp, rng, photometric=photometric)
-        loss, _, _ = loss_fn(net(rgb), mask, kp, options.representation)
+        loss, _, _ = loss_fn(net(rgb), mask, kp, options.representation, options.map_loss)
         return loss, {}
 
     def validate(epoch: int, stats: EpochStats) -> dict:
@@ -329,7 +356,7 @@ def _val_loss(net: KeypointUNet, crops: CropSet, val_idx: np.ndarray,
         for i in range(0, len(val_idx), 64):
             b = val_idx[i:i + 64]
             rgb, mask, kp = _batch(crops, b, options.scheme)
-            loss, _, _ = loss_fn(net(rgb), mask, kp, options.representation)
+            loss, _, _ = loss_fn(net(rgb), mask, kp, options.representation, options.map_loss)
             tot += loss.detach().item() * len(b)
     return tot / len(val_idx)
 

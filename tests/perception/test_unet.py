@@ -132,3 +132,34 @@ def test_early_stopping_on_a_dev_set_keeps_the_best_epoch(renderer, tmp_path):
     y = mars_photometric(x, np.random.default_rng(0))
     assert y.shape == x.shape and float(y.min()) >= 0 and float(y.max()) <= 1
     assert not torch.allclose(x, y)
+
+
+def test_the_mask_map_loss_counts_the_tubes_pixels_only():
+    from perception.keypoints.encodings import encode_batch
+    from perception.keypoints.train import MAP_LOSS_DILATE_PX, TrainOptions, loss_fn
+
+    S, N = 32, 2
+    mask = torch.zeros(1, S, S, dtype=torch.bool)
+    mask[0, 14:18, 4:28] = True  # a lying tube
+    kp = torch.tensor([[[5.0, 16.0], [27.0, 16.0]]])
+    out = torch.zeros(1, 1 + 3 * N, S, S)
+    out[:, 0] = torch.where(mask, 20.0, -20.0)  # the mask is right
+    out[:, 1:] = encode_batch("masked_color", kp, S, mask)  # so are the maps
+
+    def maps_loss(o, map_loss):
+        return loss_fn(o, mask, kp, "masked_color", map_loss)[2]
+
+    assert maps_loss(out, "mask") == pytest.approx(0.0, abs=1e-9)
+    far = out.clone()
+    far[:, 1:, :5] = 1.0  # wrong far from the tube: only the image loss sees it
+    assert maps_loss(far, "mask") == pytest.approx(0.0, abs=1e-9)
+    assert maps_loss(far, "image") > 0.01
+    near = out.clone()
+    near[:, 1:, 18 + MAP_LOSS_DILATE_PX - 1] = 1.0  # just past the outline: counted
+    on = out.clone()
+    on[:, 1:, 15] = 1.0
+    assert maps_loss(near, "mask") > 0.01 and maps_loss(on, "mask") > maps_loss(on, "image")
+    with pytest.raises(ValueError, match="masked_color"):
+        TrainOptions(representation="color", map_loss="mask")
+    with pytest.raises(ValueError, match="map_loss"):
+        TrainOptions(representation="masked_color", map_loss="tube")
