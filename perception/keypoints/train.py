@@ -252,6 +252,11 @@ def train(data_dir: str | Path | list[str | Path], out: str | Path, options: Tra
             raise ResumeError(f"{resume_path} was trained with {state.get('config')}, "
                               f"not {config.to_json()}", path=resume_path,
                               reason="other_options")
+        # A state from before the option was recorded was trained with the crop's error.
+        if state.get("map_loss", "image") != options.map_loss:
+            raise ResumeError(f"{resume_path} was trained with map_loss "
+                              f"{state.get('map_loss', 'image')!r}, not {options.map_loss!r}",
+                              path=resume_path, reason="other_options")
         history, start_epoch = restore(state, net, opt)
     steps = math.ceil(len(train_idx) / options.batch_size)
     lr_at = lr_schedule(options.lr, steps * options.epochs, cosine=options.schedule == "cosine",
@@ -305,7 +310,8 @@ def train(data_dir: str | Path | list[str | Path], out: str | Path, options: Tra
                batch_loss=batch_loss, validate=validate, best_epoch=best_epoch,
                stop=lambda history: "" if _should_stop(history, options) else None,
                metadata=metadata, plot=plot, report=report, history=history,
-               start_epoch=start_epoch, loss_digits=4, progress=progress)
+               start_epoch=start_epoch, loss_digits=4, progress=progress,
+               resume_extra=lambda history: {"map_loss": options.map_loss})
 
 
 def _init_weights(net: KeypointUNet, path: str) -> dict:

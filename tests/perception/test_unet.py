@@ -127,6 +127,19 @@ def test_early_stopping_on_a_dev_set_keeps_the_best_epoch(renderer, tmp_path):
         train(tmp_path / "dev", tmp_path / "x.pt",
               TrainOptions(representation="color", epochs=1, threads=1,
                            init=str(tmp_path / "k.pt")), progress=False)
+    # A run resumed with another map loss is refused, not continued on a mixed loss.
+    from sim.errors import ResumeError
+
+    masked = dict(representation="masked_color", batch_size=4, lr=1e-3, threads=1)
+    train(tmp_path / "dev", tmp_path / "m.pt", TrainOptions(epochs=1, map_loss="mask", **masked),
+          progress=False)
+    with pytest.raises(ResumeError, match="map_loss 'mask', not 'image'"):
+        train(tmp_path / "dev", tmp_path / "m.pt", TrainOptions(epochs=2, **masked),
+              resume=True, progress=False)
+    resumed = train(tmp_path / "dev", tmp_path / "m.pt",
+                    TrainOptions(epochs=2, map_loss="mask", **masked), resume=True,
+                    progress=False)
+    assert [h["epoch"] for h in resumed] == [1, 2]
     # The hard scenarios' augmentation keeps images in range and changes them.
     x = torch.rand(6, 3, 32, 32)
     y = mars_photometric(x, np.random.default_rng(0))
