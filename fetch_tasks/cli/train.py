@@ -14,7 +14,7 @@ from sim.tube import SCHEMES
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from perception.keypoints.encodings import REPRESENTATIONS
+    from perception.keypoints.encodings import MAP_LOSSES, REPRESENTATIONS
 
     kinds = add_kinds(sub, "train", help="train one of the estimator's models on rendered data",
                    description="Trains a model on the CPU. `train keypoints` trains the "
@@ -38,7 +38,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     k.add_argument("--photometric", choices=("mild", "mars"), default="mild",
                    help="photometric augmentation: mild (gain, tint, contrast, noise; the "
                    "default) or mars (also dust films, low-sun shadows and gamma)")
-    k.add_argument("--map-loss", choices=("image", "mask"), default="image",
+    k.add_argument("--map-loss", choices=MAP_LOSSES, default="image",
                    help="where the maps' error is counted: image (the whole crop, the "
                    "paper's; the default) or mask (the tube's pixels, PVNet's; masked_color "
                    "only, whose voters are those pixels)")

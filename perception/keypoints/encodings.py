@@ -22,6 +22,9 @@ from __future__ import annotations
 import numpy as np
 
 REPRESENTATIONS: tuple[str, ...] = ("heatmap", "color", "masked_color")
+MAP_LOSSES: tuple[str, ...] = ("image", "mask")
+"""Where training counts the maps' error: the whole crop, or the tube's pixels
+(``masked_color`` only; ``perception.keypoints.train.loss_fn``)."""
 
 HEATMAP_SIGMA_PX = 2.0
 """Standard deviation of the keypoint Gaussian on a 128-pixel crop."""

@@ -29,7 +29,7 @@ from perception.checkpoint import WeightsError, checkpoint_train_seeds, load_che
 from perception.defaults import KEYPOINT_EPOCHS
 from perception.figures import pyplot, save_figure
 from perception.keypoints.data import CropSet, load
-from perception.keypoints.encodings import decode, encode_batch
+from perception.keypoints.encodings import MAP_LOSSES, decode, encode_batch
 from perception.keypoints.model import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, TRAIN_COMMAND
 from perception.keypoints.unet import KeypointUNet, UNetConfig
 from perception.shards import as_ranges, split_by_scene, training_seeds
@@ -155,7 +155,6 @@ def _batch(crops: CropSet, idx: np.ndarray, scheme: str):
     return rgb, mask, kp
 
 
-MAP_LOSSES = ("image", "mask")
 MAP_LOSS_DILATE_PX = 2
 """The ``mask`` map loss counts the true mask grown by this much: the decoder's voters are
 the *predicted* mask's pixels, which reach a pixel or two past the true outline."""
@@ -253,10 +252,11 @@ def train(data_dir: str | Path | list[str | Path], out: str | Path, options: Tra
                               f"not {config.to_json()}", path=resume_path,
                               reason="other_options")
         # A state from before the option was recorded was trained with the crop's error.
-        if state.get("map_loss", "image") != options.map_loss:
-            raise ResumeError(f"{resume_path} was trained with map_loss "
-                              f"{state.get('map_loss', 'image')!r}, not {options.map_loss!r}",
-                              path=resume_path, reason="other_options")
+        trained_with = state.get("map_loss", "image")
+        if trained_with != options.map_loss:
+            raise ResumeError(f"{resume_path} was trained with map_loss {trained_with!r}, "
+                              f"not {options.map_loss!r}", path=resume_path,
+                              reason="other_options")
         history, start_epoch = restore(state, net, opt)
     steps = math.ceil(len(train_idx) / options.batch_size)
     lr_at = lr_schedule(options.lr, steps * options.epochs, cosine=options.schedule == "cosine",
