@@ -1,18 +1,19 @@
 #!/usr/bin/env bash
 # The recipe under test for the next stage-1 weights (NOT what ships:
-# scripts/train_detector_default.sh regenerates perception/weights/detector.pt); run
-# 2026-12-25, judged in docs/detector/candidate.md. It writes its candidate to runs/candidate/ and leaves the shipped files alone. The
-# detector trained from scratch on training seeds 0..95 of every shipped scenario, plus NavCam frames of seeds
-# 96..191 of dusty and occluded (the hard cases at NavCam range), validated each epoch on
-# development seeds 100000..100009 (the best epoch is kept). Wrist frames (4 look poses and
-# a rock-only view per scene) are stored 416 px wide; NavCam frames (the pair and a
-# rock-only view) at 0.65 of their resolution, 832 x 624, and trained on in 416 x 416
+# scripts/train_detector_default.sh regenerates perception/weights/detector.pt). Run on
+# 2026-12-25 with --time-budget-min 45 and judged in docs/detector/candidate.md. It writes
+# its candidate to runs/candidate/ and leaves the shipped files alone. The detector trained
+# from scratch on training seeds 0..95 of every shipped scenario, plus NavCam frames of
+# seeds 96..191 of dusty and occluded (the hard cases at NavCam range), validated each
+# epoch on development seeds 100000..100009 (the best epoch is kept). Wrist frames (4 look
+# poses and a rock-only view per scene) are stored 416 px wide; NavCam frames (the pair and
+# a rock-only view) at 0.65 of their resolution, 832 x 624, and trained on in 416 x 416
 # windows, so the network sees every camera at 0.65 network pixels per camera pixel
 # (--frame-scale 0.65). No --mars-augment: its painted dust films tripled the false
 # positives on rock-only NavCam frames in the dust fine-tune (docs/detector/dust_finetune.md).
 # Judged against the shipped weights on the same frames of development seeds
 # 100,450-100,459, which neither training nor best-epoch selection saw.
-# Rendering ~1 h, training <= 1 h on 2 cores.
+# Rendering took 80 min and 45 min of training 13 epochs on 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 FB=".venv/bin/fetchbench"
@@ -30,9 +31,8 @@ $FB train detector --data data/det-train data/det-train-navcam-hr data/det-train
   --val-data data/det-dev data/det-dev-navcam-hr --frame-scale 0.65 \
   --epochs 24 --patience 6 --time-budget-min 60 --batch-size 16 --width 0.25 --input-size 416 \
   --lr 1e-3 --threads 2 --out runs/candidate/detector.pt "$@"
-for W in candidate shipped; do
-  WEIGHTS=runs/candidate/detector.pt
-  [ "$W" = shipped ] && WEIGHTS=perception/weights/detector.pt
-  $FB eval detector --weights $WEIGHTS --seed 100450 --n 10 --scenarios $ALL \
-    --data data/det-judge-100450 --json runs/candidate/judge_dev_$W.json
-done
+JUDGE="--seed 100450 --n 10 --scenarios $ALL --data data/det-judge-100450"
+$FB eval detector --weights runs/candidate/detector.pt $JUDGE \
+  --json runs/candidate/judge_dev_candidate.json
+$FB eval detector --weights perception/weights/detector.pt $JUDGE \
+  --json runs/candidate/judge_dev_shipped.json
