@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fetch_tasks.oracle import OracleEstimator, OracleNoise
+from fetch_tasks.resources import networks_on_every_cpu
 from perception.estimate import (
     NAVCAMS,
     SIDE_FRAMES,
@@ -329,6 +330,13 @@ class LearnedAgent(EstimatorAgent):
     def __init__(self, config: TwoStageConfig | None = None, *,
                  estimator: TwoStageEstimator | None = None) -> None:
         super().__init__(estimator or TwoStageEstimator.from_config(config or TwoStageConfig()))
+
+    def policy(self, obs: dict, info: dict):
+        # PyTorch's thread count changes the networks' sums in the last digits, and with
+        # them the estimates: each episode pins the one every learned episode of
+        # ``fetchbench run`` has (something else in the process may have changed it).
+        networks_on_every_cpu()
+        return super().policy(obs, info)
 
 
 def rank_estimates(estimates: list[TubeEstimate]) -> list[TubeEstimate]:

@@ -35,7 +35,7 @@ if TYPE_CHECKING:
     from perception.two_stage import TwoStageConfig, TwoStageEstimator
 
 
-def _networks_on_every_cpu() -> None:
+def networks_on_every_cpu() -> None:
     """PyTorch on one thread per CPU in every process that plays learned episodes (this
     one, a local pool worker, a Ray worker), so that the networks' sums, and with them the
     records, do not depend on which process plays an episode: a pool worker sets
@@ -95,13 +95,13 @@ class EpisodeResources:
 
     def estimator(self, config: TwoStageConfig) -> TwoStageEstimator:
         """The two-stage estimator for ``config``, loaded at the first call for it, with
-        PyTorch on one thread per CPU (:func:`_networks_on_every_cpu`)."""
+        PyTorch on one thread per CPU (:func:`networks_on_every_cpu`)."""
         if config not in self._estimators:
             # local: torch loads with it, and an oracle run never asks for one
             from perception.two_stage import TwoStageEstimator
 
             self._estimators[config] = TwoStageEstimator.from_config(config)
-        _networks_on_every_cpu()  # each episode: something else may have changed it
+        networks_on_every_cpu()  # each episode: something else may have changed it
         return self._estimators[config]
 
     def plugin(self, spec: str) -> TubeEstimator:

@@ -183,10 +183,14 @@ AGENT_EPISODES = [("nominal", 210000), ("occluded", 1001),
 
 @pytest.mark.parametrize(("scenario", "seed"), AGENT_EPISODES)
 def test_learned_agent_in_the_env_matches_fetchbench_run(scenario, seed):
+    import torch
+
     from fetch_tasks.closed_loop import LearnedAgent
     from tests.fetch_tasks.test_one_loop_records import mismatches, stored_record
 
     ref = stored_record({"kind": "learned"}, scenario, seed)  # fetchbench run's record
+    # As another test may leave it (perception.shards does): the agent pins its own.
+    torch.set_num_threads(1)
     env = gym.make("fetchbench/TubeFetch-v2", scenario=scenario, wrist_looks=2)
     info = LearnedAgent().run(env, seed)
     env.close()

@@ -146,7 +146,7 @@ def numerics_fingerprint() -> str:
     import numpy as np
     import torch
 
-    from fetch_tasks.resources import _networks_on_every_cpu
+    from fetch_tasks.resources import networks_on_every_cpu
 
     rng = np.random.default_rng(0)
     parts = [str(os.cpu_count()).encode()]
@@ -154,7 +154,7 @@ def numerics_fingerprint() -> str:
     parts += [np.linalg.lstsq(a, a[:, 0] + 0.1, rcond=None)[0].tobytes(),
               np.linalg.svd(a[:3, :3])[0].tobytes(), (m @ m).tobytes(),
               np.linalg.eigh(m @ m.T)[1][:, :3].tobytes()]
-    _networks_on_every_cpu()  # the thread count every learned episode sets
+    networks_on_every_cpu()  # the thread count every learned episode sets
     gen = torch.Generator().manual_seed(0)
     net = torch.nn.Sequential(torch.nn.Conv2d(3, 16, 3, padding=1), torch.nn.ReLU(),
                               torch.nn.Conv2d(16, 8, 3, stride=2), torch.nn.Flatten(),
