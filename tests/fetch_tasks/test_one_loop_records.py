@@ -70,6 +70,16 @@ look alone, 1.9 mm off (lifted both times); occluded 6008 at the fused looks, 3.
 instead of the NavCam estimate, 35.9 mm off (lifted); and occluded 1005 on the exact
 ground at the fused looks, 15.6 mm / 13.8 deg off, instead of the NavCam estimate,
 40.6 mm / 43 deg off, still lost (it slipped, where it missed before).
+On 2026-12-25 (new detector weights, docs/detector/candidate.md) 71 changed, every
+learned and plug-in record, 18 of them on the exact ground; the oracle's were unchanged.
+Two were won: occluded 1003 on the perceived ground (a wrist look now found the tube:
+grasped 0.6 mm off, 454 mm before) and occluded 1005 on the exact ground (0.6 mm, 15.6
+before). Two were lost: low_sun 210001 on the exact ground (the look's estimate 19.1 mm /
+21.4 deg off against 2.6 mm before, grasped at 20 mm: missed; its NavCam estimate was
+0.7 mm off) and occluded 6008 on the perceived ground (grasped at the NavCam estimate,
+43 mm off: missed). Occluded 1003 on the exact ground kept its failure (a descent onto a
+rock, missed before). The grasped position fell in 38 and grew in 33 (median change
+-0.05 mm).
 
 The default run replays a few (3 learned, 6 oracle); ``-m slow`` replays all.
 

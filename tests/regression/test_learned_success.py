@@ -27,6 +27,12 @@ fails.
   both lifted when run again; every other episode's decision, and so its outcome, is
   unchanged (``python scripts/looks_worse.py RUN_DIR... --changed``). Slow now: dusty
   46/50 and occluded 48/50, floors one higher (44, 46); fast unchanged.
+- New detector weights (2026-12-25, docs/detector/candidate.md), fast measured again:
+  nominal 12/12, low_sun 6/6, dusty 6/6 (200004, not detected before, now lifted),
+  occluded 6/6, multi_tube 6/6, high_mast 6/6; the dusty floor one higher (5), one
+  episode of margin each. The ``slow`` set was not run again on these weights (its 350
+  episodes did not fit the session); its floors are those of the detector before, which
+  won 4 and lost none of 100 paired development episodes.
 """
 
 from __future__ import annotations
@@ -40,7 +46,7 @@ pytestmark = pytest.mark.renderer
 
 LEARNED = EstimatorConfig("learned")
 # name: (episodes, minimum successes)
-FAST = {"nominal": (12, 11), "low_sun": (6, 5), "dusty": (6, 4), "occluded": (6, 5),
+FAST = {"nominal": (12, 11), "low_sun": (6, 5), "dusty": (6, 5), "occluded": (6, 5),
         "multi_tube": (6, 5), "high_mast": (6, 5)}
 # name: (episodes, minimum successes)
 SLOW = {"nominal": (100, 97), "low_sun": (50, 47), "dusty": (50, 44), "occluded": (50, 46),
