@@ -30,9 +30,12 @@ fails.
 - New detector weights (2026-12-25, docs/detector/candidate.md), fast measured again:
   nominal 12/12, low_sun 6/6, dusty 6/6 (200004, not detected before, now lifted),
   occluded 6/6, multi_tube 6/6, high_mast 6/6; the dusty floor one higher (5), one
-  episode of margin each. The ``slow`` set was not run again on these weights (its 350
-  episodes did not fit the session); its floors are those of the detector before, which
-  won 4 and lost none of 100 paired development episodes.
+  episode of margin each. The ``slow`` set, measured on these weights the next session:
+  nominal 100/100, low_sun 50/50, dusty 47/50 (250022 and 250036 not detected; 250005
+  grasped at a NavCam estimate 67 mm off and missed), occluded 48/50 (a move the
+  perceived map refused after the look, a pad on a rock), multi_tube 50/50, high_mast
+  50/50 (the detector before: 100, 49, 46, 48, 50, 50); floors with the same margins,
+  low_sun and dusty one higher (48, 45).
 """
 
 from __future__ import annotations
@@ -49,7 +52,7 @@ LEARNED = EstimatorConfig("learned")
 FAST = {"nominal": (12, 11), "low_sun": (6, 5), "dusty": (6, 5), "occluded": (6, 5),
         "multi_tube": (6, 5), "high_mast": (6, 5)}
 # name: (episodes, minimum successes)
-SLOW = {"nominal": (100, 97), "low_sun": (50, 47), "dusty": (50, 44), "occluded": (50, 46),
+SLOW = {"nominal": (100, 97), "low_sun": (50, 48), "dusty": (50, 45), "occluded": (50, 46),
         "multi_tube": (50, 48), "high_mast": (50, 48)}
 
 
