@@ -50,7 +50,7 @@ from perception.estimate import (
     TubeEstimate,
 )
 from perception.ground import WRIST_RANGE_M, MovedPair, NotRectifiedError, rectify_moved_pair
-from perception.pose import solve_pnp, solve_stereo
+from perception.pose import solve_pnp, solve_stereo, triangulate
 from perception.uncertainty import (
     Calibration,
     axis_covariance,
@@ -218,7 +218,8 @@ class TwoStageExtras(EstimateExtras):
         stereo: a stereo solve's figures, its numbers and strings ({} for the others).
         refined: how the predicted masks refined it: '' (not), ``mask_line`` (a top-down
             view's mask line, :func:`line_estimate`), ``mask_line_stereo`` (the NavCam
-            pair's mask lines).
+            pair's mask lines), ``one_end_stereo`` (the pair's mask lines and the seen
+            end's keypoints, one end hidden: :func:`one_end_stereo`).
         centre_before_line: (3,) the centre before the NavCam pair's mask lines moved it.
         line_plane_angle_deg: the angle between those lines' planes.
         pnp_centre_world: (3,) the PnP centre a mask line refined.
@@ -407,7 +408,8 @@ class TwoStageEstimator:
                 keys = [("navcam_left", i), ("navcam_right", j)]
                 est = self._estimate(T, conf, "navcam_stereo", [a, b], info,
                                      info["cov_centre_world"], info["cov_axis_world"])
-                est = line_stereo(est, a, b, cam_l, cam_r) or est
+                est = one_end_stereo(est, a, b, cam_l, cam_r, self.keypoints.p_tube) or \
+                    line_stereo(est, a, b, cam_l, cam_r) or est
                 out.append(_recentred(est, _best_anchor(anchors, keys)))
                 used |= set(keys)
         for name, results in views.items():
@@ -618,6 +620,95 @@ def line_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
     extras = replace(TwoStageExtras.of(est), refined="mask_line_stereo",
                      centre_before_line=est.centre_world, line_plane_angle_deg=round(angle, 2))
     return TubeEstimate(x, axis, est.confidence, est.source, extras, cov_c, est.cov_axis)
+
+
+ONE_END_CONF_RATIO = 3.0
+"""The NavCam pair's keypoints of one end this many times as confident (mean over both
+views) as the other end's: the other end is hidden (a rock, a sand drift)."""
+ONE_END_MIN_CONF = 0.1
+"""A seen end's keypoint is triangulated when both views are at least this confident."""
+ONE_END_MAX_MOVE_M = 0.2
+ONE_END_MAX_OFF_M = 0.015
+"""The seen end's triangulated keypoints further than this from the masks' axis line
+(the tube's radius is 13.5 mm): the line is not the tube's (development seeds
+100,500-100,523: 0.7-10.5 mm where the line held, 43 and 90 mm where it did not)."""
+
+
+def _along_line(camera: CameraModel, uv: np.ndarray, point: np.ndarray,
+                direction: np.ndarray) -> np.ndarray:
+    """For each pixel, the position along the 3D line (``point``, unit ``direction``) of
+    the line's point nearest the pixel's viewing ray."""
+    uv1 = np.c_[np.asarray(uv, float), np.ones(len(uv))]
+    rays = (camera.T_world_cam[:3, :3] @ np.linalg.solve(camera.K, uv1.T)).T
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    w0 = point - camera.centre_world
+    b = rays @ direction
+    e = rays @ w0
+    return (b * e - float(direction @ w0)) / np.maximum(1.0 - b**2, 1e-9)
+
+
+def one_end_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
+                   cam_l: CameraModel, cam_r: CameraModel,
+                   p_tube: np.ndarray) -> TubeEstimate | None:
+    """A NavCam stereo estimate of a tube with one end hidden, made again from what the
+    pair sees of it: the seen end's keypoints and the masks.
+
+    With one end hidden, the keypoint stereo pose rests on one end face's points, whose
+    lever arm for the axis is a few millimetres: on development crops its axis was
+    tens of degrees off while those points were within 1-2 px. Here the axis line is the
+    masks' (:func:`line_stereo`'s planes), pointing from the seen end (the one whose
+    keypoints are :data:`ONE_END_CONF_RATIO` times as confident) towards the rest of the
+    mask; the seen end's keypoints, triangulated, place the tube along it (each at its
+    model height on the axis). Returns None (keep ``est``) when both ends' keypoints are
+    alike, without two elongated masks or with their planes near parallel, without a
+    seen keypoint confident in both views, when the line passes more than
+    :data:`ONE_END_MAX_OFF_M` from the seen end, or for a move over
+    :data:`ONE_END_MAX_MOVE_M`. The centre's covariance stays the estimate's; the axis's
+    keeps its spread around the new axis.
+    """
+    if left.mask_uv is None or right.mask_uv is None:
+        return None
+    z = np.asarray(p_tube, float)[:, 2]
+    conf = np.minimum(left.keypoint_confidence, right.keypoint_confidence)
+    mean = np.mean([left.keypoint_confidence, right.keypoint_confidence], axis=0)
+    seal, closed = float(mean[z > 0].mean()), float(mean[z < 0].mean())
+    if max(seal, closed) < ONE_END_CONF_RATIO * max(min(seal, closed), 1e-6):
+        return None
+    sign = 1.0 if seal > closed else -1.0  # the seen end: +z (seal) or -z (closed)
+    use = (z * sign > 0) & (conf >= ONE_END_MIN_CONF) & \
+        np.isfinite(left.keypoints_uv).all(axis=1) & np.isfinite(right.keypoints_uv).all(axis=1)
+    if not use.any():
+        return None
+    X = triangulate(left.keypoints_uv[use], right.keypoints_uv[use], cam_l, cam_r)
+    lines = [_mask_line(v.mask_uv) for v in (left, right)]
+    if any(line is None for line in lines):
+        return None
+    planes = [_line_plane(cam, pt, dv) for (pt, dv), cam in zip(lines, (cam_l, cam_r),
+                                                                strict=True)]
+    angle = np.degrees(np.arccos(min(1.0, abs(float(planes[0][:3] @ planes[1][:3])))))
+    if angle < LINE_STEREO_MIN_PLANE_ANGLE_DEG:
+        return None
+    found = _intersect_planes(planes[0], planes[1], X.mean(axis=0))
+    if found is None:
+        return None
+    x0, d = found
+    if float(np.linalg.norm(X.mean(axis=0) - x0)) > ONE_END_MAX_OFF_M:
+        return None  # the masks' line misses the seen end: one of the masks is not the tube
+    t_end = float(np.median((X - x0) @ d))
+    t_mask = float(np.median(np.concatenate(
+        [_along_line(cam, v.mask_uv, x0, d) for v, cam in ((left, cam_l), (right, cam_r))])))
+    towards_rest = d if t_mask >= t_end else -d
+    axis = -sign * towards_rest  # closed -> seal
+    centre = float(np.median((X - x0) @ d - z[use] * float(axis @ d))) * d + x0
+    if np.linalg.norm(centre - est.centre_world) > ONE_END_MAX_MOVE_M:
+        return None
+    cov_axis = est.cov_axis
+    if cov_axis is not None:
+        cov_axis = axis_covariance(axis, float(np.sqrt(max(np.trace(cov_axis), 0.0) / 2)))
+    extras = replace(TwoStageExtras.of(est), refined="one_end_stereo",
+                     centre_before_line=est.centre_world, line_plane_angle_deg=round(angle, 2))
+    return TubeEstimate(centre, axis, est.confidence, est.source, extras, est.cov_centre,
+                        cov_axis)
 
 
 MASK_LINE_SIGMA_PX = 1.0

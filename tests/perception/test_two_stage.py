@@ -18,9 +18,10 @@ from perception.two_stage import (
     line_estimate,
     mask_along,
     mask_estimate,
+    one_end_stereo,
     pair_ground,
 )
-from perception.uncertainty import Calibration
+from perception.uncertainty import Calibration, axis_covariance
 from sim.camera import CameraModel, intrinsics_from_fovy, project_cam
 from sim.render import Frame
 from sim.transforms import axis_angle_deg, invert_T, make_T
@@ -374,3 +375,65 @@ def test_the_ground_ring_refuses_quarters_that_disagree(wrist_pair, monkeypatch)
         monkeypatch.setattr(ts, "_pair_height", lambda *a, _it=it: next(_it))
         assert pair_ground(pair, first.camera, view) == (
             None if expected is None else pytest.approx(expected))
+
+
+def _navcam(name: str, y: float) -> CameraModel:
+    """A NavCam 1 m up at ``y``, looking along +x and 30 deg down."""
+    K = intrinsics_from_fovy(45, 1280, 960)
+    z = np.array([np.cos(np.radians(30)), 0.0, -np.sin(np.radians(30))])
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    return CameraModel(name, K, make_T(np.c_[x, np.cross(z, x), z], np.array([0.0, y, 1.0])),
+                       1280, 960)
+
+
+@pytest.mark.parametrize("seen", ["seal", "closed"])
+def test_one_end_stereo_places_a_tube_from_its_seen_end_and_the_masks(seen):
+    # A tube with 60 mm of one end under a rock: that end's keypoints are off and not
+    # confident, the seen end's exact; the keypoint estimate it starts from is 40 mm and
+    # 30 deg off, with its axis the wrong way round. The masks' line and the seen end's
+    # keypoints put it back, the right way round.
+    tube = TubeGeometry()
+    p_tube = tube.keypoints("axis").p_tube
+    L = tube.length_m
+    centre = np.array([1.45, 0.05, 0.0135])
+    axis = np.array([np.cos(0.5), np.sin(0.5), 0.0])  # closed -> seal
+    across = np.array([-axis[1], axis[0], 0.0])
+    R = np.c_[across, np.cross(axis, across), axis]
+    T_true = make_T(R, centre)
+    sign = 1.0 if seen == "seal" else -1.0
+    lo, hi = (-L / 2 + 0.06, L / 2) if seen == "seal" else (-L / 2, L / 2 - 0.06)
+    s_ = np.linspace(lo, hi, 150)[:, None]
+    up = np.array([0.0, 0.0, 1.0])  # the silhouette, symmetric about the axis
+    surface = np.vstack([centre + s_ * axis + o for o in (
+        0 * up, 0.012 * across, -0.012 * across, 0.012 * up, -0.012 * up)])
+    views = []
+    for cam in (_navcam("navcam_left", 0.1), _navcam("navcam_right", -0.1)):
+        def uv(pts, cam=cam):
+            return project_cam(cam.K, (cam.T_cam_world @ np.c_[pts, np.ones(len(pts))].T)
+                               .T[:, :3])
+        kp = uv((T_true @ np.c_[p_tube, np.ones(len(p_tube))].T).T[:, :3])
+        hidden = p_tube[:, 2] * sign <= 0
+        kp[hidden] += 40.0
+        conf = np.where(hidden, 0.02, 0.5)
+        views.append(ViewResult(cam.name, Detection(np.array([0, 0, 10, 10.0]), 0.9), kp,
+                                conf, None, 0.0, mask_uv=uv(surface)))
+    wrong = make_T(R @ np.array([[np.cos(0.5), -np.sin(0.5), 0], [np.sin(0.5), np.cos(0.5), 0],
+                                 [0, 0, 1.0]]) @ np.diag([1.0, -1.0, -1.0]), centre)
+    start = TubeEstimate(centre + 0.04 * axis, wrong[:3, 2], 0.8, "navcam_stereo",
+                         cov_centre=np.eye(3) * 1e-4,
+                         cov_axis=axis_covariance(wrong[:3, 2], np.radians(10)))
+    cams = (_navcam("navcam_left", 0.1), _navcam("navcam_right", -0.1))
+    est = one_end_stereo(start, *views, *cams, p_tube)
+    assert est is not None and est.extras.refined == "one_end_stereo"
+    assert np.linalg.norm(est.centre_world - centre) < 0.003
+    assert float(est.axis_world @ axis) > np.cos(np.radians(1.0))  # not flipped
+    assert np.allclose(est.cov_centre, start.cov_centre)
+    # Both ends alike (both seen): the keypoint estimate stands.
+    alike = [ViewResult(v.camera, v.detection, v.keypoints_uv, np.full(len(p_tube), 0.5),
+                        None, 0.0, mask_uv=v.mask_uv) for v in views]
+    assert one_end_stereo(start, *alike, *cams, p_tube) is None
+    # A mask that is not the tube's (its line misses the seen end): it stands too.
+    off = [ViewResult(v.camera, v.detection, v.keypoints_uv, v.keypoint_confidence, None,
+                      0.0, mask_uv=v.mask_uv + np.array([0.0, 60.0])) for v in views]
+    assert one_end_stereo(start, *off, *cams, p_tube) is None
