@@ -81,6 +81,15 @@ before). Two were lost: low_sun 210001 on the exact ground (the look's estimate 
 rock, missed before). The grasped position fell in 38 and grew in 33 (median change
 -0.05 mm).
 
+On 2026-12-25, thirteenth session (``one_end_stereo``: the NavCam estimate of a tube with
+one end hidden, from the masks' axis line and the seen end's keypoints) 10 changed, all
+learned, 2 of them on the exact ground; the oracle's and the plug-ins' were unchanged. Two
+were won, both occluded on the perceived ground: 210002 (its route to the look pose had
+been refused; now two looks, grasped 1.4 mm off) and 6008 (grasped at a NavCam estimate
+43 mm off and missed; now 4.4 mm off, lifted at 4.1). None was lost. The NavCam estimate
+the arm went for fell in 8 (dusty 210006 55.9 -> 3.0 mm, dusty 210001 27.4 -> 2.5 mm on
+both grounds, occluded 210001 31.7 -> 12.2 mm on both) and grew in 2 (occluded 210002
+30.2 -> 47.1 mm, where a look then found the tube; occluded 210006 19.3 -> 19.6 mm).
 The default run replays a few (3 learned, 6 oracle); ``-m slow`` replays all.
 
 **The platform.** The learned and plug-in records hold to the last digit only on the
