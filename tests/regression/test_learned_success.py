@@ -36,6 +36,9 @@ fails.
   perceived map refused after the look, a pad on a rock), multi_tube 50/50, high_mast
   50/50 (the detector before: 100, 49, 46, 48, 50, 50); floors with the same margins,
   low_sun and dusty one higher (48, 45).
+- The NavCam step for a tube with one end hidden (``one_end_stereo``, the thirteenth
+  session of 2026-12-25): the slow dusty and occluded sets played again gave the same
+  outcomes (47/50 and 48/50, the same failures); the fast set passed in the full run.
 """
 
 from __future__ import annotations
