@@ -564,6 +564,21 @@ def _intersect_planes(p1: np.ndarray, p2: np.ndarray, near: np.ndarray
     return x, d
 
 
+def _pair_mask_lines(left: ViewResult, right: ViewResult
+                     ) -> list[tuple[np.ndarray, np.ndarray]] | None:
+    """Both NavCam views' mask principal lines (:func:`_mask_line`), or None when either
+    view has no elongated mask."""
+    if left.mask_uv is None or right.mask_uv is None:
+        return None
+    lines = [_mask_line(v.mask_uv) for v in (left, right)]
+    return None if any(line is None for line in lines) else lines
+
+
+def _planes_angle_deg(p1: np.ndarray, p2: np.ndarray) -> float:
+    """The angle between two planes (n, d), in degrees, 0-90."""
+    return float(np.degrees(np.arccos(min(1.0, abs(float(p1[:3] @ p2[:3]))))))
+
+
 def line_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
                 cam_l: CameraModel, cam_r: CameraModel) -> TubeEstimate | None:
     """A NavCam stereo estimate moved onto the tube's axis line triangulated from the two
@@ -579,10 +594,8 @@ def line_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
     line lies more than :data:`LINE_STEREO_MAX_MOVE_M` from the keypoints' centre, or
     when its covariance across the axis is larger than the keypoint estimate's.
     """
-    if left.mask_uv is None or right.mask_uv is None:
-        return None
-    lines = [_mask_line(v.mask_uv) for v in (left, right)]
-    if any(line is None for line in lines):
+    lines = _pair_mask_lines(left, right)
+    if lines is None:
         return None
 
     def solve(offsets: np.ndarray):
@@ -595,7 +608,7 @@ def line_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
     planes, found = solve(np.zeros(2))
     if found is None:
         return None
-    angle = np.degrees(np.arccos(min(1.0, abs(float(planes[0][:3] @ planes[1][:3])))))
+    angle = _planes_angle_deg(*planes)
     if angle < LINE_STEREO_MIN_PLANE_ANGLE_DEG:
         return None
     x, direction = found
@@ -666,8 +679,6 @@ def one_end_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
     :data:`ONE_END_MAX_MOVE_M`. The centre's covariance stays the estimate's; the axis's
     keeps its spread around the new axis.
     """
-    if left.mask_uv is None or right.mask_uv is None:
-        return None
     z = np.asarray(p_tube, float)[:, 2]
     conf = np.minimum(left.keypoint_confidence, right.keypoint_confidence)
     mean = np.mean([left.keypoint_confidence, right.keypoint_confidence], axis=0)
@@ -679,20 +690,21 @@ def one_end_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
         np.isfinite(left.keypoints_uv).all(axis=1) & np.isfinite(right.keypoints_uv).all(axis=1)
     if not use.any():
         return None
-    X = triangulate(left.keypoints_uv[use], right.keypoints_uv[use], cam_l, cam_r)
-    lines = [_mask_line(v.mask_uv) for v in (left, right)]
-    if any(line is None for line in lines):
+    lines = _pair_mask_lines(left, right)
+    if lines is None:
         return None
     planes = [_line_plane(cam, pt, dv) for (pt, dv), cam in zip(lines, (cam_l, cam_r),
                                                                 strict=True)]
-    angle = np.degrees(np.arccos(min(1.0, abs(float(planes[0][:3] @ planes[1][:3])))))
+    angle = _planes_angle_deg(*planes)
     if angle < LINE_STEREO_MIN_PLANE_ANGLE_DEG:
         return None
-    found = _intersect_planes(planes[0], planes[1], X.mean(axis=0))
+    X = triangulate(left.keypoints_uv[use], right.keypoints_uv[use], cam_l, cam_r)
+    seen_mean = X.mean(axis=0)
+    found = _intersect_planes(planes[0], planes[1], seen_mean)
     if found is None:
         return None
     x0, d = found
-    if float(np.linalg.norm(X.mean(axis=0) - x0)) > ONE_END_MAX_OFF_M:
+    if float(np.linalg.norm(seen_mean - x0)) > ONE_END_MAX_OFF_M:
         return None  # the masks' line misses the seen end: one of the masks is not the tube
     t_end = float(np.median((X - x0) @ d))
     t_mask = float(np.median(np.concatenate(

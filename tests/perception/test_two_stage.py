@@ -407,8 +407,9 @@ def test_one_end_stereo_places_a_tube_from_its_seen_end_and_the_masks(seen):
     up = np.array([0.0, 0.0, 1.0])  # the silhouette, symmetric about the axis
     surface = np.vstack([centre + s_ * axis + o for o in (
         0 * up, 0.012 * across, -0.012 * across, 0.012 * up, -0.012 * up)])
+    cams = (_navcam("navcam_left", 0.1), _navcam("navcam_right", -0.1))
     views = []
-    for cam in (_navcam("navcam_left", 0.1), _navcam("navcam_right", -0.1)):
+    for cam in cams:
         def uv(pts, cam=cam):
             return project_cam(cam.K, (cam.T_cam_world @ np.c_[pts, np.ones(len(pts))].T)
                                .T[:, :3])
@@ -423,7 +424,6 @@ def test_one_end_stereo_places_a_tube_from_its_seen_end_and_the_masks(seen):
     start = TubeEstimate(centre + 0.04 * axis, wrong[:3, 2], 0.8, "navcam_stereo",
                          cov_centre=np.eye(3) * 1e-4,
                          cov_axis=axis_covariance(wrong[:3, 2], np.radians(10)))
-    cams = (_navcam("navcam_left", 0.1), _navcam("navcam_right", -0.1))
     est = one_end_stereo(start, *views, *cams, p_tube)
     assert est is not None and est.extras.refined == "one_end_stereo"
     assert np.linalg.norm(est.centre_world - centre) < 0.003
