@@ -408,8 +408,7 @@ class TwoStageEstimator:
                 keys = [("navcam_left", i), ("navcam_right", j)]
                 est = self._estimate(T, conf, "navcam_stereo", [a, b], info,
                                      info["cov_centre_world"], info["cov_axis_world"])
-                est = one_end_stereo(est, a, b, cam_l, cam_r, self.keypoints.p_tube) or \
-                    line_stereo(est, a, b, cam_l, cam_r) or est
+                est = refine_pair(est, a, b, cam_l, cam_r, self.keypoints.p_tube)
                 out.append(_recentred(est, _best_anchor(anchors, keys)))
                 used |= set(keys)
         for name, results in views.items():
@@ -721,6 +720,16 @@ def one_end_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
                      centre_before_line=est.centre_world, line_plane_angle_deg=round(angle, 2))
     return TubeEstimate(centre, axis, est.confidence, est.source, extras, est.cov_centre,
                         cov_axis)
+
+
+def refine_pair(est: TubeEstimate, left: ViewResult, right: ViewResult,
+                cam_l: CameraModel, cam_r: CameraModel, p_tube: np.ndarray) -> TubeEstimate:
+    """The NavCam pair's keypoint stereo estimate as the estimator refines it by the two
+    views' masks: :func:`one_end_stereo` where one end is hidden, else
+    :func:`line_stereo`, else ``est`` unchanged. ``fetchbench eval keypoints`` scores
+    this step on crops (``navcam_pair``) as :meth:`TwoStageEstimator.estimate` takes it."""
+    return one_end_stereo(est, left, right, cam_l, cam_r, p_tube) or \
+        line_stereo(est, left, right, cam_l, cam_r) or est
 
 
 MASK_LINE_SIGMA_PX = 1.0

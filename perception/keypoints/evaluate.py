@@ -10,9 +10,11 @@ BOP's recalls over all crops (a crop without a pose is a miss): ADD-S under
 0.1 d and the average recalls over BOP 2019's MSSD and MSPD thresholds.
 
 ``by_camera``: ``wrist`` (one view, PnP), ``navcam`` (the stereo pair: both
-views' keypoints triangulated and refined together), ``navcam_mono`` (each
-NavCam view alone), ``other`` (a camera of an external data set, e.g. a BOP
-folder's). ``by_scenario`` holds the same per scenario.
+views' keypoints triangulated and refined together), ``navcam_pair`` (that stereo
+pose refined by the two views' predicted masks as the estimator refines it,
+:func:`perception.two_stage.refine_pair`: the NavCam pose the estimator gives for
+the pair), ``navcam_mono`` (each NavCam view alone), ``other`` (a camera of an
+external data set, e.g. a BOP folder's). ``by_scenario`` holds the same per scenario.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from perception.cameras import INV_CAMERA_CODES
+from perception.detector.boxes import Detection
 from perception.keypoints.data import CropSet
 from perception.keypoints.model import KeypointModel
 from perception.pose import (
@@ -52,6 +55,7 @@ class CropResult:
     pose: dict | None  # pose_errors() or None when PnP failed
     uv_frame: np.ndarray
     conf: np.ndarray
+    mask_frame: np.ndarray | None = None  # (M, 2) predicted mask pixels, frame px
 
 
 def predict_all(model: KeypointModel, crops: CropSet, batch: int = 32,
@@ -86,10 +90,13 @@ def evaluate(model: KeypointModel, crops: CropSet, *, progress: bool = False,
             if est is not None else None
         A = a["A"][i]
         uv_frame = (pred.keypoints_uv - A[:, 2]) / A[0, 0]
+        ys, xs = np.nonzero(pred.mask)
+        mask_frame = (np.column_stack([xs, ys]).astype(float) - A[:, 2]) / A[0, 0] \
+            if len(xs) else None
         results.append(CropResult(str(a["scenario"][i]), int(a["seed"][i]),
                                   INV_CAMERA_CODES[int(a["camera"][i])], int(a["tube"][i]),
                                   int(a["view"][i]), int(a["jitter"][i]), err, err / scale,
-                                  pose, uv_frame, pred.confidence))
+                                  pose, uv_frame, pred.confidence, mask_frame))
     stereo = _stereo_results(results, crops, model, pts, diameter)
     groups: dict[str, dict[str, list]] = {"by_camera": defaultdict(list),
                                           "by_scenario": defaultdict(list)}
@@ -99,9 +106,9 @@ def evaluate(model: KeypointModel, crops: CropSet, *, progress: bool = False,
         groups["by_camera"][cam].append((r.kp_err_px, r.kp_err_frame_px, r.pose))
         per_scn_cam[r.scenario][cam].append((r.kp_err_px, r.kp_err_frame_px, r.pose))
         groups["by_scenario"][r.scenario].append((r.kp_err_px, r.kp_err_frame_px, r.pose))
-    for scenario, kp_err, kp_err_f, pose in stereo:
-        groups["by_camera"]["navcam"].append((kp_err, kp_err_f, pose))
-        per_scn_cam[scenario]["navcam"].append((kp_err, kp_err_f, pose))
+    for cam, scenario, kp_err, kp_err_f, pose in stereo:
+        groups["by_camera"][cam].append((kp_err, kp_err_f, pose))
+        per_scn_cam[scenario][cam].append((kp_err, kp_err_f, pose))
     out = {"model": model.config.to_json(),
            "by_camera": {k: _metrics(v) for k, v in sorted(groups["by_camera"].items())},
            "by_scenario": {}}
@@ -127,8 +134,13 @@ def frame_width(crops: CropSet, i: int) -> int:
 
 def _stereo_results(results: list[CropResult], crops: CropSet, model: KeypointModel,
                     pts: np.ndarray, diameter: float
-                    ) -> list[tuple[str, np.ndarray, np.ndarray, dict | None]]:
-    """Stereo poses of the NavCam pairs; the MSPD is the left image's."""
+                    ) -> list[tuple[str, str, np.ndarray, np.ndarray, dict | None]]:
+    """Poses of the NavCam pairs, as (camera, scenario, keypoint errors crop / frame px,
+    pose errors): ``navcam``, the keypoints' stereo pose; ``navcam_pair``, that pose
+    refined by the masks (:func:`perception.two_stage.refine_pair`). The MSPD is the
+    left image's."""
+    from perception.two_stage import TwoStageEstimator, ViewResult, refine_pair
+
     a = crops.arrays
     index = {}
     for i, r in enumerate(results):
@@ -147,17 +159,41 @@ def _stereo_results(results: list[CropResult], crops: CropSet, model: KeypointMo
         sol = solve_stereo(results[i].uv_frame, results[j].uv_frame, cams[0], cams[1],
                            model.p_tube, results[i].conf, results[j].conf)
         T_true = a["T_world_cam"][i] @ a["T_cam_tube"][i]
-        if sol is None:
-            pose = None
-        else:  # in the left camera's frame, where MSPD is measured
-            T_cam_world = cams[0].T_cam_world
-            pose = pose_errors(T_cam_world @ sol[0], T_cam_world @ T_true, pts,
-                               K=a["K_frame"][i], image_width=frame_width(crops, i),
-                               diameter_m=diameter)
-        out.append((scn, np.concatenate([results[i].kp_err_px, results[j].kp_err_px]),
-                    np.concatenate([results[i].kp_err_frame_px, results[j].kp_err_frame_px]),
-                    pose))
+        poses: list[np.ndarray | None] = [None, None]  # keypoint stereo, refined by masks
+        if sol is not None:
+            views = [ViewResult(name, Detection(np.zeros(4), 1.0), r.uv_frame, r.conf, None,
+                                0.0, mask_uv=r.mask_frame)
+                     for name, r in (("navcam_left", results[i]), ("navcam_right", results[j]))]
+            est = TwoStageEstimator._estimate(sol[0], 1.0, "navcam_stereo", views, sol[1],
+                                              sol[1]["cov_centre_world"],
+                                              sol[1]["cov_axis_world"])
+            est = refine_pair(est, *views, *cams, model.p_tube)
+            T = np.eye(4)
+            T[:3, :3] = _turned_to(sol[0][:3, :3], est.axis_world)
+            T[:3, 3] = est.centre_world
+            poses = [sol[0], T]
+        T_cam_world = cams[0].T_cam_world  # the left camera's frame, where MSPD is measured
+        pose, pair = (None if P is None else
+                      pose_errors(T_cam_world @ P, T_cam_world @ T_true, pts, K=a["K_frame"][i],
+                                  image_width=frame_width(crops, i), diameter_m=diameter)
+                      for P in poses)
+        kp = np.concatenate([results[i].kp_err_px, results[j].kp_err_px])
+        kp_f = np.concatenate([results[i].kp_err_frame_px, results[j].kp_err_frame_px])
+        out.append(("navcam", scn, kp, kp_f, pose))
+        out.append(("navcam_pair", scn, kp, kp_f, pair))
     return out
+
+
+def _turned_to(R: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """``R`` turned by the smallest rotation that takes its z axis onto ``axis`` (the
+    tube's roll about its axis does not count in any of the pose metrics)."""
+    z = R[:, 2]
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    v, c = np.cross(z, axis), float(z @ axis)
+    if c < -1 + 1e-12:  # opposite: half a turn about any axis across z
+        return np.column_stack([R[:, 0], -R[:, 1], -R[:, 2]])
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return (np.eye(3) + vx + vx @ vx / (1 + c)) @ R
 
 
 def _q(x: list[float] | np.ndarray, q: float) -> float | None:

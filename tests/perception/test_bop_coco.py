@@ -138,8 +138,10 @@ def test_bop_truth_boxes_give_the_internal_keypoint_evaluation(bop_dir, keypoint
     crops = bop_eval.crops_from_bop(bop.read_split(bop_dir), keypoint_model.geometry)
     assert len(crops) == len(recs)
     exported = evaluate.evaluate(keypoint_model, crops)
-    assert set(exported["by_camera"]) == {"navcam", "navcam_mono", "wrist"}
+    assert set(exported["by_camera"]) == {"navcam", "navcam_pair", "navcam_mono", "wrist"}
     assert exported["by_camera"]["navcam"]["n"] >= 2  # the pairs were solved by stereo
+    # Each pair is scored twice: its keypoint stereo pose, and refined by its masks.
+    assert exported["by_camera"]["navcam_pair"]["n"] == exported["by_camera"]["navcam"]["n"]
 
     def close(a, b, path=""):
         if isinstance(a, dict):

@@ -200,3 +200,18 @@ def test_implausible_crop_poses_are_rejected():
     assert not plausible_in_crop(far, crop.K, P, (128, 128))
     est = solve_pnp(crop.from_frame(uv), crop.K, P, image_size=(128, 128))
     assert est is not None and np.linalg.norm(est.centre_cam - T[:3, 3]) < 1e-4
+
+
+def test_the_crop_evaluation_turns_a_pose_onto_a_refined_axis_by_the_least_rotation():
+    # `eval keypoints` scores the NavCam pair's refined estimate (a centre and an axis)
+    # as a pose: the keypoint stereo pose turned so that its axis is the refined one.
+    from perception.keypoints.evaluate import _turned_to
+
+    R = Rotation.random(random_state=3).as_matrix()
+    tilted = Rotation.from_rotvec(np.radians(20) * R[:, 0]).as_matrix() @ R[:, 2]
+    for axis, turn_deg in ((R[:, 2], 0.0), (tilted, 20.0), (-R[:, 2], 180.0)):
+        Q = _turned_to(R, axis)
+        assert np.allclose(Q.T @ Q, np.eye(3)) and np.linalg.det(Q) == pytest.approx(1.0)
+        assert np.allclose(Q[:, 2], axis)
+        # The least rotation: no turn about the axis on top of the one onto it.
+        assert Rotation.from_matrix(Q @ R.T).magnitude() == pytest.approx(np.radians(turn_deg))
