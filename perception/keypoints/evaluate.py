@@ -56,6 +56,7 @@ class CropResult:
     uv_frame: np.ndarray
     conf: np.ndarray
     mask_frame: np.ndarray | None = None  # (M, 2) predicted mask pixels, frame px
+    visible: np.ndarray | None = None  # (N,) bool, the truth's keypoint visibility
 
 
 def predict_all(model: KeypointModel, crops: CropSet, batch: int = 32,
@@ -93,22 +94,24 @@ def evaluate(model: KeypointModel, crops: CropSet, *, progress: bool = False,
         ys, xs = np.nonzero(pred.mask)
         mask_frame = (np.column_stack([xs, ys]).astype(float) - A[:, 2]) / A[0, 0] \
             if len(xs) else None
+        visible = np.asarray(a[f"vis_{scheme}"][i], bool) if f"vis_{scheme}" in a else None
         results.append(CropResult(str(a["scenario"][i]), int(a["seed"][i]),
                                   INV_CAMERA_CODES[int(a["camera"][i])], int(a["tube"][i]),
                                   int(a["view"][i]), int(a["jitter"][i]), err, err / scale,
-                                  pose, uv_frame, pred.confidence, mask_frame))
+                                  pose, uv_frame, pred.confidence, mask_frame, visible))
     stereo = _stereo_results(results, crops, model, pts, diameter)
     groups: dict[str, dict[str, list]] = {"by_camera": defaultdict(list),
                                           "by_scenario": defaultdict(list)}
     per_scn_cam: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
     for r in results:
         cam = "navcam_mono" if r.camera.startswith("navcam") else r.camera
-        groups["by_camera"][cam].append((r.kp_err_px, r.kp_err_frame_px, r.pose))
-        per_scn_cam[r.scenario][cam].append((r.kp_err_px, r.kp_err_frame_px, r.pose))
-        groups["by_scenario"][r.scenario].append((r.kp_err_px, r.kp_err_frame_px, r.pose))
-    for cam, scenario, kp_err, kp_err_f, pose in stereo:
-        groups["by_camera"][cam].append((kp_err, kp_err_f, pose))
-        per_scn_cam[scenario][cam].append((kp_err, kp_err_f, pose))
+        row = (r.kp_err_px, r.kp_err_frame_px, r.pose, r.visible)
+        groups["by_camera"][cam].append(row)
+        per_scn_cam[r.scenario][cam].append(row)
+        groups["by_scenario"][r.scenario].append(row)
+    for cam, scenario, *row in stereo:
+        groups["by_camera"][cam].append(tuple(row))
+        per_scn_cam[scenario][cam].append(tuple(row))
     out = {"model": model.config.to_json(),
            "by_camera": {k: _metrics(v) for k, v in sorted(groups["by_camera"].items())},
            "by_scenario": {}}
@@ -134,11 +137,12 @@ def frame_width(crops: CropSet, i: int) -> int:
 
 def _stereo_results(results: list[CropResult], crops: CropSet, model: KeypointModel,
                     pts: np.ndarray, diameter: float
-                    ) -> list[tuple[str, str, np.ndarray, np.ndarray, dict | None]]:
+                    ) -> list[tuple[str, str, np.ndarray, np.ndarray, dict | None,
+                                    np.ndarray | None]]:
     """Poses of the NavCam pairs, as (camera, scenario, keypoint errors crop / frame px,
-    pose errors): ``navcam``, the keypoints' stereo pose; ``navcam_pair``, that pose
-    refined by the masks (:func:`perception.two_stage.refine_pair`). The MSPD is the
-    left image's."""
+    pose errors, keypoint visibility): ``navcam``, the keypoints' stereo pose;
+    ``navcam_pair``, that pose refined by the masks
+    (:func:`perception.two_stage.refine_pair`). The MSPD is the left image's."""
     from perception.two_stage import TwoStageEstimator, ViewResult, refine_pair
 
     a = crops.arrays
@@ -179,8 +183,10 @@ def _stereo_results(results: list[CropResult], crops: CropSet, model: KeypointMo
                       for P in poses)
         kp = np.concatenate([results[i].kp_err_px, results[j].kp_err_px])
         kp_f = np.concatenate([results[i].kp_err_frame_px, results[j].kp_err_frame_px])
-        out.append(("navcam", scn, kp, kp_f, pose))
-        out.append(("navcam_pair", scn, kp, kp_f, pair))
+        vis = None if results[i].visible is None or results[j].visible is None else \
+            np.concatenate([results[i].visible, results[j].visible])
+        out.append(("navcam", scn, kp, kp_f, pose, vis))
+        out.append(("navcam_pair", scn, kp, kp_f, pair, vis))
     return out
 
 
@@ -201,7 +207,12 @@ def _q(x: list[float] | np.ndarray, q: float) -> float | None:
     return round(float(np.percentile(x, q)), 3) if len(x) else None
 
 
-def _metrics(rows: list[tuple[np.ndarray, np.ndarray, dict | None]]) -> dict:
+def _metrics(rows: list[tuple]) -> dict:
+    """The metrics of rows (keypoint errors in crop and frame pixels, pose errors or None,
+    and optionally the keypoints' visibility in the truth, or None). The keypoint errors
+    are over every keypoint, hidden ones included (where the truth has the keypoint:
+    under dust or a rock, or behind the tube); ``keypoint_error_visible_px_*`` over the
+    visible ones alone, where every row has a visibility."""
     kp = np.concatenate([r[0] for r in rows]) if rows else np.zeros(0)
     kpf = np.concatenate([r[1] for r in rows]) if rows else np.zeros(0)
     poses = [r[2] for r in rows if r[2] is not None]
@@ -209,6 +220,11 @@ def _metrics(rows: list[tuple[np.ndarray, np.ndarray, dict | None]]) -> dict:
          "keypoint_error_px_median": _q(kp, 50), "keypoint_error_px_p90": _q(kp, 90),
          "keypoint_error_frame_px_median": _q(kpf, 50),
          "keypoint_error_frame_px_p90": _q(kpf, 90)}
+    if rows and all(len(r) > 3 and r[3] is not None for r in rows):
+        vis = np.concatenate([r[3] for r in rows])
+        m["keypoint_visible_share"] = round(float(vis.mean()), 4)
+        m["keypoint_error_visible_px_median"] = _q(kp[vis], 50)
+        m["keypoint_error_visible_px_p90"] = _q(kp[vis], 90)
     for t in PCK_THRESHOLDS_PX:
         m[f"pck_{t:g}px"] = round(float(np.mean(kp <= t)), 4) if len(kp) else None
     m["pose_failure_rate"] = round(1 - len(poses) / len(rows), 4) if rows else None
@@ -223,11 +239,12 @@ def _metrics(rows: list[tuple[np.ndarray, np.ndarray, dict | None]]) -> dict:
 
 def format_table(report: dict) -> str:
     """A plain-text summary of an evaluation report."""
-    cols = ("n", "keypoint_error_px_median", "pck_2px", "position_error_mm_median",
-            "axis_error_deg_median", "flip_rate", "add_s_mm_median", "mssd_mm_median",
-            "mspd_px_median", "add_s_recall", "ar_mssd", "ar_mspd")
-    heads = ("n", "kp px", "PCK@2", "pos mm", "axis deg", "flip", "ADD-S mm", "MSSD mm",
-             "MSPD px", "ADD-S<.1d", "AR MSSD", "AR MSPD")
+    cols = ("n", "keypoint_error_px_median", "keypoint_error_visible_px_median", "pck_2px",
+            "position_error_mm_median", "axis_error_deg_median", "flip_rate",
+            "add_s_mm_median", "mssd_mm_median", "mspd_px_median", "add_s_recall", "ar_mssd",
+            "ar_mspd")
+    heads = ("n", "kp px", "visible px", "PCK@2", "pos mm", "axis deg", "flip", "ADD-S mm",
+             "MSSD mm", "MSPD px", "ADD-S<.1d", "AR MSSD", "AR MSPD")
     return metrics_table(report, cols, heads, digits=2)
 
 

@@ -215,3 +215,17 @@ def test_the_crop_evaluation_turns_a_pose_onto_a_refined_axis_by_the_least_rotat
         assert np.allclose(Q[:, 2], axis)
         # The least rotation: no turn about the axis on top of the one onto it.
         assert Rotation.from_matrix(Q @ R.T).magnitude() == pytest.approx(np.radians(turn_deg))
+
+
+def test_keypoint_errors_are_also_given_over_the_visible_keypoints_alone():
+    # A half-buried tube: its visible keypoints are 1-2 px off, the buried ones 60-80.
+    from perception.keypoints.evaluate import _metrics
+
+    err = np.array([1.0, 2.0, 60.0, 80.0])
+    vis = np.array([True, True, False, False])
+    m = _metrics([(err, err / 4, None, vis)] * 3)
+    assert m["keypoint_error_px_median"] == pytest.approx(31.0)
+    assert m["keypoint_error_visible_px_median"] == pytest.approx(1.5)
+    assert m["keypoint_visible_share"] == pytest.approx(0.5)
+    # Crops without the truth's visibility (an external set's) give the first alone.
+    assert "keypoint_error_visible_px_median" not in _metrics([(err, err / 4, None, None)])
