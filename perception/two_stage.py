@@ -219,7 +219,9 @@ class TwoStageExtras(EstimateExtras):
         refined: how the predicted masks refined it: '' (not), ``mask_line`` (a top-down
             view's mask line, :func:`line_estimate`), ``mask_line_stereo`` (the NavCam
             pair's mask lines), ``one_end_stereo`` (the pair's mask lines and the seen
-            end's keypoints, one end hidden: :func:`one_end_stereo`).
+            end's keypoints, one end hidden: :func:`one_end_stereo`), ``ends_apart_stereo``
+            (the pair's masks, one view's keypoints of both ends together:
+            :func:`ends_apart_stereo`).
         centre_before_line: (3,) the centre before the NavCam pair's mask lines moved it.
         line_plane_angle_deg: the angle between those lines' planes.
         pnp_centre_world: (3,) the PnP centre a mask line refined.
@@ -229,6 +231,8 @@ class TwoStageExtras(EstimateExtras):
         unscaled_centre_world: (3,) a monocular centre before :func:`at_depth` moved it.
         anchor: the NavCam detection's depth-only centre it was moved onto or made from.
         centre_before_anchor: (3,) the centre before it was moved onto ``anchor``.
+        ends_turned: the NavCam pair's estimate was turned end for end by the views' order
+            of its ends (:func:`ends_ordered`).
     """
 
     views: tuple[ViewResult, ...] = ()
@@ -244,6 +248,7 @@ class TwoStageExtras(EstimateExtras):
     unscaled_centre_world: np.ndarray | None = None
     anchor: Anchor | None = None
     centre_before_anchor: np.ndarray | None = None
+    ends_turned: bool = False
 
     @classmethod
     def of(cls, estimate: TubeEstimate) -> TwoStageExtras:
@@ -408,7 +413,8 @@ class TwoStageEstimator:
                 keys = [("navcam_left", i), ("navcam_right", j)]
                 est = self._estimate(T, conf, "navcam_stereo", [a, b], info,
                                      info["cov_centre_world"], info["cov_axis_world"])
-                est = refine_pair(est, a, b, cam_l, cam_r, self.keypoints.p_tube)
+                est = refine_pair(est, a, b, cam_l, cam_r, self.keypoints.p_tube,
+                                  self.keypoints.geometry.length_m)
                 out.append(_recentred(est, _best_anchor(anchors, keys)))
                 used |= set(keys)
         for name, results in views.items():
@@ -723,13 +729,155 @@ def one_end_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
 
 
 def refine_pair(est: TubeEstimate, left: ViewResult, right: ViewResult,
-                cam_l: CameraModel, cam_r: CameraModel, p_tube: np.ndarray) -> TubeEstimate:
+                cam_l: CameraModel, cam_r: CameraModel, p_tube: np.ndarray,
+                length_m: float) -> TubeEstimate:
     """The NavCam pair's keypoint stereo estimate as the estimator refines it by the two
     views' masks: :func:`one_end_stereo` where one end is hidden, else
-    :func:`line_stereo`, else ``est`` unchanged. ``fetchbench eval keypoints`` scores
-    this step on crops (``navcam_pair``) as :meth:`TwoStageEstimator.estimate` takes it."""
-    return one_end_stereo(est, left, right, cam_l, cam_r, p_tube) or \
+    :func:`ends_apart_stereo` where one view's keypoints put both ends together, else
+    :func:`line_stereo`, else ``est`` unchanged; then :func:`ends_ordered`. ``fetchbench
+    eval keypoints`` scores this step on crops (``navcam_pair``) as
+    :meth:`TwoStageEstimator.estimate` takes it."""
+    est = one_end_stereo(est, left, right, cam_l, cam_r, p_tube) or \
+        ends_apart_stereo(est, left, right, cam_l, cam_r, p_tube, length_m) or \
         line_stereo(est, left, right, cam_l, cam_r) or est
+    return ends_ordered(est, left, right, cam_l, cam_r, p_tube) or est
+
+
+ENDS_APART = 0.5
+"""A view's two ends' keypoints (the medians of each end's along its mask's principal
+line) at least this share of the mask's length apart: the view tells the ends' order;
+nearer together, it put both ends' keypoints on one end of the tube."""
+
+
+def _ends_gap(view: ViewResult, z: np.ndarray) -> tuple[float, np.ndarray] | None:
+    """(the seal end's keypoints less the closed end's along the view's mask line, as a
+    share of the mask's length; the line's unit image direction), or None without an
+    elongated mask or with a keypoint off the image."""
+    line = None if view.mask_uv is None else _mask_line(view.mask_uv)
+    if line is None or not np.isfinite(view.keypoints_uv).all():
+        return None
+    pt, dv = line
+    t_mask = (np.asarray(view.mask_uv, float) - pt) @ dv
+    t = (view.keypoints_uv - pt) @ dv
+    gap = float(np.median(t[z > 0]) - np.median(t[z < 0]))
+    return gap / max(float(t_mask.max() - t_mask.min()), 1e-9), dv
+
+
+def _view_order(view: ViewResult, z: np.ndarray) -> np.ndarray | None:
+    """The image direction (unit, 2D) from the view's closed end to its seal end, where
+    its keypoints place the two ends apart along the mask (:data:`ENDS_APART`), else
+    None (both ends' keypoints at one end of the mask, or no elongated mask)."""
+    g = _ends_gap(view, z)
+    if g is None or abs(g[0]) < ENDS_APART:
+        return None
+    return g[1] if g[0] > 0 else -g[1]
+
+
+def _order_votes(centre: np.ndarray, axis: np.ndarray, views: tuple[ViewResult, ...],
+                 cams: tuple[CameraModel, ...], z: np.ndarray) -> list[bool] | None:
+    """For each view that tells the ends' order (:func:`_view_order`), whether ``axis``
+    (closed -> seal) at ``centre`` points the other way in its image; None when the
+    centre is behind a camera."""
+    votes = []
+    for view, cam in zip(views, cams, strict=True):
+        order = _view_order(view, z)
+        if order is None:
+            continue
+        uv, depth = cam.project(np.array([centre - 0.03 * axis, centre + 0.03 * axis]))
+        if (depth <= 0).any():
+            return None
+        votes.append(float((uv[1] - uv[0]) @ order) < 0)
+    return votes
+
+
+def ends_ordered(est: TubeEstimate, left: ViewResult, right: ViewResult,
+                 cam_l: CameraModel, cam_r: CameraModel,
+                 p_tube: np.ndarray) -> TubeEstimate | None:
+    """The NavCam pair's estimate turned end for end when the views that tell the ends'
+    order (:func:`_view_order`) all say the other way round. Returns None (keep
+    ``est``) where no view tells the order, the views disagree, or they agree with
+    ``est``. The centre and the covariances stay."""
+    votes = _order_votes(est.centre_world, est.axis_world, (left, right), (cam_l, cam_r),
+                         np.asarray(p_tube, float)[:, 2])
+    if not votes or not all(votes):
+        return None
+    extras = replace(TwoStageExtras.of(est), ends_turned=True)
+    return TubeEstimate(est.centre_world, -est.axis_world, est.confidence, est.source, extras,
+                        est.cov_centre, est.cov_axis)
+
+
+ENDS_APART_MAX_MOVE_M = 0.2
+MASK_ALONG_SHORT_M = 0.010
+"""The masks' extent along their 3D line (1st to 99th percentile of both masks' pixels)
+more than this short of the tube's length: one end is hidden. Whole tubes' masks
+measured -5 to +11 mm against the length (5th-95th percentile, 40 low-sun pairs of
+development crops 100,560-100,579; the silhouette's rim reaches past the ends)."""
+MASK_ALONG_OVER_M = 0.020
+"""The masks' extent more than this over the tube's length: they hold something else (a
+neighbour, a shadow), and :func:`ends_apart_stereo` is not taken."""
+
+
+def ends_apart_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
+                      cam_l: CameraModel, cam_r: CameraModel, p_tube: np.ndarray,
+                      length_m: float) -> TubeEstimate | None:
+    """A NavCam stereo estimate made again from the masks where one view's keypoints put
+    both ends of the tube together.
+
+    With one view's keypoints of both ends on one end of the tube (in low sun, or a
+    dusty end: development crops 100,560-100,579), the keypoint stereo pose has no axis:
+    it came out 80-170 mm and 95-120 deg off, while the two masks' line passed within
+    0.5-5 mm and 0.2-5 deg of the tube's. Here the axis line is the masks' (as in
+    :func:`line_stereo`), pointing the way the views that tell the ends' order say
+    (:func:`_view_order`; with none, the way ``est`` points); the centre is the masks'
+    midpoint along the line where they are the tube's length, else half a length in
+    from the end of the masks whose keypoints are the more confident. Returns None (keep
+    ``est``) where both views' ends are apart, without two elongated masks or with their
+    planes near parallel, where the views disagree on the order, where the masks are
+    longer than the tube (:data:`MASK_ALONG_OVER_M`), or for a move over
+    :data:`ENDS_APART_MAX_MOVE_M`. The covariances stay the estimate's."""
+    z = np.asarray(p_tube, float)[:, 2]
+    gaps = [_ends_gap(v, z) for v in (left, right)]
+    if any(g is None for g in gaps) or all(abs(g[0]) >= ENDS_APART for g in gaps):
+        return None
+    lines = _pair_mask_lines(left, right)
+    if lines is None:
+        return None
+    cams = (cam_l, cam_r)
+    planes = [_line_plane(cam, pt, dv) for (pt, dv), cam in zip(lines, cams, strict=True)]
+    angle = _planes_angle_deg(*planes)
+    if angle < LINE_STEREO_MIN_PLANE_ANGLE_DEG:
+        return None
+    found = _intersect_planes(planes[0], planes[1], est.centre_world)
+    if found is None:
+        return None
+    x0, d = found
+    axis = d if float(d @ est.axis_world) >= 0 else -d
+    votes = _order_votes(x0, axis, (left, right), cams, z)
+    if votes is None or (votes and len(set(votes)) > 1):
+        return None
+    if votes and votes[0]:
+        axis = -axis
+    s = np.concatenate([_along_line(cam, v.mask_uv, x0, axis)
+                        for v, cam in ((left, cam_l), (right, cam_r))])
+    s_lo, s_hi = (float(q) for q in np.percentile(s, (1, 99)))
+    if s_hi - s_lo > length_m + MASK_ALONG_OVER_M:
+        return None
+    if s_hi - s_lo >= length_m - MASK_ALONG_SHORT_M:
+        s_c = (s_lo + s_hi) / 2
+    else:
+        mean = np.mean([left.keypoint_confidence, right.keypoint_confidence], axis=0)
+        seal_seen = float(mean[z > 0].mean()) >= float(mean[z < 0].mean())
+        s_c = s_hi - length_m / 2 if seal_seen else s_lo + length_m / 2
+    centre = x0 + s_c * axis
+    if np.linalg.norm(centre - est.centre_world) > ENDS_APART_MAX_MOVE_M:
+        return None
+    cov_axis = est.cov_axis
+    if cov_axis is not None:
+        cov_axis = axis_covariance(axis, float(np.sqrt(max(np.trace(cov_axis), 0.0) / 2)))
+    extras = replace(TwoStageExtras.of(est), refined="ends_apart_stereo",
+                     centre_before_line=est.centre_world, line_plane_angle_deg=round(angle, 2))
+    return TubeEstimate(centre, axis, est.confidence, est.source, extras, est.cov_centre,
+                        cov_axis)
 
 
 MASK_LINE_SIGMA_PX = 1.0

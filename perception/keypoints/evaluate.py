@@ -171,7 +171,7 @@ def _stereo_results(results: list[CropResult], crops: CropSet, model: KeypointMo
             est = TwoStageEstimator._estimate(sol[0], 1.0, "navcam_stereo", views, sol[1],
                                               sol[1]["cov_centre_world"],
                                               sol[1]["cov_axis_world"])
-            est = refine_pair(est, *views, *cams, model.p_tube)
+            est = refine_pair(est, *views, *cams, model.p_tube, model.geometry.length_m)
             T = np.eye(4)
             T[:3, :3] = _turned_to(sol[0][:3, :3], est.axis_world)
             T[:3, 3] = est.centre_world

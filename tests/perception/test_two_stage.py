@@ -14,6 +14,8 @@ from perception.two_stage import (
     TwoStageConfig,
     TwoStageEstimator,
     ViewResult,
+    ends_apart_stereo,
+    ends_ordered,
     hidden_side,
     line_estimate,
     mask_along,
@@ -437,3 +439,61 @@ def test_one_end_stereo_places_a_tube_from_its_seen_end_and_the_masks(seen):
     off = [ViewResult(v.camera, v.detection, v.keypoints_uv, v.keypoint_confidence, None,
                       0.0, mask_uv=v.mask_uv + np.array([0.0, 60.0])) for v in views]
     assert one_end_stereo(start, *off, *cams, p_tube) is None
+
+
+def _lying_tube_views(collapsed: bool, extra_m: float = 0.0):
+    """A whole tube lying on the ground seen by two NavCams: exact keypoints, and masks
+    of its silhouette (``extra_m`` longer at the seal end); with ``collapsed``, the right
+    view's closed-end keypoints sit on the seal end (as low sun left them)."""
+    tube = TubeGeometry()
+    p_tube = tube.keypoints("axis").p_tube
+    L = tube.length_m
+    centre = np.array([1.45, 0.05, 0.0135])
+    axis = np.array([np.cos(0.5), np.sin(0.5), 0.0])  # closed -> seal
+    across = np.array([-axis[1], axis[0], 0.0])
+    R = np.c_[across, np.cross(axis, across), axis]
+    T_true = make_T(R, centre)
+    s_ = np.linspace(-L / 2, L / 2 + extra_m, 150)[:, None]
+    up = np.array([0.0, 0.0, 1.0])
+    surface = np.vstack([centre + s_ * axis + o for o in (
+        0 * up, 0.012 * across, -0.012 * across, 0.012 * up, -0.012 * up)])
+    cams = (_navcam("navcam_left", 0.1), _navcam("navcam_right", -0.1))
+    views = []
+    for k, cam in enumerate(cams):
+        def uv(pts, cam=cam):
+            return project_cam(cam.K, (cam.T_cam_world @ np.c_[pts, np.ones(len(pts))].T)
+                               .T[:, :3])
+        kp = uv((T_true @ np.c_[p_tube, np.ones(len(p_tube))].T).T[:, :3])
+        if collapsed and k == 1:
+            seal = p_tube[:, 2] > 0
+            kp[~seal] = np.resize(kp[seal], ((~seal).sum(), 2))
+        views.append(ViewResult(cam.name, Detection(np.array([0, 0, 10, 10.0]), 0.9), kp,
+                                np.full(len(p_tube), 0.5), None, 0.0, mask_uv=uv(surface)))
+    return views, cams, p_tube, L, centre, axis
+
+
+def test_a_view_with_both_ends_keypoints_together_gives_way_to_the_masks():
+    # The right view put its closed end's keypoints on the seal end: the keypoint stereo
+    # pose (here 90 mm off, turned 100 deg) has no axis. The masks' line, pointed the way
+    # the left view orders the ends, and the masks' midpoint put the tube back.
+    views, cams, p_tube, L, centre, axis = _lying_tube_views(collapsed=True)
+    wrong = np.array([0.0, np.sin(np.radians(100)), np.cos(np.radians(100))])
+    start = TubeEstimate(centre + np.array([0.09, 0, 0]), wrong, 0.8, "navcam_stereo",
+                         cov_centre=np.eye(3) * 1e-4, cov_axis=axis_covariance(wrong, 0.1))
+    est = ends_apart_stereo(start, *views, *cams, p_tube, L)
+    assert est is not None and est.extras.refined == "ends_apart_stereo"
+    assert np.linalg.norm(est.centre_world - centre) < 0.003
+    assert float(est.axis_world @ axis) > np.cos(np.radians(1.0))  # the left view's order
+    # An estimate pointing the wrong way is turned by the views' order alone.
+    turned = ends_ordered(TubeEstimate(centre, -axis, 0.8, "navcam_stereo"), *views, *cams,
+                          p_tube)
+    assert turned is not None and turned.extras.ends_turned
+    assert float(turned.axis_world @ axis) > 0.999
+    assert ends_ordered(TubeEstimate(centre, axis, 0.8, "navcam_stereo"), *views, *cams,
+                        p_tube) is None
+    # Both views with their ends apart: the keypoints stand.
+    apart, *_ = _lying_tube_views(collapsed=False)
+    assert ends_apart_stereo(start, *apart, *cams, p_tube, L) is None
+    # Masks longer than the tube (a neighbour, a shadow): they are not taken.
+    long, *_ = _lying_tube_views(collapsed=True, extra_m=0.06)
+    assert ends_apart_stereo(start, *long, *cams, p_tube, L) is None
