@@ -665,6 +665,13 @@ def _along_line(camera: CameraModel, uv: np.ndarray, point: np.ndarray,
     return (b * e - float(direction @ w0)) / np.maximum(1.0 - b**2, 1e-9)
 
 
+def _turned_axis_covariance(est: TubeEstimate, axis: np.ndarray) -> np.ndarray | None:
+    """``est``'s axis covariance moved onto a new ``axis``, with its spread kept."""
+    if est.cov_axis is None:
+        return None
+    return axis_covariance(axis, float(np.sqrt(max(np.trace(est.cov_axis), 0.0) / 2)))
+
+
 def one_end_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
                    cam_l: CameraModel, cam_r: CameraModel,
                    p_tube: np.ndarray) -> TubeEstimate | None:
@@ -719,9 +726,7 @@ def one_end_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
     centre = float(np.median((X - x0) @ d - z[use] * float(axis @ d))) * d + x0
     if np.linalg.norm(centre - est.centre_world) > ONE_END_MAX_MOVE_M:
         return None
-    cov_axis = est.cov_axis
-    if cov_axis is not None:
-        cov_axis = axis_covariance(axis, float(np.sqrt(max(np.trace(cov_axis), 0.0) / 2)))
+    cov_axis = _turned_axis_covariance(est, axis)
     extras = replace(TwoStageExtras.of(est), refined="one_end_stereo",
                      centre_before_line=est.centre_world, line_plane_angle_deg=round(angle, 2))
     return TubeEstimate(centre, axis, est.confidence, est.source, extras, est.cov_centre,
@@ -871,9 +876,7 @@ def ends_apart_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
     centre = x0 + s_c * axis
     if np.linalg.norm(centre - est.centre_world) > ENDS_APART_MAX_MOVE_M:
         return None
-    cov_axis = est.cov_axis
-    if cov_axis is not None:
-        cov_axis = axis_covariance(axis, float(np.sqrt(max(np.trace(cov_axis), 0.0) / 2)))
+    cov_axis = _turned_axis_covariance(est, axis)
     extras = replace(TwoStageExtras.of(est), refined="ends_apart_stereo",
                      centre_before_line=est.centre_world, line_plane_angle_deg=round(angle, 2))
     return TubeEstimate(centre, axis, est.confidence, est.source, extras, est.cov_centre,
