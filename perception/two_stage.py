@@ -61,6 +61,7 @@ from sim.errors import ParameterError
 
 if TYPE_CHECKING:
     from perception.detector.model import TubeDetector
+    from perception.keypoints.evaluate import CropResult
     from perception.keypoints.model import KeypointModel
     from sim.tube import TubeGeometry
 
@@ -746,6 +747,40 @@ def refine_pair(est: TubeEstimate, left: ViewResult, right: ViewResult,
         ends_apart_stereo(est, left, right, cam_l, cam_r, p_tube, length_m) or \
         line_stereo(est, left, right, cam_l, cam_r) or est
     return ends_ordered(est, left, right, cam_l, cam_r, p_tube) or est
+
+
+def crop_pair_pose(T_stereo: np.ndarray, info: dict, left: CropResult, right: CropResult,
+                   cam_l: CameraModel, cam_r: CameraModel, model: KeypointModel) -> np.ndarray:
+    """A NavCam pair's keypoint stereo pose on held-out crops, refined as
+    :meth:`TwoStageEstimator.estimate` refines it (:func:`refine_pair`), as a pose: the
+    stereo pose turned by the least rotation onto the refined axis, at the refined
+    centre. ``left`` / ``right`` are the views' crop results (frame-pixel keypoints,
+    their confidences and predicted mask pixels). ``fetchbench eval keypoints`` scores it as
+    ``navcam_pair``; the anchors' disparity, which in the loop moves the centre
+    afterwards, needs the whole frames and is not applied."""
+    views = [ViewResult(name, Detection(np.zeros(4), 1.0), r.uv_frame, r.conf, None, 0.0,
+                        mask_uv=r.mask_frame)
+             for name, r in (("navcam_left", left), ("navcam_right", right))]
+    est = TwoStageEstimator._estimate(T_stereo, 1.0, "navcam_stereo", views, info,
+                                      info["cov_centre_world"], info["cov_axis_world"])
+    est = refine_pair(est, *views, cam_l, cam_r, model.p_tube, model.geometry.length_m)
+    T = np.eye(4)
+    T[:3, :3] = turned_to(T_stereo[:3, :3], est.axis_world)
+    T[:3, 3] = est.centre_world
+    return T
+
+
+def turned_to(R: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """``R`` turned by the smallest rotation that takes its z axis onto ``axis`` (the
+    tube's roll about its axis does not count in any of the pose metrics)."""
+    z = R[:, 2]
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    v, c = np.cross(z, axis), float(z @ axis)
+    if c < -1 + 1e-12:  # opposite: half a turn about any axis across z
+        return np.column_stack([R[:, 0], -R[:, 1], -R[:, 2]])
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return (np.eye(3) + vx + vx @ vx / (1 + c)) @ R
+
 
 
 ENDS_APART = 0.5

@@ -135,10 +135,12 @@ def _cmd_eval_keypoints(args: argparse.Namespace) -> int:
     from perception.defaults import KEYPOINT_WEIGHTS
     from perception.keypoints.evaluate import evaluate, format_table
     from perception.keypoints.model import KeypointModel
+    from perception.two_stage import crop_pair_pose
 
     weights = args.weights or KEYPOINT_WEIGHTS
     model = KeypointModel.load(weights)
-    report = evaluate(model, _heldout_crops(args, [model]), progress=True)
+    report = evaluate(model, _heldout_crops(args, [model]), progress=True,
+                      pair_pose=crop_pair_pose)
     report["weights"] = str(weights)
     report["seeds"] = [args.seed, args.seed + args.n]
     print(format_table(report))

@@ -10,22 +10,23 @@ BOP's recalls over all crops (a crop without a pose is a miss): ADD-S under
 0.1 d and the average recalls over BOP 2019's MSSD and MSPD thresholds.
 
 ``by_camera``: ``wrist`` (one view, PnP), ``navcam`` (the stereo pair: both
-views' keypoints triangulated and refined together), ``navcam_pair`` (that stereo
-pose refined by the two views' predicted masks as the estimator refines it,
-:func:`perception.two_stage.refine_pair`: the NavCam pose the estimator gives for
-the pair), ``navcam_mono`` (each NavCam view alone), ``other`` (a camera of an
-external data set, e.g. a BOP folder's). ``by_scenario`` holds the same per scenario.
+views' keypoints triangulated and refined together), ``navcam_pair`` (with
+``pair_pose``: that stereo pose refined by the two views' predicted masks as the
+estimator refines it, :func:`perception.two_stage.crop_pair_pose`, which ``fetchbench
+eval keypoints`` passes), ``navcam_mono`` (each NavCam view alone), ``other`` (a camera
+of an external data set, e.g. a BOP folder's). ``by_scenario`` holds the same per
+scenario.
 """
 
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from perception.cameras import INV_CAMERA_CODES
-from perception.detector.boxes import Detection
 from perception.keypoints.data import CropSet
 from perception.keypoints.model import KeypointModel
 from perception.pose import (
@@ -70,9 +71,16 @@ def predict_all(model: KeypointModel, crops: CropSet, batch: int = 32,
     return preds
 
 
+PairPose = Callable[..., np.ndarray]
+"""``pair_pose(T_stereo, info, left, right, cam_l, cam_r, model) -> T_world_tube``: a
+NavCam pair's keypoint stereo pose (``info``: :func:`solve_stereo`'s) refined as an
+estimator refines it; ``left`` / ``right`` are the views' :class:`CropResult`."""
+
+
 def evaluate(model: KeypointModel, crops: CropSet, *, progress: bool = False,
-             preds: list | None = None) -> dict:
-    """Scores a model on held-out crops; returns the documented JSON object."""
+             preds: list | None = None, pair_pose: PairPose | None = None) -> dict:
+    """Scores a model on held-out crops; returns the documented JSON object (with a
+    ``navcam_pair`` row where ``pair_pose`` is given)."""
     scheme = model.config.scheme
     pts = model_points(model.geometry)
     preds = predict_all(model, crops, progress=progress) if preds is None else preds
@@ -99,7 +107,7 @@ def evaluate(model: KeypointModel, crops: CropSet, *, progress: bool = False,
                                   INV_CAMERA_CODES[int(a["camera"][i])], int(a["tube"][i]),
                                   int(a["view"][i]), int(a["jitter"][i]), err, err / scale,
                                   pose, uv_frame, pred.confidence, mask_frame, visible))
-    stereo = _stereo_results(results, crops, model, pts, diameter)
+    stereo = _stereo_results(results, crops, model, pts, diameter, pair_pose)
     groups: dict[str, dict[str, list]] = {"by_camera": defaultdict(list),
                                           "by_scenario": defaultdict(list)}
     per_scn_cam: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
@@ -136,15 +144,13 @@ def frame_width(crops: CropSet, i: int) -> int:
 
 
 def _stereo_results(results: list[CropResult], crops: CropSet, model: KeypointModel,
-                    pts: np.ndarray, diameter: float
+                    pts: np.ndarray, diameter: float, pair_pose: PairPose | None = None
                     ) -> list[tuple[str, str, np.ndarray, np.ndarray, dict | None,
                                     np.ndarray | None]]:
     """Poses of the NavCam pairs, as (camera, scenario, keypoint errors crop / frame px,
-    pose errors, keypoint visibility): ``navcam``, the keypoints' stereo pose;
-    ``navcam_pair``, that pose refined by the masks
-    (:func:`perception.two_stage.refine_pair`). The MSPD is the left image's."""
-    from perception.two_stage import TwoStageEstimator, ViewResult, refine_pair
-
+    pose errors, keypoint visibility): ``navcam``, the keypoints' stereo pose; with
+    ``pair_pose``, ``navcam_pair``, that pose refined by it. The MSPD is the left
+    image's."""
     a = crops.arrays
     index = {}
     for i, r in enumerate(results):
@@ -163,19 +169,10 @@ def _stereo_results(results: list[CropResult], crops: CropSet, model: KeypointMo
         sol = solve_stereo(results[i].uv_frame, results[j].uv_frame, cams[0], cams[1],
                            model.p_tube, results[i].conf, results[j].conf)
         T_true = a["T_world_cam"][i] @ a["T_cam_tube"][i]
-        poses: list[np.ndarray | None] = [None, None]  # keypoint stereo, refined by masks
+        poses: list[np.ndarray | None] = [None, None]  # keypoint stereo, refined
         if sol is not None:
-            views = [ViewResult(name, Detection(np.zeros(4), 1.0), r.uv_frame, r.conf, None,
-                                0.0, mask_uv=r.mask_frame)
-                     for name, r in (("navcam_left", results[i]), ("navcam_right", results[j]))]
-            est = TwoStageEstimator._estimate(sol[0], 1.0, "navcam_stereo", views, sol[1],
-                                              sol[1]["cov_centre_world"],
-                                              sol[1]["cov_axis_world"])
-            est = refine_pair(est, *views, *cams, model.p_tube, model.geometry.length_m)
-            T = np.eye(4)
-            T[:3, :3] = _turned_to(sol[0][:3, :3], est.axis_world)
-            T[:3, 3] = est.centre_world
-            poses = [sol[0], T]
+            poses = [sol[0], None if pair_pose is None else
+                     pair_pose(sol[0], sol[1], results[i], results[j], *cams, model)]
         T_cam_world = cams[0].T_cam_world  # the left camera's frame, where MSPD is measured
         pose, pair = (None if P is None else
                       pose_errors(T_cam_world @ P, T_cam_world @ T_true, pts, K=a["K_frame"][i],
@@ -186,20 +183,9 @@ def _stereo_results(results: list[CropResult], crops: CropSet, model: KeypointMo
         vis = None if results[i].visible is None or results[j].visible is None else \
             np.concatenate([results[i].visible, results[j].visible])
         out.append(("navcam", scn, kp, kp_f, pose, vis))
-        out.append(("navcam_pair", scn, kp, kp_f, pair, vis))
+        if pair_pose is not None:
+            out.append(("navcam_pair", scn, kp, kp_f, pair, vis))
     return out
-
-
-def _turned_to(R: np.ndarray, axis: np.ndarray) -> np.ndarray:
-    """``R`` turned by the smallest rotation that takes its z axis onto ``axis`` (the
-    tube's roll about its axis does not count in any of the pose metrics)."""
-    z = R[:, 2]
-    axis = np.asarray(axis, float) / np.linalg.norm(axis)
-    v, c = np.cross(z, axis), float(z @ axis)
-    if c < -1 + 1e-12:  # opposite: half a turn about any axis across z
-        return np.column_stack([R[:, 0], -R[:, 1], -R[:, 2]])
-    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return (np.eye(3) + vx + vx @ vx / (1 + c)) @ R
 
 
 def _q(x: list[float] | np.ndarray, q: float) -> float | None:

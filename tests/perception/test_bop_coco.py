@@ -20,6 +20,7 @@ from perception.keypoints import data as dataset
 from perception.keypoints import evaluate
 from perception.keypoints.data import CropSet
 from perception.keypoints.model import KeypointModel
+from perception.two_stage import crop_pair_pose
 
 BOP_SCENES = (("multi_tube", 41),)  # train seeds: tests of mechanics; 3-5 tubes
 COCO_SEED = 42
@@ -134,10 +135,10 @@ def test_bop_truth_boxes_give_the_internal_keypoint_evaluation(bop_dir, keypoint
     for scenario, seed in BOP_SCENES:
         recs += dataset.render_scene_crops(scenario, seed, renderer, wrist_poser=wrist_look_qs,
                                            n_wrist=1, jitter_boxes=False)
-    internal = evaluate.evaluate(keypoint_model, _crop_set(recs))
+    internal = evaluate.evaluate(keypoint_model, _crop_set(recs), pair_pose=crop_pair_pose)
     crops = bop_eval.crops_from_bop(bop.read_split(bop_dir), keypoint_model.geometry)
     assert len(crops) == len(recs)
-    exported = evaluate.evaluate(keypoint_model, crops)
+    exported = evaluate.evaluate(keypoint_model, crops, pair_pose=crop_pair_pose)
     assert set(exported["by_camera"]) == {"navcam", "navcam_pair", "navcam_mono", "wrist"}
     assert exported["by_camera"]["navcam"]["n"] >= 2  # the pairs were solved by stereo
     # Each pair is scored twice: its keypoint stereo pose, and refined by its masks.

@@ -205,12 +205,12 @@ def test_implausible_crop_poses_are_rejected():
 def test_the_crop_evaluation_turns_a_pose_onto_a_refined_axis_by_the_least_rotation():
     # `eval keypoints` scores the NavCam pair's refined estimate (a centre and an axis)
     # as a pose: the keypoint stereo pose turned so that its axis is the refined one.
-    from perception.keypoints.evaluate import _turned_to
+    from perception.two_stage import turned_to
 
     R = Rotation.random(random_state=3).as_matrix()
     tilted = Rotation.from_rotvec(np.radians(20) * R[:, 0]).as_matrix() @ R[:, 2]
     for axis, turn_deg in ((R[:, 2], 0.0), (tilted, 20.0), (-R[:, 2], 180.0)):
-        Q = _turned_to(R, axis)
+        Q = turned_to(R, axis)
         assert np.allclose(Q.T @ Q, np.eye(3)) and np.linalg.det(Q) == pytest.approx(1.0)
         assert np.allclose(Q[:, 2], axis)
         # The least rotation: no turn about the axis on top of the one onto it.
