@@ -666,11 +666,21 @@ def _along_line(camera: CameraModel, uv: np.ndarray, point: np.ndarray,
     return (b * e - float(direction @ w0)) / np.maximum(1.0 - b**2, 1e-9)
 
 
-def _turned_axis_covariance(est: TubeEstimate, axis: np.ndarray) -> np.ndarray | None:
-    """``est``'s axis covariance moved onto a new ``axis``, with its spread kept."""
-    if est.cov_axis is None:
+def _remade(est: TubeEstimate, centre: np.ndarray, axis: np.ndarray, refined: str,
+            angle_deg: float, max_move_m: float) -> TubeEstimate | None:
+    """``est`` made again at ``centre`` along ``axis`` from the NavCam pair's masks (by
+    the step ``refined``, their planes ``angle_deg`` apart), or None for a move over
+    ``max_move_m``. The centre's covariance stays ``est``'s; the axis's keeps its spread
+    around the new axis."""
+    if np.linalg.norm(centre - est.centre_world) > max_move_m:
         return None
-    return axis_covariance(axis, float(np.sqrt(max(np.trace(est.cov_axis), 0.0) / 2)))
+    cov_axis = None if est.cov_axis is None else \
+        axis_covariance(axis, float(np.sqrt(max(np.trace(est.cov_axis), 0.0) / 2)))
+    extras = replace(TwoStageExtras.of(est), refined=refined,
+                     centre_before_line=est.centre_world,
+                     line_plane_angle_deg=round(angle_deg, 2))
+    return TubeEstimate(centre, axis, est.confidence, est.source, extras, est.cov_centre,
+                        cov_axis)
 
 
 def one_end_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
@@ -725,13 +735,7 @@ def one_end_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
     towards_rest = d if t_mask >= t_end else -d
     axis = -sign * towards_rest  # closed -> seal
     centre = float(np.median((X - x0) @ d - z[use] * float(axis @ d))) * d + x0
-    if np.linalg.norm(centre - est.centre_world) > ONE_END_MAX_MOVE_M:
-        return None
-    cov_axis = _turned_axis_covariance(est, axis)
-    extras = replace(TwoStageExtras.of(est), refined="one_end_stereo",
-                     centre_before_line=est.centre_world, line_plane_angle_deg=round(angle, 2))
-    return TubeEstimate(centre, axis, est.confidence, est.source, extras, est.cov_centre,
-                        cov_axis)
+    return _remade(est, centre, axis, "one_end_stereo", angle, ONE_END_MAX_MOVE_M)
 
 
 def refine_pair(est: TubeEstimate, left: ViewResult, right: ViewResult,
@@ -909,13 +913,7 @@ def ends_apart_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
         seal_seen = float(mean[z > 0].mean()) >= float(mean[z < 0].mean())
         s_c = s_hi - length_m / 2 if seal_seen else s_lo + length_m / 2
     centre = x0 + s_c * axis
-    if np.linalg.norm(centre - est.centre_world) > ENDS_APART_MAX_MOVE_M:
-        return None
-    cov_axis = _turned_axis_covariance(est, axis)
-    extras = replace(TwoStageExtras.of(est), refined="ends_apart_stereo",
-                     centre_before_line=est.centre_world, line_plane_angle_deg=round(angle, 2))
-    return TubeEstimate(centre, axis, est.confidence, est.source, extras, est.cov_centre,
-                        cov_axis)
+    return _remade(est, centre, axis, "ends_apart_stereo", angle, ENDS_APART_MAX_MOVE_M)
 
 
 MASK_LINE_SIGMA_PX = 1.0
