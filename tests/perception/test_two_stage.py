@@ -389,38 +389,49 @@ def _navcam(name: str, y: float) -> CameraModel:
                        1280, 960)
 
 
+def _lying_tube(mask_from_m: float, mask_to_m: float):
+    """A tube lying on the ground before two NavCams, 0.2 m apart: its keypoints' model
+    points, its true centre, axis (closed -> seal) and rotation, the cameras, and per
+    camera its exact keypoints and the mask of its silhouette from ``mask_from_m`` to
+    ``mask_to_m`` along the axis."""
+    p_tube = TubeGeometry().keypoints("axis").p_tube
+    centre = np.array([1.45, 0.05, 0.0135])
+    axis = np.array([np.cos(0.5), np.sin(0.5), 0.0])
+    across = np.array([-axis[1], axis[0], 0.0])
+    R = np.c_[across, np.cross(axis, across), axis]
+    T_true = make_T(R, centre)
+    s_ = np.linspace(mask_from_m, mask_to_m, 150)[:, None]
+    up = np.array([0.0, 0.0, 1.0])  # the silhouette, symmetric about the axis
+    surface = np.vstack([centre + s_ * axis + o for o in (
+        0 * up, 0.012 * across, -0.012 * across, 0.012 * up, -0.012 * up)])
+    cams = (_navcam("navcam_left", 0.1), _navcam("navcam_right", -0.1))
+    projected = []
+    for cam in cams:
+        def uv(pts, cam=cam):
+            return project_cam(cam.K, (cam.T_cam_world @ np.c_[pts, np.ones(len(pts))].T)
+                               .T[:, :3])
+        projected.append((uv((T_true @ np.c_[p_tube, np.ones(len(p_tube))].T).T[:, :3]),
+                          uv(surface)))
+    return p_tube, centre, axis, R, cams, projected
+
+
 @pytest.mark.parametrize("seen", ["seal", "closed"])
 def test_one_end_stereo_places_a_tube_from_its_seen_end_and_the_masks(seen):
     # A tube with 60 mm of one end under a rock: that end's keypoints are off and not
     # confident, the seen end's exact; the keypoint estimate it starts from is 40 mm and
     # 30 deg off, with its axis the wrong way round. The masks' line and the seen end's
     # keypoints put it back, the right way round.
-    tube = TubeGeometry()
-    p_tube = tube.keypoints("axis").p_tube
-    L = tube.length_m
-    centre = np.array([1.45, 0.05, 0.0135])
-    axis = np.array([np.cos(0.5), np.sin(0.5), 0.0])  # closed -> seal
-    across = np.array([-axis[1], axis[0], 0.0])
-    R = np.c_[across, np.cross(axis, across), axis]
-    T_true = make_T(R, centre)
+    L = TubeGeometry().length_m
     sign = 1.0 if seen == "seal" else -1.0
     lo, hi = (-L / 2 + 0.06, L / 2) if seen == "seal" else (-L / 2, L / 2 - 0.06)
-    s_ = np.linspace(lo, hi, 150)[:, None]
-    up = np.array([0.0, 0.0, 1.0])  # the silhouette, symmetric about the axis
-    surface = np.vstack([centre + s_ * axis + o for o in (
-        0 * up, 0.012 * across, -0.012 * across, 0.012 * up, -0.012 * up)])
-    cams = (_navcam("navcam_left", 0.1), _navcam("navcam_right", -0.1))
+    p_tube, centre, axis, R, cams, projected = _lying_tube(lo, hi)
     views = []
-    for cam in cams:
-        def uv(pts, cam=cam):
-            return project_cam(cam.K, (cam.T_cam_world @ np.c_[pts, np.ones(len(pts))].T)
-                               .T[:, :3])
-        kp = uv((T_true @ np.c_[p_tube, np.ones(len(p_tube))].T).T[:, :3])
+    for cam, (kp, mask) in zip(cams, projected, strict=True):
         hidden = p_tube[:, 2] * sign <= 0
         kp[hidden] += 40.0
         conf = np.where(hidden, 0.02, 0.5)
         views.append(ViewResult(cam.name, Detection(np.array([0, 0, 10, 10.0]), 0.9), kp,
-                                conf, None, 0.0, mask_uv=uv(surface)))
+                                conf, None, 0.0, mask_uv=mask))
     wrong = make_T(R @ np.array([[np.cos(0.5), -np.sin(0.5), 0], [np.sin(0.5), np.cos(0.5), 0],
                                  [0, 0, 1.0]]) @ np.diag([1.0, -1.0, -1.0]), centre)
     start = TubeEstimate(centre + 0.04 * axis, wrong[:3, 2], 0.8, "navcam_stereo",
@@ -445,30 +456,15 @@ def _lying_tube_views(collapsed: bool, extra_m: float = 0.0):
     """A whole tube lying on the ground seen by two NavCams: exact keypoints, and masks
     of its silhouette (``extra_m`` longer at the seal end); with ``collapsed``, the right
     view's closed-end keypoints sit on the seal end (as low sun left them)."""
-    tube = TubeGeometry()
-    p_tube = tube.keypoints("axis").p_tube
-    L = tube.length_m
-    centre = np.array([1.45, 0.05, 0.0135])
-    axis = np.array([np.cos(0.5), np.sin(0.5), 0.0])  # closed -> seal
-    across = np.array([-axis[1], axis[0], 0.0])
-    R = np.c_[across, np.cross(axis, across), axis]
-    T_true = make_T(R, centre)
-    s_ = np.linspace(-L / 2, L / 2 + extra_m, 150)[:, None]
-    up = np.array([0.0, 0.0, 1.0])
-    surface = np.vstack([centre + s_ * axis + o for o in (
-        0 * up, 0.012 * across, -0.012 * across, 0.012 * up, -0.012 * up)])
-    cams = (_navcam("navcam_left", 0.1), _navcam("navcam_right", -0.1))
+    L = TubeGeometry().length_m
+    p_tube, centre, axis, _, cams, projected = _lying_tube(-L / 2, L / 2 + extra_m)
     views = []
-    for k, cam in enumerate(cams):
-        def uv(pts, cam=cam):
-            return project_cam(cam.K, (cam.T_cam_world @ np.c_[pts, np.ones(len(pts))].T)
-                               .T[:, :3])
-        kp = uv((T_true @ np.c_[p_tube, np.ones(len(p_tube))].T).T[:, :3])
+    for k, (cam, (kp, mask)) in enumerate(zip(cams, projected, strict=True)):
         if collapsed and k == 1:
             seal = p_tube[:, 2] > 0
             kp[~seal] = np.resize(kp[seal], ((~seal).sum(), 2))
         views.append(ViewResult(cam.name, Detection(np.array([0, 0, 10, 10.0]), 0.9), kp,
-                                np.full(len(p_tube), 0.5), None, 0.0, mask_uv=uv(surface)))
+                                np.full(len(p_tube), 0.5), None, 0.0, mask_uv=mask))
     return views, cams, p_tube, L, centre, axis
 
 
