@@ -222,7 +222,8 @@ class TwoStageExtras(EstimateExtras):
             pair's mask lines), ``one_end_stereo`` (the pair's mask lines and the seen
             end's keypoints, one end hidden: :func:`one_end_stereo`), ``ends_apart_stereo``
             (the pair's masks, one view's keypoints of both ends together:
-            :func:`ends_apart_stereo`).
+            :func:`ends_apart_stereo`), ``lying_stereo`` (the pair's masks as a tube
+            lying on the ground, the estimate stood too steep: :func:`lying_stereo`).
         centre_before_line: (3,) the centre before the NavCam pair's mask lines moved it.
         line_plane_angle_deg: the angle between those lines' planes.
         pnp_centre_world: (3,) the PnP centre a mask line refined.
@@ -744,12 +745,14 @@ def refine_pair(est: TubeEstimate, left: ViewResult, right: ViewResult,
     """The NavCam pair's keypoint stereo estimate as the estimator refines it by the two
     views' masks: :func:`one_end_stereo` where one end is hidden, else
     :func:`ends_apart_stereo` where one view's keypoints put both ends together, else
-    :func:`line_stereo`, else ``est`` unchanged; then :func:`ends_ordered`. ``fetchbench
+    :func:`line_stereo`, else ``est`` unchanged; then :func:`lying_stereo` where that
+    estimate stands steeper than a tube lying on the ground; then :func:`ends_ordered`. ``fetchbench
     eval keypoints`` scores this step on crops (``navcam_pair``) as
     :meth:`TwoStageEstimator.estimate` takes it."""
     est = one_end_stereo(est, left, right, cam_l, cam_r, p_tube) or \
         ends_apart_stereo(est, left, right, cam_l, cam_r, p_tube, length_m) or \
         line_stereo(est, left, right, cam_l, cam_r) or est
+    est = lying_stereo(est, left, right, cam_l, cam_r, p_tube) or est
     return ends_ordered(est, left, right, cam_l, cam_r, p_tube) or est
 
 
@@ -848,6 +851,74 @@ def ends_ordered(est: TubeEstimate, left: ViewResult, right: ViewResult,
     extras = replace(TwoStageExtras.of(est), ends_turned=True)
     return TubeEstimate(est.centre_world, -est.axis_world, est.confidence, est.source, extras,
                         est.cov_centre, est.cov_axis)
+
+
+LYING_MAX_TILT_DEG = 15.0
+"""A NavCam estimate whose axis stands steeper than this is not a tube lying on the
+ground. On development crops 100,560-100,579 (all seven scenarios, 392 pairs) the tubes'
+axes lay within 14.1 deg of horizontal (99th percentile 11.5 deg), and of the refined
+estimates steeper than 12 deg, 26 were more than 40 mm off or the wrong way round and 11
+more had their axes a median 22 deg off (docs/closed_loop/lying_stereo.md)."""
+LYING_MIN_CONF = 0.2
+"""A keypoint is triangulated for :func:`lying_stereo` where both views are at least
+this confident in it."""
+LYING_MAX_MOVE_M = 0.2
+
+
+def _tilt_deg(axis: np.ndarray) -> float:
+    """The angle of ``axis`` to the horizontal plane, degrees, 0-90."""
+    return float(np.degrees(np.arcsin(min(1.0, abs(float(axis[2]) /
+                                                  float(np.linalg.norm(axis)))))))
+
+
+def lying_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
+                 cam_l: CameraModel, cam_r: CameraModel,
+                 p_tube: np.ndarray) -> TubeEstimate | None:
+    """A NavCam estimate that stands steeper than a lying tube
+    (:data:`LYING_MAX_TILT_DEG`) made again on the axis of a tube lying on the ground.
+
+    On development crops such an estimate came from keypoints that lost one end (a
+    rock, a neighbour, low sun) while the masks still held the tube's line: its axis
+    was 14-88 deg off. The axis line is the two masks' (the planes of
+    :func:`line_stereo`) where they meet in a line no steeper than the limit; where they
+    do not (planes near parallel: a tube along the baseline), it is each view's mask
+    line on the horizontal plane at the height of the keypoints both views are
+    confident in (:data:`LYING_MIN_CONF`, triangulated), averaged over the two views.
+    It points the way ``est`` points; those keypoints, each at its model height on the
+    axis, place the centre along it. Returns None (keep ``est``) for an estimate no
+    steeper than the limit, without two elongated masks, without a keypoint confident
+    in both views, or for a move over :data:`LYING_MAX_MOVE_M`. The covariances stay
+    the estimate's. The world's z is up (the rover's attitude is known)."""
+    if _tilt_deg(est.axis_world) <= LYING_MAX_TILT_DEG:
+        return None
+    lines = _pair_mask_lines(left, right)
+    if lines is None:
+        return None
+    z = np.asarray(p_tube, float)[:, 2]
+    conf = np.minimum(left.keypoint_confidence, right.keypoint_confidence)
+    use = (conf >= LYING_MIN_CONF) & np.isfinite(left.keypoints_uv).all(axis=1) & \
+        np.isfinite(right.keypoints_uv).all(axis=1)
+    if not use.any():
+        return None
+    X = triangulate(left.keypoints_uv[use], right.keypoints_uv[use], cam_l, cam_r)
+    cams = (cam_l, cam_r)
+    planes = [_line_plane(cam, pt, dv) for (pt, dv), cam in zip(lines, cams, strict=True)]
+    angle = _planes_angle_deg(*planes)
+    found = _intersect_planes(planes[0], planes[1], est.centre_world) \
+        if angle >= LINE_STEREO_MIN_PLANE_ANGLE_DEG else None
+    if found is None or _tilt_deg(found[1]) > LYING_MAX_TILT_DEG:
+        z_ref = float(X[:, 2].mean())
+        flat = [mask_estimate(v.mask_uv, cam.K, cam.T_world_cam, z_ref)
+                for v, cam in ((left, cam_l), (right, cam_r))]
+        if any(f is None for f in flat):
+            return None
+        (p0, a0), (p1, a1) = flat
+        d = a0 + (a1 if float(a0 @ a1) >= 0 else -a1)
+        found = (0.5 * (p0 + p1), d / np.linalg.norm(d))
+    x0, d = found
+    axis = d if float(d @ est.axis_world) >= 0 else -d
+    centre = x0 + float(np.median((X - x0) @ axis - z[use])) * axis
+    return _remade(est, centre, axis, "lying_stereo", angle, LYING_MAX_MOVE_M)
 
 
 ENDS_APART_MAX_MOVE_M = 0.2

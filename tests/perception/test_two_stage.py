@@ -18,6 +18,7 @@ from perception.two_stage import (
     ends_ordered,
     hidden_side,
     line_estimate,
+    lying_stereo,
     mask_along,
     mask_estimate,
     one_end_stereo,
@@ -389,14 +390,14 @@ def _navcam(name: str, y: float) -> CameraModel:
                        1280, 960)
 
 
-def _lying_tube(mask_from_m: float, mask_to_m: float):
-    """A tube lying on the ground before two NavCams, 0.2 m apart: its keypoints' model
-    points, its true centre, axis (closed -> seal) and rotation, the cameras, and per
-    camera its exact keypoints and the mask of its silhouette from ``mask_from_m`` to
-    ``mask_to_m`` along the axis."""
+def _lying_tube(mask_from_m: float, mask_to_m: float, yaw: float = 0.5):
+    """A tube lying on the ground before two NavCams, 0.2 m apart along y, at ``yaw``
+    (rad, from x): its keypoints' model points, its true centre, axis (closed -> seal)
+    and rotation, the cameras, and per camera its exact keypoints and the mask of its
+    silhouette from ``mask_from_m`` to ``mask_to_m`` along the axis."""
     p_tube = TubeGeometry().keypoints("axis").p_tube
     centre = np.array([1.45, 0.05, 0.0135])
-    axis = np.array([np.cos(0.5), np.sin(0.5), 0.0])
+    axis = np.array([np.cos(yaw), np.sin(yaw), 0.0])
     across = np.array([-axis[1], axis[0], 0.0])
     R = np.c_[across, np.cross(axis, across), axis]
     T_true = make_T(R, centre)
@@ -493,3 +494,36 @@ def test_a_view_with_both_ends_keypoints_together_gives_way_to_the_masks():
     # Masks longer than the tube (a neighbour, a shadow): they are not taken.
     long, *_ = _lying_tube_views(collapsed=True, extra_m=0.06)
     assert ends_apart_stereo(start, *long, *cams, p_tube, L) is None
+
+
+@pytest.mark.parametrize("yaw_deg", [29, 88], ids=["across", "along_the_baseline"])
+def test_a_steep_navcam_estimate_is_laid_on_the_masks_line_of_a_lying_tube(yaw_deg):
+    # The closed end behind a rock: its keypoints are off and not confident. The keypoint
+    # estimate stands 40 deg steep and 60 mm off. The masks' line (across the baseline)
+    # or each mask's line on the plane at the seen keypoints' height (along it, where the
+    # two masks' planes are near parallel) and the seen end's keypoints lay it back.
+    L = TubeGeometry().length_m
+    p_tube, centre, axis, _, cams, projected = _lying_tube(-L / 2 + 0.05, L / 2,
+                                                           np.radians(yaw_deg))
+    views = []
+    for cam, (kp, mask) in zip(cams, projected, strict=True):
+        hidden = p_tube[:, 2] <= 0
+        kp[hidden] += 30.0
+        views.append(ViewResult(cam.name, Detection(np.array([0, 0, 10, 10.0]), 0.9), kp,
+                                np.where(hidden, 0.05, 0.5), None, 0.0, mask_uv=mask))
+    steep = np.cos(np.radians(40)) * axis + np.array([0, 0, np.sin(np.radians(40))])
+    start = TubeEstimate(centre + np.array([0.0, 0.06, 0.0]), steep, 0.8, "navcam_stereo",
+                         cov_centre=np.eye(3) * 1e-4, cov_axis=axis_covariance(steep, 0.1))
+    est = lying_stereo(start, *views, *cams, p_tube)
+    assert est is not None and est.extras.refined == "lying_stereo"
+    assert np.linalg.norm(est.centre_world - centre) < 0.003
+    assert float(est.axis_world @ axis) > np.cos(np.radians(1.0))
+    assert np.allclose(est.cov_centre, start.cov_centre)
+    # An estimate that lies (14 deg, under the limit) stands.
+    lying = np.cos(np.radians(14)) * axis + np.array([0, 0, np.sin(np.radians(14))])
+    assert lying_stereo(TubeEstimate(start.centre_world, lying, 0.8, "navcam_stereo"),
+                        *views, *cams, p_tube) is None
+    # No keypoint confident in both views: nothing places it along the line.
+    unsure = [ViewResult(v.camera, v.detection, v.keypoints_uv, np.full(len(p_tube), 0.1),
+                         None, 0.0, mask_uv=v.mask_uv) for v in views]
+    assert lying_stereo(start, *unsure, *cams, p_tube) is None
