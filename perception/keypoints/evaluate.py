@@ -58,6 +58,7 @@ class CropResult:
     conf: np.ndarray
     mask_frame: np.ndarray | None = None  # (M, 2) predicted mask pixels, frame px
     visible: np.ndarray | None = None  # (N,) bool, the truth's keypoint visibility
+    in_crop: np.ndarray | None = None  # (N,) bool, the true keypoint inside the crop
 
 
 def predict_all(model: KeypointModel, crops: CropSet, batch: int = 32,
@@ -103,17 +104,20 @@ def evaluate(model: KeypointModel, crops: CropSet, *, progress: bool = False,
         mask_frame = (np.column_stack([xs, ys]).astype(float) - A[:, 2]) / A[0, 0] \
             if len(xs) else None
         visible = np.asarray(a[f"vis_{scheme}"][i], bool) if f"vis_{scheme}" in a else None
+        in_crop = np.isfinite(kp_true).all(axis=1) & (kp_true >= -0.5).all(axis=1) & \
+            (kp_true <= S - 0.5).all(axis=1)
         results.append(CropResult(str(a["scenario"][i]), int(a["seed"][i]),
                                   INV_CAMERA_CODES[int(a["camera"][i])], int(a["tube"][i]),
                                   int(a["view"][i]), int(a["jitter"][i]), err, err / scale,
-                                  pose, uv_frame, pred.confidence, mask_frame, visible))
+                                  pose, uv_frame, pred.confidence, mask_frame, visible,
+                                  in_crop))
     stereo = _stereo_results(results, crops, model, pts, diameter, pair_pose)
     groups: dict[str, dict[str, list]] = {"by_camera": defaultdict(list),
                                           "by_scenario": defaultdict(list)}
     per_scn_cam: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
     for r in results:
         cam = "navcam_mono" if r.camera.startswith("navcam") else r.camera
-        row = (r.kp_err_px, r.kp_err_frame_px, r.pose, r.visible)
+        row = (r.kp_err_px, r.kp_err_frame_px, r.pose, r.visible, r.in_crop)
         groups["by_camera"][cam].append(row)
         per_scn_cam[r.scenario][cam].append(row)
         groups["by_scenario"][r.scenario].append(row)
@@ -146,9 +150,10 @@ def frame_width(crops: CropSet, i: int) -> int:
 def _stereo_results(results: list[CropResult], crops: CropSet, model: KeypointModel,
                     pts: np.ndarray, diameter: float, pair_pose: PairPose | None = None
                     ) -> list[tuple[str, str, np.ndarray, np.ndarray, dict | None,
-                                    np.ndarray | None]]:
+                                    np.ndarray | None, np.ndarray | None]]:
     """Poses of the NavCam pairs, as (camera, scenario, keypoint errors crop / frame px,
-    pose errors, keypoint visibility): ``navcam``, the keypoints' stereo pose; with
+    pose errors, keypoint visibility, keypoints inside the crops): ``navcam``, the
+    keypoints' stereo pose; with
     ``pair_pose``, ``navcam_pair``, that pose refined by it. The MSPD is the left
     image's."""
     a = crops.arrays
@@ -180,11 +185,12 @@ def _stereo_results(results: list[CropResult], crops: CropSet, model: KeypointMo
                       for P in poses)
         kp = np.concatenate([results[i].kp_err_px, results[j].kp_err_px])
         kp_f = np.concatenate([results[i].kp_err_frame_px, results[j].kp_err_frame_px])
-        vis = None if results[i].visible is None or results[j].visible is None else \
-            np.concatenate([results[i].visible, results[j].visible])
-        out.append(("navcam", scn, kp, kp_f, pose, vis))
+        vis, in_crop = (None if getattr(results[i], k) is None or getattr(results[j], k) is None
+                        else np.concatenate([getattr(results[i], k), getattr(results[j], k)])
+                        for k in ("visible", "in_crop"))
+        out.append(("navcam", scn, kp, kp_f, pose, vis, in_crop))
         if pair_pose is not None:
-            out.append(("navcam_pair", scn, kp, kp_f, pair, vis))
+            out.append(("navcam_pair", scn, kp, kp_f, pair, vis, in_crop))
     return out
 
 
@@ -195,10 +201,13 @@ def _q(x: list[float] | np.ndarray, q: float) -> float | None:
 
 def _metrics(rows: list[tuple]) -> dict:
     """The metrics of rows (keypoint errors in crop and frame pixels, pose errors or None,
-    and optionally the keypoints' visibility in the truth, or None). The keypoint errors
-    are over every keypoint, hidden ones included (where the truth has the keypoint:
-    under dust or a rock, or behind the tube); ``keypoint_error_visible_px_*`` over the
-    visible ones alone, where every row has a visibility."""
+    and optionally the keypoints' visibility in the truth and whether each true keypoint
+    lies inside the crop, or None). The keypoint errors are over every keypoint, hidden
+    ones included (where the truth has the keypoint: under dust or a rock, or behind the
+    tube, or outside the crop, which is cut around the tube's *visible* box);
+    ``keypoint_error_visible_px_*`` over the visible ones alone and
+    ``keypoint_error_in_crop_px_*`` over those inside the crop, where every row has
+    them. A network that sees the crop alone cannot place a keypoint outside it."""
     kp = np.concatenate([r[0] for r in rows]) if rows else np.zeros(0)
     kpf = np.concatenate([r[1] for r in rows]) if rows else np.zeros(0)
     poses = [r[2] for r in rows if r[2] is not None]
@@ -211,6 +220,11 @@ def _metrics(rows: list[tuple]) -> dict:
         m["keypoint_visible_share"] = round(float(vis.mean()), 4)
         m["keypoint_error_visible_px_median"] = _q(kp[vis], 50)
         m["keypoint_error_visible_px_p90"] = _q(kp[vis], 90)
+    if rows and all(len(r) > 4 and r[4] is not None for r in rows):
+        inside = np.concatenate([r[4] for r in rows])
+        m["keypoint_in_crop_share"] = round(float(inside.mean()), 4)
+        m["keypoint_error_in_crop_px_median"] = _q(kp[inside], 50)
+        m["keypoint_error_in_crop_px_p90"] = _q(kp[inside], 90)
     for t in PCK_THRESHOLDS_PX:
         m[f"pck_{t:g}px"] = round(float(np.mean(kp <= t)), 4) if len(kp) else None
     m["pose_failure_rate"] = round(1 - len(poses) / len(rows), 4) if rows else None
@@ -225,12 +239,13 @@ def _metrics(rows: list[tuple]) -> dict:
 
 def format_table(report: dict) -> str:
     """A plain-text summary of an evaluation report."""
-    cols = ("n", "keypoint_error_px_median", "keypoint_error_visible_px_median", "pck_2px",
+    cols = ("n", "keypoint_error_px_median", "keypoint_error_visible_px_median",
+            "keypoint_error_in_crop_px_median", "pck_2px",
             "position_error_mm_median", "axis_error_deg_median", "flip_rate",
             "add_s_mm_median", "mssd_mm_median", "mspd_px_median", "add_s_recall", "ar_mssd",
             "ar_mspd")
-    heads = ("n", "kp px", "visible px", "PCK@2", "pos mm", "axis deg", "flip", "ADD-S mm",
-             "MSSD mm", "MSPD px", "ADD-S<.1d", "AR MSSD", "AR MSPD")
+    heads = ("n", "kp px", "visible px", "in crop px", "PCK@2", "pos mm", "axis deg", "flip",
+             "ADD-S mm", "MSSD mm", "MSPD px", "ADD-S<.1d", "AR MSSD", "AR MSPD")
     return metrics_table(report, cols, heads, digits=2)
 
 

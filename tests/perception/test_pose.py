@@ -229,3 +229,10 @@ def test_keypoint_errors_are_also_given_over_the_visible_keypoints_alone():
     assert m["keypoint_visible_share"] == pytest.approx(0.5)
     # Crops without the truth's visibility (an external set's) give the first alone.
     assert "keypoint_error_visible_px_median" not in _metrics([(err, err / 4, None, None)])
+    # The buried end beyond the crop (cut around the visible box): the keypoints inside
+    # it are scored on their own as well.
+    inside = np.array([True, True, True, False])
+    m = _metrics([(err, err / 4, None, vis, inside)] * 3)
+    assert m["keypoint_in_crop_share"] == pytest.approx(0.75)
+    assert m["keypoint_error_in_crop_px_median"] == pytest.approx(2.0)
+    assert "keypoint_in_crop_share" not in _metrics([(err, err / 4, None, vis, None)])
