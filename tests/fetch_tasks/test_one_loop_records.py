@@ -90,6 +90,13 @@ been refused; now two looks, grasped 1.4 mm off) and 6008 (grasped at a NavCam e
 the arm went for fell in 8 (dusty 210006 55.9 -> 3.0 mm, dusty 210001 27.4 -> 2.5 mm on
 both grounds, occluded 210001 31.7 -> 12.2 mm on both) and grew in 2 (occluded 210002
 30.2 -> 47.1 mm, where a look then found the tube; occluded 210006 19.3 -> 19.6 mm).
+On 2026-12-25, fifteenth session (``lying_stereo``: a NavCam estimate standing steeper
+than a lying tube laid on the masks' line, docs/closed_loop/lying_stereo.md) 5 changed,
+all learned, 1 on the exact ground; none won or lost. The NavCam estimate the arm went
+for fell in 4: dusty 210003 52.3 -> 14.2 mm (its grasped estimate grew 21.4 -> 31.1 mm,
+still lifted), occluded 210002 47.1 -> 3.8 mm, occluded 1001 39.5 -> 2.4 mm on both
+grounds (grasped 2.5 -> 2.8 and 5.2 -> 3.0 mm); in high_mast 210006 only an estimate
+the arm did not go for changed (the perception digest).
 The default run replays a few (3 learned, 6 oracle); ``-m slow`` replays all.
 
 **The platform.** The learned and plug-in records hold to the last digit only on the
