@@ -153,9 +153,8 @@ def _stereo_results(results: list[CropResult], crops: CropSet, model: KeypointMo
                                     np.ndarray | None, np.ndarray | None]]:
     """Poses of the NavCam pairs, as (camera, scenario, keypoint errors crop / frame px,
     pose errors, keypoint visibility, keypoints inside the crops): ``navcam``, the
-    keypoints' stereo pose; with
-    ``pair_pose``, ``navcam_pair``, that pose refined by it. The MSPD is the left
-    image's."""
+    keypoints' stereo pose; with ``pair_pose``, ``navcam_pair``, that pose refined by
+    it. The MSPD is the left image's."""
     a = crops.arrays
     index = {}
     for i, r in enumerate(results):
