@@ -47,8 +47,6 @@ from __future__ import annotations
 
 import atexit
 import contextlib
-import ctypes
-import ctypes.util
 import errno
 import fcntl
 import functools
@@ -72,6 +70,7 @@ from fetch_tasks.metrics import wilson_interval
 from fetch_tasks.records import Outcome
 from fetch_tasks.resources import EpisodeResources
 from sim.errors import FetchbenchError, OutDirError, RenderError, ResumeError
+from sim.memory import release_freed_memory
 from sim.scenario import Scenario
 from sim.workers import WorkerDiedError, run_in_workers
 
@@ -224,27 +223,6 @@ def episode_key(record: Outcome) -> tuple[str, int, str]:
 
 def _spec_key(spec: EpisodeSpec) -> tuple[str, int, str]:
     return (spec.scenario.name, spec.seed, spec.estimator.label())
-
-
-@functools.cache
-def _libc() -> ctypes.CDLL | None:
-    """The C library, loaded once per process (None where it cannot be)."""
-    try:
-        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-    except OSError:
-        return None
-
-
-def release_freed_memory() -> None:
-    """Hands the heap an episode freed back to the OS (glibc only; elsewhere a no-op).
-
-    A scene build allocates ~200 MB of temporaries (the 2048² ground textures);
-    glibc keeps freed heap for reuse, so without this each worker of a long run
-    would hold ~300 MB more than it uses between episodes.
-    """
-    trim = getattr(_libc(), "malloc_trim", None)
-    if trim is not None:
-        trim(0)
 
 
 _worker_resources: EpisodeResources | None = None

@@ -194,3 +194,41 @@ def test_a_world_makes_its_ground_textures_when_first_drawn(renderer):
         assert patch.is_made and patch.image.shape == (*patch.size_px, 3)
         np.testing.assert_array_equal(texture_bytes(k), patch.image.reshape(-1))
     assert renderer.rgb("navcam_left").std() > 10  # the ground is not black
+
+
+def test_an_unbound_renderer_draws_the_world_the_same_when_bound_again(world_factory,
+                                                                       renderer):
+    """``unbind`` frees the bound world's render context (so that it does not live on
+    while the next world is built); binding again makes it anew and draws the same
+    pixels. Between the two, drawing is refused, not done on a freed context."""
+    world = world_factory("nominal", 0)
+    renderer.bind(world)
+    before = renderer.rgb("navcam_left")
+    renderer.unbind()
+    with pytest.raises(sim.RenderError, match="not bound"):
+        renderer.rgb("navcam_left")
+    renderer.bind(world)
+    np.testing.assert_array_equal(renderer.rgb("navcam_left"), before)
+
+
+@pytest.mark.renderer
+def test_episode_resources_let_go_of_the_last_world_before_the_next_is_built():
+    """The renderer of an ``EpisodeResources`` holds the world it last drew. Before
+    another world is built, ``release_world`` (which ``run_episode`` and ``world()``
+    call) drops it and the renderer's context, so that two worlds never live at once."""
+    import gc
+    import weakref
+
+    from fetch_tasks.resources import EpisodeResources
+
+    scenario = sim.load_scenario("nominal")
+    with EpisodeResources() as resources:
+        first = resources.world(scenario, 5)
+        resources.observe(first, ("navcam_left",))
+        gone = weakref.ref(first)
+        del first
+        resources.release_world()
+        gc.collect()
+        assert gone() is None
+        second = resources.world(scenario, 6)
+        assert resources.observe(second, ("navcam_left",)).frames["navcam_left"].rgb.std() > 10
