@@ -39,6 +39,11 @@ fails.
 - The NavCam step for a tube with one end hidden (``one_end_stereo``, the thirteenth
   session of 2026-12-25): the slow dusty and occluded sets played again gave the same
   outcomes (47/50 and 48/50, the same failures); the fast set passed in the full run.
+- The NavCam step for an estimate standing steeper than a lying tube (``lying_stereo``,
+  the fifteenth session of 2026-12-25), the slow set played again: nominal 100/100,
+  low_sun 50/50, dusty 48/50 (250022 and 250036 not detected; 250005 now lifted),
+  occluded 48/50 (250014, a move the perceived map refused after the look; 250048, a pad
+  on a rock), multi_tube 50/50, high_mast 50/50. The floors are unchanged.
 """
 
 from __future__ import annotations
