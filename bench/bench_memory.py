@@ -5,9 +5,9 @@ Usage:
                                  [--json out/bench_memory.json]
 
 Learned episodes (shipped weights) of the default suite's scenarios in turn, one process,
-one thread per library (``OMP_NUM_THREADS=1``, as a pool worker), sharing one
-``EpisodeResources`` as a worker does, with freed heap handed back after each episode as
-the runner does (``release_freed_memory``). A thread samples the process's resident set
+one thread per library (``OMP_NUM_THREADS=1``), each played as a pool worker plays it
+(``fetch_tasks.runner._run_one`` with one shared ``EpisodeResources``: the world let go and
+the freed heap handed back after each episode). A thread samples the process's resident set
 (``VmRSS``) every 5 ms and tags each sample with what the episode is doing: building the
 scene, making the ground textures (at the first draw), rendering, the estimator, or the
 rest. Reported per phase: the RSS when it first starts, the highest RSS seen in it, and
@@ -117,9 +117,9 @@ def main() -> None:
     import fetch_tasks.episode as episode
     import sim.render as render
     import sim.terrain as terrain
-    from fetch_tasks.episode import EstimatorConfig, run_episode
+    from fetch_tasks.episode import EstimatorConfig
     from fetch_tasks.resources import EpisodeResources
-    from fetch_tasks.runner import release_freed_memory
+    from fetch_tasks.runner import EpisodeSpec, _run_one
     from perception.two_stage import TwoStageEstimator
     from sim.scenario import load_scenario
 
@@ -134,12 +134,11 @@ def main() -> None:
         for k in range(args.episodes):
             name, seed = names[k % len(names)], args.seed + k // len(names)
             sampler.phase = "episode (the rest)"
-            out = run_episode(load_scenario(name), seed, EstimatorConfig("learned"),
-                              resources=resources)
-            release_freed_memory()
-            rows.append({"scenario": name, "seed": seed, "success": out.success,
+            spec = EpisodeSpec(load_scenario(name), seed, EstimatorConfig("learned"))
+            out = _run_one(spec, resources=resources)  # as a pool worker plays it
+            rows.append({"scenario": name, "seed": seed, "success": out["success"],
                          "rss_after_mib": round(rss_mib()), "peak_so_far_mib": round(peak_mib())})
-            print(f"{name:11s} {seed}  picked {str(out.success):5s}  RSS after "
+            print(f"{name:11s} {seed}  picked {str(out['success']):5s}  RSS after "
                   f"{rows[-1]['rss_after_mib']:5d} MiB  peak so far "
                   f"{rows[-1]['peak_so_far_mib']:5d} MiB", flush=True)
     time.sleep(0.05)

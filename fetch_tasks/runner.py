@@ -233,7 +233,10 @@ _worker_resources: EpisodeResources | None = None
 def _run_one(spec: EpisodeSpec, record_dir: Path | None = None,
              resources: EpisodeResources | None = None) -> dict:
     """One episode's record as its JSON (what a worker sends back); ``resources`` default
-    to this worker process's."""
+    to this worker process's. Unless the plan plays the scene again, the episode's world
+    is let go before the freed heap is handed back, so that it does not live on into the
+    next episode's build."""
+    resources = resources or _worker_resources
     try:
         recording = {}
         if record_dir is not None:
@@ -242,7 +245,6 @@ def _run_one(spec: EpisodeSpec, record_dir: Path | None = None,
             # one recording per run (named after its folder), a timeline per episode
             recording = {"record_to": part_path(record_dir, spec.scenario.name, spec.seed),
                          "recording_id": record_dir.parent.name}
-        resources = resources or _worker_resources
         world = resources.world(spec.scenario, spec.seed) if spec.reuse_world else None
         return run_episode(spec.scenario, spec.seed, spec.estimator, world=world,
                            resources=resources, **recording).to_json()
@@ -254,6 +256,8 @@ def _run_one(spec: EpisodeSpec, record_dir: Path | None = None,
         return Outcome.error(spec.scenario.name, spec.seed, spec.estimator,
                              f"{type(exc).__name__}: {exc}", trace).to_json()
     finally:
+        if resources is not None and not spec.reuse_world:
+            resources.release_world()
         release_freed_memory()
 
 

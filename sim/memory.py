@@ -1,6 +1,5 @@
-"""Handing freed heap back to the operating system between the big allocations of an
-episode (a scene build, the ground textures), so that a worker's resident set is what
-it uses, not what it once used."""
+"""Handing freed heap back to the operating system between episodes, so that a worker's
+resident set is what it uses, not what it once used."""
 
 from __future__ import annotations
 
@@ -20,14 +19,15 @@ def _libc() -> ctypes.CDLL | None:
 
 def release_freed_memory() -> None:
     """Hands the heap freed so far back to the OS (glibc's ``malloc_trim``; elsewhere a
-    no-op).
+    no-op). The runner calls it after each episode, once the episode's world is let go.
 
     A scene build's compile leaves some 200 MB of freed temporaries, and making the two
     2048² ground textures about 150 MB more. glibc keeps freed heap for reuse, so without
-    this a worker holds them on top of what the episode then allocates: a learned
-    worker's peak was 1.26-1.30 GiB with a trim after each episode alone, 1.10 GiB with
-    one after the build and the textures as well (``bench/bench_memory.py``,
-    BENCHMARKS.md). A trim costs 5-20 ms here.
+    this a worker of a long run holds some 300 MB more than it uses between episodes.
+    Trimming after the build and after the textures as well lowered a learned worker's
+    peak by some 60-100 MiB more, but cost about 0.2 s per learned episode (the next
+    allocations fault their pages in again): not done (``bench/bench_memory.py``,
+    BENCHMARKS.md). A trim itself takes 5-20 ms.
     """
     trim = getattr(_libc(), "malloc_trim", None)
     if trim is not None:

@@ -26,7 +26,6 @@ from scipy.spatial import ConvexHull
 from sim import rover as rover_mod
 from sim.camera import CameraModel, T_world_cam_from_mujoco, intrinsics_from_fovy
 from sim.errors import SceneBuildError
-from sim.memory import release_freed_memory
 from sim.physics import check_physics
 from sim.scenario import Scenario
 from sim.terrain import (
@@ -157,7 +156,6 @@ class World:
             img = patch.image
             self.model.tex_data[adr:adr + img.size] = img.reshape(-1)
         self._textures_written = True
-        release_freed_memory()  # the images' temporaries (sim.memory)
 
     # -- state -------------------------------------------------------------------------
     def reset(self, keyframe: str = "stow") -> None:
@@ -309,9 +307,7 @@ def build_scene(scenario: Scenario, seed: int) -> World:
     looks_rng = np.random.default_rng(streams[2])
     occluders = _place_occluders(params, terrain, rest_poses, rocks, looks_rng)
     rocks = rocks + occluders
-    world = _assemble(scenario, params, terrain, rocks, rest_poses, looks_rng)
-    release_freed_memory()  # the compiles' temporaries (sim.memory)
-    return world
+    return _assemble(scenario, params, terrain, rocks, rest_poses, looks_rng)
 
 
 # -- rocks ----------------------------------------------------------------------------------
