@@ -6,8 +6,8 @@ Usage:
 
 Learned episodes (shipped weights) of the default suite's scenarios in turn, one process,
 one thread per library (``OMP_NUM_THREADS=1``), each played as a pool worker plays it
-(``fetch_tasks.runner._run_one`` with one shared ``EpisodeResources``: the world let go and
-the freed heap handed back after each episode). A thread samples the process's resident set
+(``fetch_tasks.runner._run_one`` with one shared ``EpisodeResources``: the freed heap
+handed back after each episode). A thread samples the process's resident set
 (``VmRSS``) every 5 ms and tags each sample with what the episode is doing: building the
 scene, making the ground textures (at the first draw), rendering, the estimator, or the
 rest. Reported per phase: the RSS when it first starts, the highest RSS seen in it, and

@@ -170,7 +170,6 @@ def run_episode(scenario: Scenario, seed: int, config: EstimatorConfig = Estimat
                                recording_id=recording_id, resources=own)
     t0 = time.perf_counter()
     if world is None:
-        resources.release_world()  # the last episode's world goes before this one's comes
         world = build_scene(scenario, seed)
     else:
         world.reset("stow")

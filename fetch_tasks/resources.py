@@ -72,17 +72,9 @@ class EpisodeResources:
         if w is not None and w.seed == seed and w.scenario == scenario:
             w.reset("stow")
             return w
-        self.release_world()  # the old one is freed before the next is built
+        self._world = None  # the old one is freed before the next is built
         self._world = build_scene(scenario, seed)
         return self._world
-
-    def release_world(self) -> None:
-        """Drops the kept world and the renderer's hold on the world it drew (its render
-        context and scene), before another world is built: two worlds then never live
-        at once. The renderer stays, and binds again at its next use."""
-        self._world = None
-        if self._renderer is not None:
-            self._renderer.unbind()
 
     def renderer(self, world: World) -> Renderer:
         """The renderer, bound to ``world`` (made, or made again larger, to fit its cameras)."""

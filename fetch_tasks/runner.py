@@ -47,6 +47,8 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import ctypes
+import ctypes.util
 import errno
 import fcntl
 import functools
@@ -70,7 +72,6 @@ from fetch_tasks.metrics import wilson_interval
 from fetch_tasks.records import Outcome
 from fetch_tasks.resources import EpisodeResources
 from sim.errors import FetchbenchError, OutDirError, RenderError, ResumeError
-from sim.memory import release_freed_memory
 from sim.scenario import Scenario
 from sim.workers import WorkerDiedError, run_in_workers
 
@@ -225,6 +226,27 @@ def _spec_key(spec: EpisodeSpec) -> tuple[str, int, str]:
     return (spec.scenario.name, spec.seed, spec.estimator.label())
 
 
+@functools.cache
+def _libc() -> ctypes.CDLL | None:
+    """The C library, loaded once per process (None where it cannot be)."""
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    except OSError:
+        return None
+
+
+def release_freed_memory() -> None:
+    """Hands the heap an episode freed back to the OS (glibc only; elsewhere a no-op).
+
+    A scene build allocates ~200 MB of temporaries (the 2048² ground textures);
+    glibc keeps freed heap for reuse, so without this each worker of a long run
+    would hold ~300 MB more than it uses between episodes.
+    """
+    trim = getattr(_libc(), "malloc_trim", None)
+    if trim is not None:
+        trim(0)
+
+
 _worker_resources: EpisodeResources | None = None
 """This process's resources when it is a worker of :func:`_run_pool` (made by
 :func:`_init_worker`, closed when the worker exits); None elsewhere."""
@@ -233,10 +255,7 @@ _worker_resources: EpisodeResources | None = None
 def _run_one(spec: EpisodeSpec, record_dir: Path | None = None,
              resources: EpisodeResources | None = None) -> dict:
     """One episode's record as its JSON (what a worker sends back); ``resources`` default
-    to this worker process's. Unless the plan plays the scene again, the episode's world
-    is let go before the freed heap is handed back, so that it does not live on into the
-    next episode's build."""
-    resources = resources or _worker_resources
+    to this worker process's."""
     try:
         recording = {}
         if record_dir is not None:
@@ -245,6 +264,7 @@ def _run_one(spec: EpisodeSpec, record_dir: Path | None = None,
             # one recording per run (named after its folder), a timeline per episode
             recording = {"record_to": part_path(record_dir, spec.scenario.name, spec.seed),
                          "recording_id": record_dir.parent.name}
+        resources = resources or _worker_resources
         world = resources.world(spec.scenario, spec.seed) if spec.reuse_world else None
         return run_episode(spec.scenario, spec.seed, spec.estimator, world=world,
                            resources=resources, **recording).to_json()
@@ -256,8 +276,6 @@ def _run_one(spec: EpisodeSpec, record_dir: Path | None = None,
         return Outcome.error(spec.scenario.name, spec.seed, spec.estimator,
                              f"{type(exc).__name__}: {exc}", trace).to_json()
     finally:
-        if resources is not None and not spec.reuse_world:
-            resources.release_world()
         release_freed_memory()
 
 

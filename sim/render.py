@@ -170,18 +170,6 @@ class Renderer:
         self._depth_c = float(np.float32(-0.5) * c - np.float32(0.5))
         self._depth_d = float(np.float32(-0.5) * d)
 
-    def unbind(self) -> None:
-        """Lets go of the bound world: frees its render context (its uploaded textures)
-        and scene, so that neither lives on while the next world is built. The next
-        :meth:`bind` makes them again, as it does for any new model."""
-        if self._ctx is not None and self._gl is not None:
-            self._gl.make_current()
-            self._ctx.free()
-        self._ctx = None
-        self._scene = None
-        self._world = None
-        self._model = None
-
     def close(self) -> None:
         """Frees the GL resources; the renderer cannot be used afterwards."""
         if self._gl is None:
