@@ -586,6 +586,15 @@ def _planes_angle_deg(p1: np.ndarray, p2: np.ndarray) -> float:
     return float(np.degrees(np.arccos(min(1.0, abs(float(p1[:3] @ p2[:3]))))))
 
 
+def _pair_planes(lines: list[tuple[np.ndarray, np.ndarray]], cam_l: CameraModel,
+                 cam_r: CameraModel) -> tuple[list[np.ndarray], float]:
+    """The planes through each NavCam and its mask's principal line (``lines``:
+    :func:`_pair_mask_lines`'), and the angle between them in degrees."""
+    planes = [_line_plane(cam, pt, dv) for (pt, dv), cam in zip(lines, (cam_l, cam_r),
+                                                                strict=True)]
+    return planes, _planes_angle_deg(*planes)
+
+
 def line_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
                 cam_l: CameraModel, cam_r: CameraModel) -> TubeEstimate | None:
     """A NavCam stereo estimate moved onto the tube's axis line triangulated from the two
@@ -717,9 +726,7 @@ def one_end_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
     lines = _pair_mask_lines(left, right)
     if lines is None:
         return None
-    planes = [_line_plane(cam, pt, dv) for (pt, dv), cam in zip(lines, (cam_l, cam_r),
-                                                                strict=True)]
-    angle = _planes_angle_deg(*planes)
+    planes, angle = _pair_planes(lines, cam_l, cam_r)
     if angle < LINE_STEREO_MIN_PLANE_ANGLE_DEG:
         return None
     X = triangulate(left.keypoints_uv[use], right.keypoints_uv[use], cam_l, cam_r)
@@ -901,9 +908,7 @@ def lying_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
     if not use.any():
         return None
     X = triangulate(left.keypoints_uv[use], right.keypoints_uv[use], cam_l, cam_r)
-    cams = (cam_l, cam_r)
-    planes = [_line_plane(cam, pt, dv) for (pt, dv), cam in zip(lines, cams, strict=True)]
-    angle = _planes_angle_deg(*planes)
+    planes, angle = _pair_planes(lines, cam_l, cam_r)
     found = _intersect_planes(planes[0], planes[1], est.centre_world) \
         if angle >= LINE_STEREO_MIN_PLANE_ANGLE_DEG else None
     if found is None or _tilt_deg(found[1]) > LYING_MAX_TILT_DEG:
@@ -958,8 +963,7 @@ def ends_apart_stereo(est: TubeEstimate, left: ViewResult, right: ViewResult,
     if lines is None:
         return None
     cams = (cam_l, cam_r)
-    planes = [_line_plane(cam, pt, dv) for (pt, dv), cam in zip(lines, cams, strict=True)]
-    angle = _planes_angle_deg(*planes)
+    planes, angle = _pair_planes(lines, cam_l, cam_r)
     if angle < LINE_STEREO_MIN_PLANE_ANGLE_DEG:
         return None
     found = _intersect_planes(planes[0], planes[1], est.centre_world)

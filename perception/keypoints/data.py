@@ -85,13 +85,17 @@ def render_scene_crops(scenario_name: str, seed: int, renderer, *, wrist_poser: 
                        "tube": tv_index, "view": view, "jitter": j, "box": np.array(box)}
                 for s in SCHEMES:
                     kp = crop.from_frame(tv.keypoints_uv[s])
-                    inside = np.isfinite(kp).all(axis=1) & (kp >= -0.5).all(axis=1) & \
-                        (kp <= size - 0.5).all(axis=1)
                     rec[f"kp_{s}"] = kp
-                    rec[f"vis_{s}"] = tv.keypoints_visible[s] & inside
+                    rec[f"vis_{s}"] = tv.keypoints_visible[s] & in_crop(kp, size)
                 records.append(rec)
     world.reset("stow")
     return records
+
+
+def in_crop(kp: np.ndarray, size: int) -> np.ndarray:
+    """(N,) bool: which of the (N, 2) crop-pixel keypoints lie inside a ``size`` crop."""
+    return np.isfinite(kp).all(axis=1) & (kp >= -0.5).all(axis=1) & \
+        (kp <= size - 0.5).all(axis=1)
 
 
 def _crop_line(i: int, r: dict) -> dict:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from perception.cameras import INV_CAMERA_CODES
-from perception.keypoints.data import CropSet
+from perception.keypoints.data import CropSet, in_crop
 from perception.keypoints.model import KeypointModel
 from perception.pose import (
     bop_recalls,
@@ -104,13 +104,11 @@ def evaluate(model: KeypointModel, crops: CropSet, *, progress: bool = False,
         mask_frame = (np.column_stack([xs, ys]).astype(float) - A[:, 2]) / A[0, 0] \
             if len(xs) else None
         visible = np.asarray(a[f"vis_{scheme}"][i], bool) if f"vis_{scheme}" in a else None
-        in_crop = np.isfinite(kp_true).all(axis=1) & (kp_true >= -0.5).all(axis=1) & \
-            (kp_true <= S - 0.5).all(axis=1)
         results.append(CropResult(str(a["scenario"][i]), int(a["seed"][i]),
                                   INV_CAMERA_CODES[int(a["camera"][i])], int(a["tube"][i]),
                                   int(a["view"][i]), int(a["jitter"][i]), err, err / scale,
                                   pose, uv_frame, pred.confidence, mask_frame, visible,
-                                  in_crop))
+                                  in_crop(kp_true, S)))
     stereo = _stereo_results(results, crops, model, pts, diameter, pair_pose)
     groups: dict[str, dict[str, list]] = {"by_camera": defaultdict(list),
                                           "by_scenario": defaultdict(list)}
@@ -184,12 +182,12 @@ def _stereo_results(results: list[CropResult], crops: CropSet, model: KeypointMo
                       for P in poses)
         kp = np.concatenate([results[i].kp_err_px, results[j].kp_err_px])
         kp_f = np.concatenate([results[i].kp_err_frame_px, results[j].kp_err_frame_px])
-        vis, in_crop = (None if getattr(results[i], k) is None or getattr(results[j], k) is None
-                        else np.concatenate([getattr(results[i], k), getattr(results[j], k)])
-                        for k in ("visible", "in_crop"))
-        out.append(("navcam", scn, kp, kp_f, pose, vis, in_crop))
+        vis, inside = (None if getattr(results[i], k) is None or getattr(results[j], k) is None
+                       else np.concatenate([getattr(results[i], k), getattr(results[j], k)])
+                       for k in ("visible", "in_crop"))
+        out.append(("navcam", scn, kp, kp_f, pose, vis, inside))
         if pair_pose is not None:
-            out.append(("navcam_pair", scn, kp, kp_f, pair, vis, in_crop))
+            out.append(("navcam_pair", scn, kp, kp_f, pair, vis, inside))
     return out
 
 
